@@ -1,0 +1,57 @@
+"""pushsort_jax: MCTS for planar non-prehensile push sorting (Song, Haustein et al., IROS 2020).
+
+The public API; implementation modules sit behind it:
+
+* `scene`     - scene specs and random scene distributions (Sec. II, VI-A)
+* `world`     - MJCF, the MJX push transition Gamma and validity (Sec. V-A)
+* `geometry`, `objective` - convex-hull distances, g(x) and Sorted(x) (Eq. 1-7)
+* `tree`, `mcts` - the search tree and batched-leaf MCTS (Sec. IV, V-C, Eq. 8-10)
+* `show`      - top-down pictures
+"""
+
+from pushsort_jax.objective import heuristic_reward, is_sorted
+from pushsort_jax.scene import (
+    ObjectSpec,
+    ObstacleSpec,
+    PusherSpec,
+    SceneDistribution,
+    SceneSpec,
+    sample_scene,
+)
+from pushsort_jax.world import (
+    NUM_ACTIONS,
+    PhysicsConfig,
+    PushInfo,
+    SceneArrays,
+    World,
+    WorldState,
+    action_mask,
+    initial_state,
+    make_world,
+    push,
+    scene_arrays,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "NUM_ACTIONS",
+    "ObjectSpec",
+    "ObstacleSpec",
+    "PhysicsConfig",
+    "PushInfo",
+    "PusherSpec",
+    "SceneArrays",
+    "SceneDistribution",
+    "SceneSpec",
+    "World",
+    "WorldState",
+    "action_mask",
+    "heuristic_reward",
+    "initial_state",
+    "is_sorted",
+    "make_world",
+    "push",
+    "sample_scene",
+    "scene_arrays",
+]

@@ -1,0 +1,456 @@
+"""Scenes of the planar push-sorting problem (Sec. II and Sec. VI-A of the paper).
+
+A scene is plain, frozen data: the workspace, the movable objects with their classes and
+shapes, the immovable obstacles, the pusher and the sortedness margin epsilon. Nothing here
+touches JAX or MuJoCo; `world.py` compiles a scene to MJCF and an MJX model.
+
+Conventions: lengths in metres, angles in radians, the workspace is the axis-aligned
+rectangle centred on the origin, ``x in [-w/2, w/2]``, ``y in [-h/2, h/2]``. A pose is
+``(x, y, yaw)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal, Sequence
+
+import numpy as np
+
+Shape = Literal["cube", "u"]
+SHAPES: tuple[str, ...] = ("cube", "u")
+
+CUBE_SIZE = 0.025
+"""Edge of the paper's cubes: 2.5 cm x 2.5 cm (Sec. VI-A)."""
+
+# The U-shape is three boxes around an opening that holds a cube with 4.5 mm to spare on each
+# side, so that it "can surround a cube" (Sec. VI-A) and cubes can get trapped inside it.
+U_OUTER = (0.05, 0.04)
+"""Outer width (across the opening) and depth of the U-shape."""
+U_WALL = 0.008
+"""Wall thickness of the U-shape."""
+
+# The pusher is a 2 cm x 5 cm paddle: wide enough to push several cubes at once (multi-object
+# pushing is what makes the task tractable, Sec. II) and narrow enough to slip between clusters.
+PUSHER_HALF_EXTENTS = (0.01, 0.025)
+
+
+def box_parts(shape: str) -> tuple[tuple[float, float, float, float], ...]:
+    """The boxes making up an object shape, in the object's frame.
+
+    Returns a tuple of ``(center_x, center_y, half_x, half_y)``. The object frame's origin is
+    the area centroid, so that the pose's position *is* the centroid ``x_m`` of Eq. (3).
+    The U opens towards ``+x``.
+    """
+    if shape == "cube":
+        h = CUBE_SIZE / 2
+        return ((0.0, 0.0, h, h),)
+    if shape == "u":
+        width, depth = U_OUTER
+        t = U_WALL
+        # Base along the back (-x side), two arms along +x.
+        parts = [
+            (-depth / 2 + t / 2, 0.0, t / 2, width / 2),
+            (t / 2, width / 2 - t / 2, (depth - t) / 2, t / 2),
+            (t / 2, -width / 2 + t / 2, (depth - t) / 2, t / 2),
+        ]
+        areas = np.array([4 * p[2] * p[3] for p in parts])
+        centers = np.array([p[:2] for p in parts])
+        cx, cy = (areas[:, None] * centers).sum(0) / areas.sum()
+        return tuple((px - cx, py - cy, hx, hy) for px, py, hx, hy in parts)
+    raise ValueError(f"shape: unknown object shape {shape!r}; expected one of {SHAPES}")
+
+
+def shape_outline(shape: str) -> np.ndarray:
+    """Vertices ``[V, 2]`` whose convex hull is the shape's footprint hull (object frame).
+
+    Sorted(x) (Eq. 2) only depends on convex hulls, so a U-shape is represented by the four
+    corners of its outer rectangle.
+    """
+    parts = box_parts(shape)
+    corners = []
+    for cx, cy, hx, hy in parts:
+        corners += [(cx - hx, cy - hy), (cx + hx, cy - hy), (cx + hx, cy + hy), (cx - hx, cy + hy)]
+    corners = np.array(corners)
+    lo, hi = corners.min(0), corners.max(0)
+    return np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+
+
+def shape_radius(shape: str) -> float:
+    """Radius of the smallest origin-centred disc containing the shape."""
+    return float(np.linalg.norm(shape_outline(shape), axis=1).max())
+
+
+def shape_area(shape: str) -> float:
+    return float(sum(4 * hx * hy for _, _, hx, hy in box_parts(shape)))
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectSpec:
+    """One movable object: its shape, class id in ``[0, num_classes)`` and initial pose."""
+
+    shape: str
+    class_id: int
+    pose: tuple[float, float, float]
+
+
+@dataclasses.dataclass(frozen=True)
+class ObstacleSpec:
+    """An immovable rectangular obstacle (Sec. VI-A: area at most two cube areas)."""
+
+    center: tuple[float, float]
+    half_extents: tuple[float, float]
+    yaw: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class PusherSpec:
+    """The planar pusher: a rigid rectangle, driven kinematically (see `world.py`)."""
+
+    pose: tuple[float, float, float]
+    half_extents: tuple[float, float] = PUSHER_HALF_EXTENTS
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneSpec:
+    """A complete sorting problem.
+
+    Attributes:
+      objects: the movable objects ``M`` with their classes ``C``.
+      pusher: the robot ``R``.
+      num_classes: ``|C|``; every class in ``range(num_classes)`` must have an object.
+      obstacles: the immovable obstacles ``O``.
+      workspace: ``(width, height)`` of the bounded workspace; default 0.5 m x 0.5 m.
+      eps: the separation margin epsilon of Eq. (2); default 0.05 m.
+    """
+
+    objects: tuple[ObjectSpec, ...]
+    pusher: PusherSpec
+    num_classes: int
+    obstacles: tuple[ObstacleSpec, ...] = ()
+    workspace: tuple[float, float] = (0.5, 0.5)
+    eps: float = 0.05
+
+    def __post_init__(self):
+        validate_scene(self)
+
+    @property
+    def num_objects(self) -> int:
+        return len(self.objects)
+
+    @property
+    def shapes(self) -> tuple[str, ...]:
+        return tuple(o.shape for o in self.objects)
+
+    @property
+    def classes(self) -> np.ndarray:
+        return np.array([o.class_id for o in self.objects], dtype=np.int32)
+
+    @property
+    def object_poses(self) -> np.ndarray:
+        return np.array([o.pose for o in self.objects], dtype=np.float32).reshape(-1, 3)
+
+
+# ----------------------------------------------------------------------------------------
+# Geometry on the host (numpy), used for validation and generation.
+
+
+def rect_corners(center, half_extents, yaw) -> np.ndarray:
+    """Corners ``[4, 2]`` of a rotated rectangle, counter-clockwise."""
+    hx, hy = half_extents
+    local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+    c, s = math.cos(yaw), math.sin(yaw)
+    rot = np.array([[c, -s], [s, c]])
+    return local @ rot.T + np.asarray(center, dtype=float)
+
+
+def object_rects(shape: str, pose) -> list[np.ndarray]:
+    """World-frame corners of each box of an object."""
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    out = []
+    for cx, cy, hx, hy in box_parts(shape):
+        center = (x + c * cx - s * cy, y + s * cx + c * cy)
+        out.append(rect_corners(center, (hx, hy), yaw))
+    return out
+
+
+def _separated(a: np.ndarray, b: np.ndarray, gap: float) -> bool:
+    """True if convex polygons a and b are more than ``gap`` apart along some edge normal."""
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=0) - poly
+        normals = np.stack([edges[:, 1], -edges[:, 0]], 1)
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        pa, pb = a @ normals.T, b @ normals.T
+        if np.any((pa.min(0) - pb.max(0) > gap) | (pb.min(0) - pa.max(0) > gap)):
+            return True
+    return False
+
+
+def rects_overlap(rects_a: Sequence[np.ndarray], rects_b: Sequence[np.ndarray], gap: float = 0.0) -> bool:
+    """True if any box of a comes within ``gap`` of any box of b (separating-axis test)."""
+    return any(not _separated(ra, rb, gap) for ra in rects_a for rb in rects_b)
+
+
+def inside_workspace(rects: Sequence[np.ndarray], workspace) -> bool:
+    w, h = workspace
+    pts = np.concatenate(list(rects))
+    return bool(np.all(np.abs(pts[:, 0]) <= w / 2) and np.all(np.abs(pts[:, 1]) <= h / 2))
+
+
+def validate_scene(spec: SceneSpec) -> None:
+    """Raise ValueError naming the offending field if ``spec`` is not a valid scene."""
+    w, h = spec.workspace
+    if not (w > 0 and h > 0):
+        raise ValueError(f"workspace: sizes must be positive, got {spec.workspace}")
+    if not spec.eps > 0:
+        raise ValueError(f"eps: must be positive, got {spec.eps}")
+    if spec.num_classes < 2:
+        raise ValueError(f"num_classes: sorting needs at least 2 classes, got {spec.num_classes}")
+    if spec.num_classes > len(spec.objects):
+        raise ValueError(
+            f"num_classes: {spec.num_classes} classes need at least as many objects, "
+            f"got {len(spec.objects)}"
+        )
+    used = set()
+    rects = []
+    for i, obj in enumerate(spec.objects):
+        if obj.shape not in SHAPES:
+            raise ValueError(f"objects[{i}].shape: unknown shape {obj.shape!r}; expected one of {SHAPES}")
+        if not (0 <= obj.class_id < spec.num_classes):
+            raise ValueError(
+                f"objects[{i}].class_id: {obj.class_id} is not in [0, {spec.num_classes})"
+            )
+        if len(obj.pose) != 3 or not all(math.isfinite(v) for v in obj.pose):
+            raise ValueError(f"objects[{i}].pose: expected a finite (x, y, yaw), got {obj.pose}")
+        used.add(obj.class_id)
+        r = object_rects(obj.shape, obj.pose)
+        if not inside_workspace(r, spec.workspace):
+            raise ValueError(f"objects[{i}].pose: object {i} at {obj.pose} is out of the workspace bounds")
+        rects.append(r)
+    missing = sorted(set(range(spec.num_classes)) - used)
+    if missing:
+        raise ValueError(f"objects: classes {missing} have no object (num_classes={spec.num_classes})")
+    for i in range(len(rects)):
+        for j in range(i + 1, len(rects)):
+            if rects_overlap(rects[i], rects[j]):
+                raise ValueError(f"objects[{j}].pose: object {j} overlaps object {i}")
+    obstacle_rects = []
+    max_area = 2 * CUBE_SIZE**2 * (1 + 1e-9)
+    for k, ob in enumerate(spec.obstacles):
+        hx, hy = ob.half_extents
+        if not (hx > 0 and hy > 0):
+            raise ValueError(f"obstacles[{k}].half_extents: must be positive, got {ob.half_extents}")
+        if 4 * hx * hy > max_area:
+            raise ValueError(
+                f"obstacles[{k}].half_extents: area {4 * hx * hy:.6f} m^2 exceeds two cube areas "
+                f"({2 * CUBE_SIZE**2:.6f} m^2, Sec. VI-A)"
+            )
+        r = [rect_corners(ob.center, ob.half_extents, ob.yaw)]
+        if not inside_workspace(r, spec.workspace):
+            raise ValueError(f"obstacles[{k}].center: obstacle {k} is out of the workspace bounds")
+        for i, orect in enumerate(rects):
+            if rects_overlap(orect, r):
+                raise ValueError(f"obstacles[{k}]: obstacle {k} overlaps object {i}")
+        obstacle_rects.append(r)
+    px, py = spec.pusher.half_extents
+    if not (px > 0 and py > 0):
+        raise ValueError(f"pusher.half_extents: must be positive, got {spec.pusher.half_extents}")
+    pr = [rect_corners(spec.pusher.pose[:2], spec.pusher.half_extents, spec.pusher.pose[2])]
+    if not inside_workspace(pr, spec.workspace):
+        raise ValueError(f"pusher.pose: the pusher at {spec.pusher.pose} is out of the workspace bounds")
+    for i, orect in enumerate(rects):
+        if rects_overlap(orect, pr):
+            raise ValueError(f"pusher.pose: the pusher overlaps object {i}")
+    for k, orect in enumerate(obstacle_rects):
+        if rects_overlap(orect, pr):
+            raise ValueError(f"pusher.pose: the pusher overlaps obstacle {k}")
+
+
+# ----------------------------------------------------------------------------------------
+# Random scenes reproducing the paper's experiments (Sec. VI).
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneDistribution:
+    """A distribution over random, densely packed, valid, unsorted scenes.
+
+    Attributes:
+      num_objects: ``|M|`` (the paper uses 20-40).
+      num_classes: ``|C|`` (2-4); classes have equal size (up to one object) and are assigned
+        to positions at random.
+      u_share: fraction of objects that are U-shapes (Fig. 5: 0.1-0.5).
+      num_obstacles: number of random rectangular obstacles (Fig. 5/6: 1-3).
+      workspace: ``(width, height)``.
+      eps: epsilon of Eq. (2).
+      packing: fraction of the square packing region covered by objects. The objects are
+        placed uniformly at random, without overlap, in a centred square whose area is the
+        objects' total area divided by ``packing``. Higher is denser.
+      min_gap: smallest distance between two objects when placed, so that contacts start open.
+    """
+
+    num_objects: int = 20
+    num_classes: int = 2
+    u_share: float = 0.0
+    num_obstacles: int = 0
+    workspace: tuple[float, float] = (0.5, 0.5)
+    eps: float = 0.05
+    packing: float = 0.45
+    min_gap: float = 0.001
+
+    def __post_init__(self):
+        if self.num_objects < 2:
+            raise ValueError(f"num_objects: need at least 2 objects, got {self.num_objects}")
+        if self.num_classes < 2:
+            raise ValueError(f"num_classes: sorting needs at least 2 classes, got {self.num_classes}")
+        if self.num_classes > self.num_objects:
+            raise ValueError(
+                f"num_classes: {self.num_classes} classes need at least as many objects, got "
+                f"num_objects={self.num_objects}"
+            )
+        if not 0.0 <= self.u_share <= 1.0:
+            raise ValueError(f"u_share: must be in [0, 1], got {self.u_share}")
+        if self.num_obstacles < 0:
+            raise ValueError(f"num_obstacles: must be non-negative, got {self.num_obstacles}")
+        if not (self.workspace[0] > 0 and self.workspace[1] > 0):
+            raise ValueError(f"workspace: sizes must be positive, got {self.workspace}")
+        if not self.eps > 0:
+            raise ValueError(f"eps: must be positive, got {self.eps}")
+        if not 0.0 < self.packing < 0.9:
+            raise ValueError(f"packing: must be in (0, 0.9), got {self.packing}")
+        if self.min_gap < 0:
+            raise ValueError(f"min_gap: must be non-negative, got {self.min_gap}")
+
+    @property
+    def num_u(self) -> int:
+        return int(round(self.u_share * self.num_objects))
+
+    @property
+    def shapes(self) -> tuple[str, ...]:
+        """Object shapes in a fixed order (U-shapes first), the same for every sample."""
+        return ("u",) * self.num_u + ("cube",) * (self.num_objects - self.num_u)
+
+
+def _placement_attempts(n: int) -> int:
+    return 2000 * n
+
+
+def sample_scene(dist: SceneDistribution, seed: int, max_tries: int = 50) -> SceneSpec:
+    """Draw a valid, unsorted scene. The same ``(dist, seed)`` always gives the same scene.
+
+    Raises ValueError (naming ``packing`` / ``num_obstacles``) if the distribution's density
+    cannot be placed in the workspace.
+    """
+    rng = np.random.default_rng(seed)
+    shapes = dist.shapes
+    total_area = sum(shape_area(s) for s in shapes)
+    side = math.sqrt(total_area / dist.packing)
+    w, h = dist.workspace
+    margin = max(shape_radius(s) for s in shapes)
+    if side + 2 * margin > min(w, h):
+        raise ValueError(
+            f"packing: {dist.num_objects} objects at packing {dist.packing} need a "
+            f"{side:.3f} m square region, which does not fit the {w} x {h} m workspace"
+        )
+    for _ in range(max_tries):
+        spec = _try_sample(dist, rng, shapes, side)
+        if spec is None:
+            continue
+        footprints = np.stack([object_outline_world(o.shape, o.pose) for o in spec.objects])
+        obstacle_fp = np.stack(
+            [rect_corners(o.center, o.half_extents, o.yaw) for o in spec.obstacles]
+        ) if spec.obstacles else np.zeros((0, 4, 2))
+        if not _is_sorted_host(footprints, spec.classes, obstacle_fp, spec.num_classes, spec.eps):
+            return spec
+    raise ValueError(
+        f"packing: could not place {dist.num_objects} objects and {dist.num_obstacles} obstacles "
+        f"at packing {dist.packing} in {max_tries} tries; lower packing or num_obstacles"
+    )
+
+
+def _is_sorted_host(footprints, classes, obstacle_footprints, num_classes, eps) -> bool:
+    """Eq. (2) on host arrays, through the exact JAX implementation."""
+    # Imported lazily so that building scenes does not import JAX.
+    from pushsort_jax.objective import is_sorted
+
+    return bool(
+        is_sorted(footprints, classes, obstacle_footprints, num_classes=num_classes, eps=eps)
+    )
+
+
+def object_outline_world(shape: str, pose) -> np.ndarray:
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    local = shape_outline(shape)
+    return local @ np.array([[c, s], [-s, c]]) + np.array([x, y])
+
+
+def _try_sample(dist: SceneDistribution, rng, shapes, side) -> SceneSpec | None:
+    w, h = dist.workspace
+    placed: list[tuple[str, tuple[float, float, float], list[np.ndarray]]] = []
+    # Place the larger U-shapes first: they are the hardest to fit.
+    for shape in shapes:
+        for _ in range(_placement_attempts(1)):
+            pose = (
+                float(rng.uniform(-side / 2, side / 2)),
+                float(rng.uniform(-side / 2, side / 2)),
+                float(rng.uniform(-math.pi, math.pi)),
+            )
+            r = object_rects(shape, pose)
+            if not inside_workspace(r, (w - 0.002, h - 0.002)):
+                continue
+            if any(rects_overlap(r, other, dist.min_gap) for _, _, other in placed):
+                continue
+            placed.append((shape, pose, r))
+            break
+        else:
+            return None
+    # Equal class sizes (up to one), randomly assigned to the placed objects.
+    classes = np.arange(len(shapes)) % dist.num_classes
+    rng.shuffle(classes)
+    objects = tuple(ObjectSpec(s, int(c), p) for (s, p, _), c in zip(placed, classes))
+    obstacles = []
+    all_rects = [r for _, _, r in placed]
+    for _ in range(dist.num_obstacles):
+        for _ in range(_placement_attempts(1)):
+            # Area at most two cube areas (Sec. VI-A), aspect ratio at most 4.
+            area = rng.uniform(0.5, 2.0) * CUBE_SIZE**2
+            aspect = rng.uniform(1.0, 4.0)
+            hx = math.sqrt(area * aspect) / 2
+            hy = area / (4 * hx)
+            center = (float(rng.uniform(-w / 2 + 0.03, w / 2 - 0.03)), float(rng.uniform(-h / 2 + 0.03, h / 2 - 0.03)))
+            yaw = float(rng.uniform(-math.pi, math.pi))
+            r = [rect_corners(center, (hx, hy), yaw)]
+            # Keep obstacles a pusher-width away from objects and each other so that every
+            # object starts reachable.
+            if not inside_workspace(r, (w - 0.01, h - 0.01)):
+                continue
+            if any(rects_overlap(r, other, 0.03) for other in all_rects):
+                continue
+            obstacles.append(ObstacleSpec(center, (hx, hy), yaw))
+            all_rects.append(r)
+            break
+        else:
+            return None
+    pusher = None
+    for _ in range(_placement_attempts(1)):
+        pose = (
+            float(rng.uniform(-w / 2 + 0.04, w / 2 - 0.04)),
+            float(rng.uniform(-h / 2 + 0.04, h / 2 - 0.04)),
+            float(rng.choice(np.arange(8)) * math.pi / 4),
+        )
+        r = [rect_corners(pose[:2], PUSHER_HALF_EXTENTS, pose[2])]
+        if any(rects_overlap(r, other, 0.01) for other in all_rects):
+            continue
+        pusher = PusherSpec(pose)
+        break
+    if pusher is None:
+        return None
+    return SceneSpec(
+        objects=objects,
+        pusher=pusher,
+        num_classes=dist.num_classes,
+        obstacles=tuple(obstacles),
+        workspace=dist.workspace,
+        eps=dist.eps,
+    )

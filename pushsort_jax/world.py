@@ -1,0 +1,701 @@
+"""The sorting world: a scene compiled to MJCF, and the push transition Gamma (Sec. V-A).
+
+Physics model (Sec. II: planar, rigid, quasistatic pushing):
+
+* Every object is a body with slide-x, slide-y and hinge-z joints, so ``qpos`` *is* its pose
+  ``(x, y, yaw)``. There is no gravity; ground friction is Coulomb friction on those three
+  joints (``frictionloss``), which the constraint solver treats together with the contacts.
+  It decelerates a free object at ``ground_friction`` m/s^2, far more than the pusher's own
+  deceleration, so an object stops as soon as the pusher stops pushing it: quasistatic.
+  (Viscous joint damping cannot do this: MuJoCo integrates damping implicitly *after* the
+  contact solve, so a heavily damped object absorbs the contact impulse and the pusher sinks
+  into it.)
+* The pusher is a 2 cm x 5 cm box on its own slide-slide-hinge joints, welded to a mocap
+  target that follows the commanded motion. The weld makes it a dynamic body with a real
+  velocity, so contacts act on velocities and pushing is rigid, while the mocap keeps its
+  motion exact. The pusher path is a smoothstep profile over ``push_steps`` substeps followed
+  by ``settle_steps`` substeps at rest, with a feedforward lead on the target (see
+  `substep_fractions`) so that the pusher ends within a fraction of a millimetre of the
+  commanded pose. The next state stores the pusher pose as simulated, so that it never
+  starts a push overlapping the object it just pushed.
+* Obstacles are static geoms of the world body. Their poses and sizes are per-trial arrays
+  written into the model at every push, so one compiled world serves every scene of a layout.
+
+The transition ``push`` is written for one instance; callers vmap it (see `episode.py`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from pushsort_jax import scene as scene_lib
+from pushsort_jax.geometry import box_footprint
+from pushsort_jax.scene import SceneSpec
+
+NUM_ACTIONS = 10
+PUSH_DISTANCE = 0.05
+"""Translation of one push: 5 cm (Sec. VI-A)."""
+TURN_ANGLE = math.pi / 4
+"""Rotation of one turn: 45 degrees (Sec. VI-A)."""
+
+_Z_HALF = 0.0125  # half-height of every geom (a cube is 2.5 cm tall); geom_rbound, which MJX culls by, stays planar-sized.
+
+
+def action_table() -> np.ndarray:
+    """The 10 robot-centric actions of Sec. V-A as ``[10, 3]`` (forward, left, turn).
+
+    Actions 0-7 translate 5 cm in the directions 0, 45, ..., 315 degrees relative to the
+    pusher's heading (0 = straight ahead along the pusher's +x axis); action 8 turns +45
+    degrees (counter-clockwise), action 9 turns -45 degrees.
+    """
+    rows = []
+    for k in range(8):
+        a = k * math.pi / 4
+        rows.append((PUSH_DISTANCE * math.cos(a), PUSH_DISTANCE * math.sin(a), 0.0))
+    rows.append((0.0, 0.0, TURN_ANGLE))
+    rows.append((0.0, 0.0, -TURN_ANGLE))
+    return np.array(rows, dtype=np.float32)
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsConfig:
+    """Settings of the simulated transition; ``benchmarks/physics_tuning.py`` shows their cost.
+
+    Attributes:
+      timestep: MuJoCo timestep (s).
+      push_steps: substeps during which the pusher moves (one action).
+      settle_steps: substeps after the pusher stopped, so that contacts relax.
+      solver_iterations: Newton iterations of the constraint solver (an upper bound: it stops
+        at convergence). Dense pushes need ~10-20; with 6, one push in ten of a 20-cube
+        scene diverged in our sweep (benchmarks/physics_tuning.py).
+      ls_iterations: line-search iterations per Newton iteration (also ~20 for stability).
+      condim: contact dimensionality between bodies (1 = frictionless, 3 = sliding friction).
+      contact_friction: sliding friction coefficient between objects and with the pusher.
+      ground_friction: Coulomb deceleration of a sliding object by the ground (m/s^2),
+        i.e. ``mu_ground * g``; applied per object with mass ``object_mass``.
+      object_mass: mass of a cube (kg); other shapes scale with their area.
+      pusher_mass: mass of the pusher (kg).
+      pusher_armature: armature of the pusher's slide joints (kg; the hinge gets 1% of it in
+        kg m^2), which makes the pusher stiff against contact forces.
+      hinge_armature_ratio: rotor inertia added to each object's hinge, as a multiple of its
+        own rotational inertia; tiny rotational inertias make box-box contacts stiff, and this
+        keeps the solver stable without changing quasistatic outcomes.
+      contact_timeconst: solref time constant of contacts and the weld, as a multiple of the
+        timestep (MuJoCo's stability limit is 2).
+      contact_dampratio: solref damping ratio of contacts (1 = critical).
+      contact_solimp: solimp (dmin, dmax, width) of contacts; close to 1 is hard.
+      cone: friction cone, "pyramidal" or "elliptic".
+      max_geom_pairs, max_contact_points: MJX contact culling (None = every pair, no cap).
+      penetration_tolerance: a final penetration deeper than this (objects jammed into each
+        other or into an obstacle) makes the resulting state invalid (Sec. II).
+      divergence_speed: any joint speed above this (m/s or rad/s) after a push counts as
+        divergence of the physics.
+    """
+
+    timestep: float = 0.005
+    push_steps: int = 16
+    settle_steps: int = 4
+    solver_iterations: int = 20
+    ls_iterations: int = 20
+    condim: int = 3
+    contact_friction: float = 0.4
+    ground_friction: float = 100.0
+    object_mass: float = 0.1
+    pusher_mass: float = 1.0
+    pusher_armature: float = 10.0
+    hinge_armature_ratio: float = 10.0
+    contact_timeconst: float = 2.0
+    contact_dampratio: float = 1.0
+    contact_solimp: tuple[float, float, float] = (0.99, 0.999, 0.001)
+    cone: str = "pyramidal"
+    max_geom_pairs: int | None = None
+    max_contact_points: int | None = None
+    penetration_tolerance: float = 0.002
+    divergence_speed: float = 20.0
+
+    def __post_init__(self):
+        positive = ("timestep", "object_mass", "pusher_mass", "ground_friction", "penetration_tolerance", "divergence_speed")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: must be positive, got {getattr(self, name)}")
+        for name in ("push_steps", "solver_iterations", "ls_iterations"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: must be at least 1, got {getattr(self, name)}")
+        if self.settle_steps < 0:
+            raise ValueError(f"settle_steps: must be non-negative, got {self.settle_steps}")
+        if self.condim not in (1, 3):
+            raise ValueError(f"condim: must be 1 or 3, got {self.condim}")
+        if self.contact_friction < 0:
+            raise ValueError(f"contact_friction: must be non-negative, got {self.contact_friction}")
+        if self.hinge_armature_ratio < 0:
+            raise ValueError(f"hinge_armature_ratio: must be non-negative, got {self.hinge_armature_ratio}")
+        if self.contact_timeconst < 2.0:
+            raise ValueError(
+                f"contact_timeconst: must be at least 2 timesteps (MuJoCo's stability limit), got {self.contact_timeconst}"
+            )
+        if self.cone not in ("pyramidal", "elliptic"):
+            raise ValueError(f"cone: must be 'pyramidal' or 'elliptic', got {self.cone!r}")
+        if not (self.contact_dampratio > 0):
+            raise ValueError(f"contact_dampratio: must be positive, got {self.contact_dampratio}")
+        if not (len(self.contact_solimp) == 3 and 0 < self.contact_solimp[0] <= self.contact_solimp[1] < 1 and self.contact_solimp[2] > 0):
+            raise ValueError(f"contact_solimp: expected 0 < dmin <= dmax < 1 and width > 0, got {self.contact_solimp}")
+        for name in ("max_geom_pairs", "max_contact_points"):
+            v = getattr(self, name)
+            if v is not None and v < 1:
+                raise ValueError(f"{name}: must be None or at least 1, got {v}")
+
+    @property
+    def num_substeps(self) -> int:
+        return self.push_steps + self.settle_steps
+
+
+# ----------------------------------------------------------------------------------------
+# Pytrees
+
+
+@struct.dataclass
+class WorldState:
+    """The compact state x of Sec. II: what a search tree stores per node.
+
+    Attributes:
+      object_poses: ``[N, 3]`` pose ``(x, y, yaw)`` of every object.
+      pusher_pose: ``[3]`` pose of the pusher.
+    """
+
+    object_poses: jax.Array
+    pusher_pose: jax.Array
+
+
+@struct.dataclass
+class SceneArrays:
+    """Per-trial data of a scene that is not state: classes, obstacles, friction.
+
+    Attributes:
+      classes: ``[N]`` int32 class of each object.
+      obstacle_poses: ``[M, 3]`` pose of each obstacle.
+      obstacle_half_extents: ``[M, 2]`` half sizes of each obstacle.
+      friction_scale: ``[N]`` multiplier of each object's ground friction (1 = nominal); the
+        noise experiment (Table III) perturbs it in the executed model only.
+    """
+
+    classes: jax.Array
+    obstacle_poses: jax.Array
+    obstacle_half_extents: jax.Array
+    friction_scale: jax.Array
+
+
+@struct.dataclass
+class PushInfo:
+    """What the planner needs to know about one push.
+
+    Attributes:
+      contact: ``[]`` bool, the pusher touched an object during the push.
+      valid: ``[]`` bool, the action was allowed and the resulting state is valid.
+      path_blocked: ``[]`` bool, the pusher's own path left the workspace or hit an obstacle;
+        such a push is not simulated and the state is returned unchanged.
+      diverged: ``[]`` bool, the physics produced NaN or runaway speeds.
+      penetration: ``[]`` float, deepest remaining penetration after the push (m).
+    """
+
+    contact: jax.Array
+    valid: jax.Array
+    path_blocked: jax.Array
+    diverged: jax.Array
+    penetration: jax.Array
+
+
+# ----------------------------------------------------------------------------------------
+# MJCF
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """What fixes the compiled model: object shapes, obstacle count, workspace, pusher."""
+
+    shapes: tuple[str, ...]
+    num_obstacles: int
+    workspace: tuple[float, float]
+    pusher_half_extents: tuple[float, float]
+
+    @classmethod
+    def of(cls, spec: SceneSpec) -> "Layout":
+        return cls(spec.shapes, len(spec.obstacles), spec.workspace, spec.pusher.half_extents)
+
+
+def _mean_radius(shape: str) -> float:
+    """Mean distance of the footprint's area from its centroid, for rotational friction."""
+    parts = scene_lib.box_parts(shape)
+    g = np.linspace(-1, 1, 41)
+    total, weight = 0.0, 0.0
+    for cx, cy, hx, hy in parts:
+        xs, ys = np.meshgrid(cx + g * hx, cy + g * hy)
+        total += np.hypot(xs, ys).sum() * hx * hy
+        weight += xs.size * hx * hy
+    return total / weight
+
+
+def _rot_inertia(shape: str, mass: float) -> float:
+    parts = scene_lib.box_parts(shape)
+    area = sum(4 * hx * hy for _, _, hx, hy in parts)
+    inertia = 0.0
+    for cx, cy, hx, hy in parts:
+        m = mass * 4 * hx * hy / area
+        inertia += m * ((2 * hx) ** 2 + (2 * hy) ** 2) / 12 + m * (cx * cx + cy * cy)
+    return inertia
+
+
+def build_mjcf(layout: Layout, physics: PhysicsConfig) -> str:
+    """MJCF of a layout. Bodies sit at the origin; ``qpos`` carries every pose."""
+    p = physics
+    tc = p.contact_timeconst * p.timestep
+    cube_area = scene_lib.shape_area("cube")
+    lines = [
+        '<mujoco model="pushsort">',
+        f'  <option timestep="{p.timestep}" gravity="0 0 0" iterations="{p.solver_iterations}" '
+        f'ls_iterations="{p.ls_iterations}" solver="Newton" cone="{p.cone}" integrator="Euler">',
+        '    <flag warmstart="disable"/>',
+        "  </option>",
+    ]
+    custom = []
+    if p.max_geom_pairs is not None:
+        custom.append(f'    <numeric name="max_geom_pairs" data="{p.max_geom_pairs}"/>')
+    if p.max_contact_points is not None:
+        custom.append(f'    <numeric name="max_contact_points" data="{p.max_contact_points}"/>')
+    if custom:
+        lines += ["  <custom>", *custom, "  </custom>"]
+    lines += [
+        "  <default>",
+        # Contacts: hard impedance (d close to 1) so that pushed objects keep the pusher's
+        # speed instead of letting it sink in; contype/conaffinity keep the pusher out of
+        # obstacles (its path is checked geometrically instead).
+        f'    <geom condim="{p.condim}" friction="{p.contact_friction} 0.005 0.0001" '
+        f'solref="{tc} {p.contact_dampratio}" solimp="{" ".join(map(str, p.contact_solimp))} 0.5 2"/>',
+        "  </default>",
+        "  <worldbody>",
+    ]
+    for k in range(layout.num_obstacles):
+        # Placeholder geometry: obstacle poses and sizes are written per trial.
+        lines.append(
+            f'    <geom name="obstacle{k}" type="box" size="0.01 0.01 {_Z_HALF}" pos="{10 + k} 10 0" '
+            'contype="0" conaffinity="1" rgba="0.4 0.4 0.4 1"/>'
+        )
+    lines.append('    <body name="pusher_target" mocap="true"/>')
+    phx, phy = layout.pusher_half_extents
+    lines += [
+        '    <body name="pusher">',
+        # Heavy armature: contact forces cannot deflect the pusher, the weld alone moves it.
+        f'      <joint name="pusher_x" type="slide" axis="1 0 0" armature="{p.pusher_armature}"/>',
+        f'      <joint name="pusher_y" type="slide" axis="0 1 0" armature="{p.pusher_armature}"/>',
+        f'      <joint name="pusher_yaw" type="hinge" axis="0 0 1" armature="{p.pusher_armature * 0.01}"/>',
+        f'      <geom name="pusher" type="box" size="{phx} {phy} {_Z_HALF}" mass="{p.pusher_mass}" '
+        'contype="2" conaffinity="1" rgba="0.1 0.1 0.1 1"/>',
+        "    </body>",
+    ]
+    for i, shape in enumerate(layout.shapes):
+        area = scene_lib.shape_area(shape)
+        mass = p.object_mass * area / cube_area
+        friction = p.ground_friction * mass
+        armature = p.hinge_armature_ratio * _rot_inertia(shape, mass)
+        lines += [
+            f'    <body name="object{i}">',
+            f'      <joint name="object{i}_x" type="slide" axis="1 0 0" frictionloss="{friction}" damping="{0.1 * mass}"/>',
+            f'      <joint name="object{i}_y" type="slide" axis="0 1 0" frictionloss="{friction}" damping="{0.1 * mass}"/>',
+            f'      <joint name="object{i}_yaw" type="hinge" axis="0 0 1" frictionloss="{friction * _mean_radius(shape)}" '
+            f'armature="{armature}" damping="{0.1 * mass * _mean_radius(shape) ** 2}"/>',
+        ]
+        parts = scene_lib.box_parts(shape)
+        for j, (cx, cy, hx, hy) in enumerate(parts):
+            part_mass = mass * 4 * hx * hy / area
+            lines.append(
+                f'      <geom name="object{i}_{j}" type="box" pos="{cx} {cy} 0" size="{hx} {hy} {_Z_HALF}" '
+                f'mass="{part_mass}" contype="1" conaffinity="3"/>'
+            )
+        lines.append("    </body>")
+    lines += [
+        "  </worldbody>",
+        "  <equality>",
+        f'    <weld body1="pusher_target" body2="pusher" solref="{tc} 1" solimp="0.99 0.999 0.001 0.5 2"/>',
+        "  </equality>",
+        "</mujoco>",
+    ]
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------
+# The compiled world
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class World:
+    """A compiled layout: the MuJoCo and MJX models plus index tables resolved once.
+
+    Hashable by identity, so it can be closed over or passed as a static argument.
+    """
+
+    layout: Layout
+    physics: PhysicsConfig
+    mjcf: str
+    mj_model: mujoco.MjModel
+    mjx_model: mjx.Model
+    mjx_data: mjx.Data
+    obstacle_geoms: np.ndarray  # [M] geom ids
+    pusher_geom: int
+    object_geoms: np.ndarray  # [G] geom ids of all object parts
+    geom_object: np.ndarray  # [ngeom] object index of a geom, -1 otherwise
+    outlines: np.ndarray  # [N, 4, 2] footprint-hull vertices in each object's frame
+    actions: np.ndarray  # [10, 3]
+
+    @property
+    def num_objects(self) -> int:
+        return len(self.layout.shapes)
+
+    @property
+    def num_obstacles(self) -> int:
+        return self.layout.num_obstacles
+
+
+def make_world(layout: Layout | SceneSpec, physics: PhysicsConfig = PhysicsConfig()) -> World:
+    """Compile a layout (or the layout of a scene) once: MJCF, MjModel, mjx.Model."""
+    if isinstance(layout, SceneSpec):
+        layout = Layout.of(layout)
+    xml = build_mjcf(layout, physics)
+    mj_model = mujoco.MjModel.from_xml_string(xml)
+    mjx_model = mjx.put_model(mj_model)
+    mjx_data = mjx.make_data(mjx_model)
+    name = lambda t, n: mujoco.mj_name2id(mj_model, t, n)
+    obstacle_geoms = np.array(
+        [name(mujoco.mjtObj.mjOBJ_GEOM, f"obstacle{k}") for k in range(layout.num_obstacles)], dtype=np.int32
+    )
+    geom_object = np.full(mj_model.ngeom, -1, dtype=np.int32)
+    object_geoms = []
+    for i, shape in enumerate(layout.shapes):
+        for j in range(len(scene_lib.box_parts(shape))):
+            g = name(mujoco.mjtObj.mjOBJ_GEOM, f"object{i}_{j}")
+            geom_object[g] = i
+            object_geoms.append(g)
+    outlines = np.stack([scene_lib.shape_outline(s) for s in layout.shapes]).astype(np.float32)
+    return World(
+        layout=layout,
+        physics=physics,
+        mjcf=xml,
+        mj_model=mj_model,
+        mjx_model=mjx_model,
+        mjx_data=mjx_data,
+        obstacle_geoms=obstacle_geoms,
+        pusher_geom=name(mujoco.mjtObj.mjOBJ_GEOM, "pusher"),
+        object_geoms=np.array(object_geoms, dtype=np.int32),
+        geom_object=geom_object,
+        outlines=outlines,
+        actions=action_table(),
+    )
+
+
+def initial_state(spec: SceneSpec) -> WorldState:
+    """The compact state of a scene's initial configuration."""
+    return WorldState(
+        object_poses=jnp.asarray(spec.object_poses, dtype=jnp.float32),
+        pusher_pose=jnp.asarray(spec.pusher.pose, dtype=jnp.float32),
+    )
+
+
+def scene_arrays(spec: SceneSpec, friction_scale: Sequence[float] | None = None) -> SceneArrays:
+    """The per-trial arrays of a scene."""
+    m = len(spec.obstacles)
+    poses = np.array([(*o.center, o.yaw) for o in spec.obstacles], dtype=np.float32).reshape(m, 3)
+    half = np.array([o.half_extents for o in spec.obstacles], dtype=np.float32).reshape(m, 2)
+    n = spec.num_objects
+    if friction_scale is None:
+        friction_scale = np.ones(n, np.float32)
+    friction_scale = np.asarray(friction_scale, np.float32)
+    if friction_scale.shape != (n,):
+        raise ValueError(f"friction_scale: expected shape ({n},), got {friction_scale.shape}")
+    if not np.all(friction_scale > 0):
+        raise ValueError("friction_scale: every object's friction multiplier must be positive")
+    return SceneArrays(
+        classes=jnp.asarray(spec.classes, dtype=jnp.int32),
+        obstacle_poses=jnp.asarray(poses),
+        obstacle_half_extents=jnp.asarray(half),
+        friction_scale=jnp.asarray(friction_scale),
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# Planar geometry in JAX
+
+
+def _rot(yaw: jax.Array) -> jax.Array:
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.array([[c, -s], [s, c]])
+
+
+def transform(points: jax.Array, pose: jax.Array) -> jax.Array:
+    """Map ``[..., 2]`` points from a frame at ``pose`` to the world."""
+    return points @ _rot(pose[2]).T + pose[:2]
+
+
+def rect_vertices(pose: jax.Array, half_extents: jax.Array) -> jax.Array:
+    """``[4, 2]`` corners of a rectangle at ``pose`` (counter-clockwise)."""
+    return box_footprint(pose[:2], pose[2], half_extents)
+
+
+def object_footprints(world: World, state: WorldState) -> jax.Array:
+    """``[N, 4, 2]`` world-frame footprint-hull vertices of every object (for Eq. 2)."""
+    return jax.vmap(transform)(jnp.asarray(world.outlines), state.object_poses)
+
+
+def obstacle_footprints(arrays: SceneArrays) -> jax.Array:
+    """``[M, 4, 2]`` corners of every obstacle."""
+    return jax.vmap(rect_vertices)(arrays.obstacle_poses, arrays.obstacle_half_extents)
+
+
+def _rects_overlap(a: jax.Array, b: jax.Array) -> jax.Array:
+    """Separating-axis test of two convex quadrilaterals ``[4, 2]``: True if they overlap."""
+
+    def axes(poly):
+        e = jnp.roll(poly, -1, axis=0) - poly
+        return jnp.stack([e[:, 1], -e[:, 0]], 1)
+
+    n = jnp.concatenate([axes(a), axes(b)])  # [8, 2]
+    pa, pb = a @ n.T, b @ n.T  # [4, 8]
+    separated = (pa.min(0) > pb.max(0)) | (pb.min(0) > pa.max(0))
+    return ~jnp.any(separated)
+
+
+def _inside(points: jax.Array, workspace: tuple[float, float]) -> jax.Array:
+    w, h = workspace
+    return jnp.all((jnp.abs(points[..., 0]) <= w / 2) & (jnp.abs(points[..., 1]) <= h / 2))
+
+
+def target_pose(world: World, pusher_pose: jax.Array, action: jax.Array) -> jax.Array:
+    """The pusher pose after ``action`` (robot-centric, Sec. V-A)."""
+    delta = jnp.asarray(world.actions)[action]
+    xy = pusher_pose[:2] + _rot(pusher_pose[2]) @ delta[:2]
+    yaw = pusher_pose[2] + delta[2]
+    # Keep yaw in (-pi, pi] so that poses stay comparable.
+    yaw = jnp.arctan2(jnp.sin(yaw), jnp.cos(yaw))
+    return jnp.concatenate([xy, yaw[None]])
+
+
+def _path(start: jax.Array, end: jax.Array, fractions: jax.Array) -> jax.Array:
+    """Poses along the straight pusher motion, unwrapping yaw along the short way."""
+    dyaw = jnp.arctan2(jnp.sin(end[2] - start[2]), jnp.cos(end[2] - start[2]))
+    delta = jnp.concatenate([end[:2] - start[:2], dyaw[None]])
+    return start + fractions[:, None] * delta
+
+
+def path_blocked(world: World, arrays: SceneArrays, pusher_pose: jax.Array, action: jax.Array) -> jax.Array:
+    """True if the pusher's own motion would leave the workspace or enter an obstacle.
+
+    The path is checked at every substep position (at most 3.1 mm apart for the default 16
+    substeps, well below the smallest obstacle side), which is what the simulation would do.
+    """
+    end = target_pose(world, pusher_pose, action)
+    fractions = jnp.linspace(0.0, 1.0, world.physics.push_steps + 1)
+    poses = _path(pusher_pose, end, fractions)
+    half = jnp.asarray(world.layout.pusher_half_extents)
+    rects = jax.vmap(rect_vertices, in_axes=(0, None))(poses, half)  # [S, 4, 2]
+    outside = ~_inside(rects, world.layout.workspace)
+    if world.num_obstacles == 0:
+        return outside
+    obstacles = obstacle_footprints(arrays)
+    hits = jax.vmap(lambda r: jax.vmap(lambda o: _rects_overlap(r, o))(obstacles))(rects)
+    return outside | jnp.any(hits)
+
+
+def action_mask(world: World, arrays: SceneArrays, state: WorldState) -> jax.Array:
+    """``[10]`` bool: actions whose pusher path is clear (a-priori validity)."""
+    return ~jax.vmap(lambda a: path_blocked(world, arrays, state.pusher_pose, a))(jnp.arange(NUM_ACTIONS))
+
+
+def objects_in_bounds(world: World, state: WorldState) -> jax.Array:
+    """True if every object's footprint lies inside the workspace."""
+    return _inside(object_footprints(world, state), world.layout.workspace)
+
+
+# ----------------------------------------------------------------------------------------
+# The MJX transition
+
+
+def _smoothstep(u: jax.Array) -> jax.Array:
+    # Zero speed at both ends: the pusher starts and stops without a jolt, which keeps
+    # transient penetrations small and lets the weld catch up before the settle phase.
+    return u * u * (3.0 - 2.0 * u)
+
+
+def substep_fractions(physics: PhysicsConfig) -> np.ndarray:
+    """``[num_substeps]`` fraction of the motion commanded to the mocap target at each substep.
+
+    The pusher should follow the smoothstep path r(t). The weld pulls it with the reference
+    acceleration ``-b p' - k (p - m)`` (MuJoCo's solref: ``k = 1/tau^2``, ``b = 2/tau`` at
+    critical damping) towards the mocap target m, which has no velocity of its own, so a
+    target on the path would trail the pusher by about ``2 tau r'`` (12 mm at full speed).
+    Commanding ``m = r + (b r' + r'') / k`` instead makes ``p = r`` the solution: feedforward.
+    """
+    n, dt = physics.num_substeps, physics.timestep
+    u = np.minimum(np.arange(-1, n + 1) / physics.push_steps, 1.0)
+    u = np.maximum(u, 0.0)
+    r = u * u * (3.0 - 2.0 * u)  # r[0] is one step before the start
+    tau = physics.contact_timeconst * dt
+    zeta = physics.contact_dampratio
+    stiffness, damping = 1.0 / (tau * zeta) ** 2, 2.0 / tau
+    velocity = np.diff(r, prepend=r[0]) / dt
+    acceleration = np.diff(velocity, prepend=velocity[0]) / dt
+    command = r + (damping * velocity + acceleration) / stiffness
+    return command[2:].astype(np.float32)
+
+
+def yaw_quat(yaw: jax.Array) -> jax.Array:
+    return jnp.array([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)])
+
+
+def _model_for(world: World, arrays: SceneArrays) -> mjx.Model:
+    """The MJX model with this trial's obstacles and friction written in."""
+    m = world.mjx_model
+    if world.num_obstacles:
+        ids = jnp.asarray(world.obstacle_geoms)
+        pos = jnp.concatenate([arrays.obstacle_poses[:, :2], jnp.zeros((world.num_obstacles, 1))], 1)
+        quat = jax.vmap(yaw_quat)(arrays.obstacle_poses[:, 2])
+        size = jnp.concatenate(
+            [arrays.obstacle_half_extents, jnp.full((world.num_obstacles, 1), _Z_HALF)], 1
+        )
+        m = m.replace(
+            geom_pos=m.geom_pos.at[ids].set(pos),
+            geom_quat=m.geom_quat.at[ids].set(quat),
+            geom_size=m.geom_size.at[ids].set(size),
+            geom_rbound=m.geom_rbound.at[ids].set(jnp.linalg.norm(size, axis=1)),
+        )
+    # Object dofs are laid out after the pusher's three, three per object.
+    scale = jnp.concatenate([jnp.ones(3), jnp.repeat(arrays.friction_scale, 3)])
+    return m.replace(dof_frictionloss=m.dof_frictionloss * scale)
+
+
+def state_to_qpos(state: WorldState) -> jax.Array:
+    return jnp.concatenate([state.pusher_pose, state.object_poses.reshape(-1)])
+
+
+def _simulate_mjx(world: World, arrays: SceneArrays, state: WorldState, end: jax.Array):
+    """Step MJX through one push; returns object poses, contact, penetration, max speed."""
+    m = _model_for(world, arrays)
+    start = state.pusher_pose
+    d = world.mjx_data.replace(
+        qpos=state_to_qpos(state),
+        qvel=jnp.zeros_like(world.mjx_data.qvel),
+        mocap_pos=jnp.concatenate([start[:2], jnp.zeros(1)])[None],
+        mocap_quat=yaw_quat(start[2])[None],
+    )
+    poses = _path(start, end, jnp.asarray(substep_fractions(world.physics)))
+    pusher_geom = world.pusher_geom
+
+    def substep(d, target):
+        d = d.replace(
+            mocap_pos=jnp.concatenate([target[:2], jnp.zeros(1)])[None],
+            mocap_quat=yaw_quat(target[2])[None],
+        )
+        d = mjx.step(m, d)
+        c = d._impl.contact if hasattr(d, "_impl") else d.contact
+        touching = jnp.any(jnp.any(c.geom == pusher_geom, axis=-1) & (c.dist < 0))
+        return d, touching
+
+    d, touching = jax.lax.scan(substep, d, poses)
+    c = d._impl.contact if hasattr(d, "_impl") else d.contact
+    penetration = jnp.maximum(0.0, -jnp.min(c.dist, initial=jnp.inf))
+    speed = jnp.max(jnp.abs(d.qvel))
+    return d.qpos.reshape(-1, 3), jnp.any(touching), penetration, speed
+
+
+def push(world: World, arrays: SceneArrays, state: WorldState, action: jax.Array) -> tuple[WorldState, PushInfo]:
+    """The transition Gamma(x, a) for one instance (Sec. V-A), simulated in MJX.
+
+    A push whose pusher path is blocked is not simulated: the state comes back unchanged and
+    ``valid`` is False. Otherwise the result is valid unless an object left the workspace,
+    objects are jammed deeper than the penetration tolerance, or the physics diverged.
+    """
+    blocked = path_blocked(world, arrays, state.pusher_pose, action)
+    end = target_pose(world, state.pusher_pose, action)
+    poses, touched, penetration, speed = _simulate_mjx(world, arrays, state, end)
+    return finish_push(world, state, blocked, poses, touched, penetration, speed)
+
+
+def finish_push(world, state, blocked, poses, touched, penetration, speed):
+    """Shared by every engine: wrap yaw, judge validity, keep blocked pushes unsimulated.
+
+    ``poses`` is ``[1 + N, 3]``: the simulated pusher pose, then every object's.
+    """
+    yaw = jnp.arctan2(jnp.sin(poses[:, 2]), jnp.cos(poses[:, 2]))
+    poses = jnp.concatenate([poses[:, :2], yaw[:, None]], 1)
+    diverged = ~jnp.all(jnp.isfinite(poses)) | ~(speed < world.physics.divergence_speed)
+    new = WorldState(object_poses=poses[1:], pusher_pose=poses[0])
+    in_bounds = objects_in_bounds(world, new)
+    valid = ~blocked & ~diverged & in_bounds & (penetration <= world.physics.penetration_tolerance)
+    # Blocked pushes are not simulated through; invalid results are reported, and the caller
+    # decides (the planner discards them). Keep NaNs out of the state either way.
+    keep = blocked | diverged
+    out = jax.tree.map(lambda a, b: jnp.where(keep, a, b), state, new)
+    info = PushInfo(
+        contact=touched & ~blocked,
+        valid=valid,
+        path_blocked=blocked,
+        diverged=diverged & ~blocked,
+        penetration=jnp.where(blocked, 0.0, penetration),
+    )
+    return out, info
+
+
+# ----------------------------------------------------------------------------------------
+# MuJoCo's C engine on the host: the oracle for MJX (tests, benchmarks)
+
+
+def mj_model_for(world: World, arrays: SceneArrays, model: mujoco.MjModel | None = None) -> mujoco.MjModel:
+    """A copy of the C model with this trial's obstacles and friction written in."""
+    m = model if model is not None else mujoco.MjModel.from_xml_string(world.mjcf)
+    obstacle_poses = np.asarray(arrays.obstacle_poses, np.float64)
+    half = np.asarray(arrays.obstacle_half_extents, np.float64)
+    for k, g in enumerate(world.obstacle_geoms):
+        m.geom_pos[g] = (obstacle_poses[k, 0], obstacle_poses[k, 1], 0.0)
+        yaw = obstacle_poses[k, 2]
+        m.geom_quat[g] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        m.geom_size[g] = (half[k, 0], half[k, 1], _Z_HALF)
+        m.geom_rbound[g] = float(np.linalg.norm(m.geom_size[g]))
+    scale = np.concatenate([np.ones(3), np.repeat(np.asarray(arrays.friction_scale, np.float64), 3)])
+    m.dof_frictionloss[:] = world.mj_model.dof_frictionloss * scale
+    return m
+
+
+def simulate_c(world: World, model: mujoco.MjModel, data: mujoco.MjData, object_poses: np.ndarray,
+               start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, bool, float, float]:
+    """One push in MuJoCo C, the same schedule as the MJX transition. Host numpy in and out.
+
+    Returns the simulated poses ``[1 + N, 3]`` (pusher first), whether the pusher touched an
+    object, the final penetration and the final maximum joint speed.
+    """
+    mujoco.mj_resetData(model, data)
+    data.qpos[:3] = start
+    data.qpos[3:] = np.asarray(object_poses, np.float64).reshape(-1)
+    data.mocap_pos[0] = (start[0], start[1], 0.0)
+    data.mocap_quat[0] = (math.cos(start[2] / 2), 0.0, 0.0, math.sin(start[2] / 2))
+    dyaw = math.atan2(math.sin(end[2] - start[2]), math.cos(end[2] - start[2]))
+    delta = np.array([end[0] - start[0], end[1] - start[1], dyaw])
+    touched = False
+    for f in substep_fractions(world.physics):
+        target = start + float(f) * delta
+        data.mocap_pos[0] = (target[0], target[1], 0.0)
+        data.mocap_quat[0] = (math.cos(target[2] / 2), 0.0, 0.0, math.sin(target[2] / 2))
+        mujoco.mj_step(model, data)
+        n = data.ncon
+        if n and not touched:
+            geoms = data.contact.geom[:n]
+            touched = bool(np.any(np.any(geoms == world.pusher_geom, axis=1) & (data.contact.dist[:n] < 0)))
+    n = data.ncon
+    penetration = float(max(0.0, -data.contact.dist[:n].min())) if n else 0.0
+    speed = float(np.abs(data.qvel).max())
+    return data.qpos.reshape(-1, 3).copy(), touched, penetration, speed
