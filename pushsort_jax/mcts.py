@@ -52,9 +52,15 @@ wave, selection is sequential over the K slots (a ``lax.scan``; no physics):
 * Masked slots: a slot is inactive if the iteration budget of the current
   block is used up (so a wave never overshoots ``n_min``/``n_max`` when K does
   not divide them) or if nothing reachable is left to expand (the root's
-  subtree is closed, possibly only because of this wave's claims).  Inactive
-  slots run the vmapped physics on a valid placeholder state (the root's)
-  and their results are discarded; they are not counted as iterations.
+  subtree is closed, possibly only because of this wave's claims; since
+  claims only accumulate, all later slots of the wave are then inactive too).
+  Inactive slots are not counted as iterations; they still occupy their lane
+  of the vmapped physics, on a valid placeholder state (the root's), and
+  their results are discarded.  Lanes whose expansion was invalid likewise
+  "roll out" from their parent's state, discarded.
+* Backups: the K returns of a wave are backed up at once along their paths
+  (selection path + new node).  N, max and min commute, so this equals K
+  one-by-one backups (``return_sum`` only up to float rounding order).
 
 Design decisions
 ----------------
@@ -93,7 +99,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable, Mapping, Union
+from typing import Any, Callable, Union
 
 import chex
 import flax.struct
@@ -136,7 +142,10 @@ class SearchModel:
 
     Attributes:
       num_actions: |A| (10 in the paper: 8 translations, 2 rotations).
-      step: ``(state, action i32[]) -> Transition`` (the model Gamma).
+      step: ``(state, action i32[]) -> Transition`` (the model Gamma).  It must
+        accept any action index in ``[0, num_actions)``: lanes that are inactive
+        (results discarded) still run, on a valid state, with a placeholder
+        action that may be a-priori invalid.
       reward: ``state -> f32[]``, the reward signal g(x) (Eq. 7).  Only used for
         the root; other rewards come from ``Transition.reward``.
       action_mask: ``state -> bool[num_actions]``, cheap a-priori validity
@@ -149,7 +158,8 @@ class SearchModel:
     action_mask: Callable[[State], jax.Array]
 
     def __post_init__(self):
-        if not isinstance(self.num_actions, int) or isinstance(self.num_actions, bool) or self.num_actions < 1:
+        n = self.num_actions
+        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
             raise ValueError(f"num_actions must be a positive int, got {self.num_actions!r}")
         for name in ("step", "reward", "action_mask"):
             if not callable(getattr(self, name)):
@@ -263,9 +273,16 @@ class MCTSConfig:
                 "could never be used"
             )
         check_int("rollout_depth", 0)
-        if not isinstance(self.exploration, (int, float)) or not math.isfinite(self.exploration) or self.exploration < 0:
+        def is_finite_number(value):
+            return (
+                isinstance(value, (int, float))
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+            )
+
+        if not is_finite_number(self.exploration) or self.exploration < 0:
             raise ValueError(f"exploration must be a finite float >= 0, got {self.exploration!r}")
-        if not isinstance(self.improvement_threshold, (int, float)) or not math.isfinite(self.improvement_threshold):
+        if not is_finite_number(self.improvement_threshold):
             raise ValueError(
                 f"improvement_threshold must be a finite float, got {self.improvement_threshold!r}"
             )
@@ -547,13 +564,13 @@ def _run_wave(
     transition = jax.vmap(model.step)(parent_states, actions)
     chex.assert_shape(transition.valid, (config.num_leaves,))
     created = active & transition.valid
-    new_masks = jax.vmap(model.action_mask)(transition.state)
+    # Lanes that create no node continue from their (valid) parent state and
+    # are discarded, so no model function ever sees an invalid state.
+    start_states = _where_tree(created, transition.state, parent_states)
+    new_masks = jax.vmap(model.action_mask)(start_states)
     chex.assert_shape(new_masks, (config.num_leaves, model.num_actions))
     new_masks = jnp.asarray(new_masks, bool)
 
-    # Lanes that create no node roll out from their (valid) parent state and
-    # are discarded, so the physics never sees an invalid state.
-    start_states = _where_tree(created, transition.state, parent_states)
     reward = jnp.asarray(transition.reward, jnp.float32)
     g_max = _rollouts(
         model,
@@ -571,7 +588,7 @@ def _run_wave(
     tree = tree_lib.write_nodes(
         tree,
         new_index,
-        transition.state,
+        start_states,
         reward,
         jnp.asarray(transition.contact, bool),
         parents,

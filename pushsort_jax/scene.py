@@ -454,3 +454,16 @@ def _try_sample(dist: SceneDistribution, rng, shapes, side) -> SceneSpec | None:
         workspace=dist.workspace,
         eps=dist.eps,
     )
+
+
+def aim_pusher(spec: SceneSpec, gap: float = 0.01) -> SceneSpec:
+    """The scene with the pusher ``gap`` metres left of the leftmost object, facing +x.
+
+    Action 0 (straight ahead) then pushes that object into the others: a push that is sure to
+    make contact, for tests and benchmarks. Raises ValueError if the pusher does not fit there.
+    """
+    poses = spec.object_poses
+    target = int(np.argmin(poses[:, 0]))
+    x = poses[target, 0] - shape_radius(spec.objects[target].shape) - spec.pusher.half_extents[0] - gap
+    pusher = PusherSpec((float(x), float(poses[target, 1]), 0.0), spec.pusher.half_extents)
+    return dataclasses.replace(spec, pusher=pusher)

@@ -35,7 +35,6 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from flax import struct
 from mujoco import mjx
 
 from pushsort_jax import scene as scene_lib
@@ -163,7 +162,14 @@ class PhysicsConfig:
 # Pytrees
 
 
-@struct.dataclass
+def pytree_dataclass(cls):
+    """A frozen dataclass registered as a JAX pytree whose fields are all arrays."""
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    return jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
+
+
+@pytree_dataclass
 class WorldState:
     """The compact state x of Sec. II: what a search tree stores per node.
 
@@ -176,7 +182,7 @@ class WorldState:
     pusher_pose: jax.Array
 
 
-@struct.dataclass
+@pytree_dataclass
 class SceneArrays:
     """Per-trial data of a scene that is not state: classes, obstacles, friction.
 
@@ -194,7 +200,7 @@ class SceneArrays:
     friction_scale: jax.Array
 
 
-@struct.dataclass
+@pytree_dataclass
 class PushInfo:
     """What the planner needs to know about one push.
 

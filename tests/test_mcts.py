@@ -7,12 +7,14 @@ Two toy models with real state pytrees stand in for the physics:
   table, so small trees can be worked out by hand.
 * the ``grid`` model (10 actions as in the paper): a point on a 9x9 grid with
   8 moves and 2 heading rotations; reward = -distance to the nearer of a goal
-  and a (handicapped) decoy, minus 1, minus 0.25 per step; moves that leave the grid are masked
-  a priori, moves into obstacle cells are found invalid only by ``step``.
+  and a (handicapped) decoy, minus 1, minus 0.25 per step taken; moves that
+  leave the grid are masked a priori, moves into obstacle cells are found
+  invalid only by ``step``.
 
 All rewards are computed exactly (integer squared distances, correctly rounded
 sqrt), so the JAX search and the plain-Python reference see bit-identical
-rewards.  Every jitted search is built once at module level with fixed shapes.
+rewards.  Every jitted search is built once at module level and always called
+with the same shapes, so each compiles once.
 """
 
 from __future__ import annotations
@@ -325,8 +327,8 @@ def check_tree_consistency(out, num_leaves, grid=False, no_rollout=False):
 
     if grid:
         # Validity against a numpy transcription of the grid model: masked
-        # actions are never valid in the tree, every action found invalid by
-        # ``step`` is marked and has no child, children hold step's state.
+        # actions are never valid in the tree, no child exists where ``step``
+        # is invalid, no tree state is invalid, children hold step's state.
         for i in range(n):
             mask, valid, nxt = grid_transitions_np(t.states.pos[i])
             assert not (t.action_valid[i] & ~mask).any()
@@ -366,62 +368,114 @@ def hand_built_tree(parent_bounds=(-1.0, -5.0), child_visits=(5, 3, 2)):
     )
 
 
+@jit
+def eq10_probe(t, virtual):
+    """Everything the Eq. (10) tests look at, in one compiled function."""
+    closed = t.replace(open_subtree=t.open_subtree.at[1].set(False))
+    return dict(
+        scores=mcts.tree_policy_scores(t, 0, C)[0],
+        exists=mcts.tree_policy_scores(t, 0, C)[1],
+        selected=mcts.select_child(t, 0, C),
+        avg_scores=mcts.tree_policy_scores(t, 0, C, mcts.mean_exploitation)[0],
+        avg_selected=mcts.select_child(t, 0, C, mcts.mean_exploitation),
+        virtual_scores=mcts.tree_policy_scores(t, 0, C, virtual_visits=virtual)[0],
+        virtual_selected=mcts.select_child(t, 0, C, virtual_visits=virtual),
+        closed_selected=mcts.select_child(closed, 0, C),
+        q=mcts.root_exploitation(t, mcts.max_exploitation)[0],
+        greedy_max=mcts.greedy_action(t, mcts.max_exploitation),
+        greedy_avg=mcts.greedy_action(t, mcts.mean_exploitation),
+    )
+
+
+NO_VIRTUAL = jnp.zeros(5, jnp.int32)
+
+
 def test_eq10_scores_and_selection():
-    t = hand_built_tree()
-    scores, exists = mcts.tree_policy_scores(t, 0, C)
+    # Virtual visits: root +3, the node of a0 +3.
+    r = eq10_probe(hand_built_tree(), NO_VIRTUAL)
+    rv = eq10_probe(hand_built_tree(), jnp.array([3, 3, 0, 0, 0], jnp.int32))
     # Width V_upper - V_lower = -1 - (-5) = 4;  C sqrt(2 ln N / n) = sqrt(ln 10 / n).
     #   a0: (-1+5)/4 = 1.00 + sqrt(2.302585/5) = 0.678615 -> 1.678615
     #   a1: (-2+5)/4 = 0.75 + sqrt(2.302585/3) = 0.876087 -> 1.626087
     #   a2: (-4+5)/4 = 0.25 + sqrt(2.302585/2) = 1.072983 -> 1.322983
-    np.testing.assert_allclose(scores[:3], [1.678615, 1.626087, 1.322983], rtol=1e-5)
-    np.testing.assert_array_equal(exists, [True, True, True, False])
-    assert mcts.select_child(t, 0, C) == 1  # node of action 0
+    np.testing.assert_allclose(r["scores"][:3], [1.678615, 1.626087, 1.322983], rtol=1e-5)
+    np.testing.assert_array_equal(r["exists"], [True, True, True, False])
+    assert r["selected"] == 1  # node of action 0
 
     # Ours-avg: means -4, -2, -4 -> exploitation 0.25, 0.75, 0.25; a1 wins.
-    scores, _ = mcts.tree_policy_scores(t, 0, C, mcts.mean_exploitation)
-    np.testing.assert_allclose(scores[:3], [0.928615, 1.626087, 1.322983], rtol=1e-5)
-    assert mcts.select_child(t, 0, C, mcts.mean_exploitation) == 2
+    np.testing.assert_allclose(r["avg_scores"][:3], [0.928615, 1.626087, 1.322983], rtol=1e-5)
+    assert r["avg_selected"] == 2
 
-    # Virtual visits count in the exploration term only (root +3, a0's node +3):
+    # Virtual visits count in the exploration term only:
     #   ln 13 = 2.564949; a0: 1 + sqrt(2.564949/8) = 1.566234;
     #   a1: 0.75 + sqrt(2.564949/3) = 1.674651; a2: 0.25 + sqrt(2.564949/2) = 1.382464.
-    virtual = jnp.array([3, 3, 0, 0, 0], jnp.int32)
-    scores, _ = mcts.tree_policy_scores(t, 0, C, virtual_visits=virtual)
-    np.testing.assert_allclose(scores[:3], [1.566234, 1.674651, 1.382464], rtol=1e-5)
-    assert mcts.select_child(t, 0, C, virtual_visits=virtual) == 2
+    np.testing.assert_allclose(rv["virtual_scores"][:3], [1.566234, 1.674651, 1.382464], rtol=1e-5)
+    assert rv["virtual_selected"] == 2
 
     # A closed child is skipped even if it scores best.
-    closed = t.replace(open_subtree=t.open_subtree.at[1].set(False))
-    assert mcts.select_child(closed, 0, C) == 2
+    assert r["closed_selected"] == 2
 
-    # Greedy root action and Q(A): highest V_upper; 0 for the missing child.
-    q, exists = mcts.root_exploitation(t, mcts.max_exploitation)
-    np.testing.assert_allclose(q, [1.0, 0.75, 0.25, 0.0])
-    assert mcts.greedy_action(t, mcts.max_exploitation) == 0
-    assert mcts.greedy_action(t, mcts.mean_exploitation) == 1
+    # Greedy root action and Q(A): highest V_upper (resp. mean); 0 for the missing child.
+    np.testing.assert_allclose(r["q"], [1.0, 0.75, 0.25, 0.0])
+    assert r["greedy_max"] == 0
+    assert r["greedy_avg"] == 1
 
 
 def test_eq10_zero_width_denominator():
     # V_upper(x) == V_lower(x): exploitation is defined as 1 for every child,
     # so the exploration term alone decides: the least visited child (a2).
-    t = hand_built_tree(parent_bounds=(-3.0, -3.0))
-    scores, _ = mcts.tree_policy_scores(t, 0, C)
-    assert np.isfinite(np.asarray(scores)).all()
-    np.testing.assert_allclose(scores[:3], 1.0 + np.sqrt(np.log(10.0) / np.array([5, 3, 2])), rtol=1e-5)
-    assert mcts.select_child(t, 0, C) == 3
-    q, _ = mcts.root_exploitation(t, mcts.max_exploitation)
-    np.testing.assert_allclose(q, [1.0, 1.0, 1.0, 0.0])
-    # Exact ties go to the lowest action index.
-    tie = hand_built_tree(parent_bounds=(-3.0, -3.0), child_visits=(3, 3, 3))
-    assert mcts.select_child(tie, 0, C) == 1
+    r = eq10_probe(hand_built_tree(parent_bounds=(-3.0, -3.0)), NO_VIRTUAL)
+    assert np.isfinite(np.asarray(r["scores"])).all()
+    np.testing.assert_allclose(
+        r["scores"][:3], 1.0 + np.sqrt(np.log(10.0) / np.array([5, 3, 2])), rtol=1e-5
+    )
+    assert r["selected"] == 3
+    np.testing.assert_allclose(r["q"], [1.0, 1.0, 1.0, 0.0])
+    # Exact ties go to the lowest action index (selection and greedy action).
+    tie = eq10_probe(hand_built_tree(parent_bounds=(-3.0, -3.0), child_visits=(3, 3, 3)), NO_VIRTUAL)
+    assert tie["selected"] == 1
+    assert tie["greedy_max"] == 0
     # Unvisited node (V_upper = -inf, V_lower = +inf): no NaN either.
-    empty = tree_lib.init_tree(jnp.zeros(()), jnp.float32(-1.0), jnp.ones(4, bool), capacity=3)
-    assert np.isfinite(np.asarray(mcts.tree_policy_scores(empty, 0, C)[0])).all()
+    empty = hand_built_tree(parent_bounds=(-jnp.inf, jnp.inf))
+    assert np.isfinite(np.asarray(eq10_probe(empty, NO_VIRTUAL)["scores"])).all()
 
 
 # ---------------------------------------------------------------------------
 # Hand-computed trees: backup, Eq. (8)-(9)
 # ---------------------------------------------------------------------------
+
+
+@jit
+def chain_backups():
+    """Hand-built chain root(0) -> 1 -> 2 plus a sibling 3 of node 1."""
+    t = tree_lib.init_tree(jnp.zeros(()), jnp.float32(-10.0), jnp.ones(2, bool), capacity=4)
+    t = t.replace(
+        num_nodes=jnp.int32(4),
+        parent=jnp.array([-1, 0, 1, 0], jnp.int32),
+        children=jnp.array([[1, 3], [2, -1], [-1, -1], [-1, -1]], jnp.int32),
+    )
+    t1 = tree_lib.backup_leaf(t, 1, -6.0)
+    t2 = tree_lib.backup_leaf(t1, 2, -3.0)
+    t3 = tree_lib.backup_leaf(t2, 3, -8.0)
+    t4 = tree_lib.backup_leaf(t3, 2, -7.0)
+    # The same four returns as one batched backup.
+    paths = jnp.stack([tree_lib.path_mask(t, n) for n in (1, 2, 3, 2)])
+    batched = tree_lib.backup(t, paths, jnp.array([-6.0, -3.0, -8.0, -7.0]), jnp.zeros(4, bool))
+    return t4, batched
+
+
+def test_backup_eq8_eq9_on_hand_built_tree():
+    sequential, batched = chain_backups()
+    # Returns -6 (leaf 1), -3 (leaf 2), -8 (leaf 3), -7 (leaf 2):
+    #   root: all four         -> N 4, V_upper -3, V_lower -8, sum -24
+    #   node 1: -6, -3, -7     -> N 3, V_upper -3, V_lower -7, sum -16
+    #   node 2: -3, -7         -> N 2, V_upper -3, V_lower -7, sum -10
+    #   node 3: -8             -> N 1, V_upper -8, V_lower -8, sum -8
+    for t in (sequential, batched):
+        np.testing.assert_array_equal(t.visit_count, [4, 3, 2, 1])
+        np.testing.assert_array_equal(t.value_upper, [-3, -3, -3, -8])
+        np.testing.assert_array_equal(t.value_lower, [-8, -7, -7, -8])
+        np.testing.assert_array_equal(t.return_sum, [-24, -16, -10, -8])
 
 
 def test_backup_hand_computed_partial_tree():
@@ -564,9 +618,12 @@ def test_k1_matches_sequential_reference(index):
         GRID_MODEL, CFG_K1, key, GRID_ROOTS[index], mcts.uniform_rollout_policy
     )
     assert_matches_reference(out, ref)
-    assert ref["num_invalid_expansions"] + sum(
-        not v for n in ref["nodes"] for v in n.valid
-    ) > 0  # the boundary/obstacles were exercised
+    # Root 0 neighbours the obstacle (5, 5), root 1 and 2 sit in corners:
+    # invalid expansions and a-priori masked actions are both exercised.
+    if index == 0:
+        assert ref["num_invalid_expansions"] > 0
+    else:
+        assert not all(ref["nodes"][0].valid)
     check_tree_consistency(out, 1, grid=True)
 
 
@@ -580,8 +637,9 @@ def test_k1_avg_with_learned_style_policy_matches_reference():
 
 def test_dynamic_iterations_match_reference_and_stop_as_specified():
     keys = jax.random.split(jax.random.key(3), 2)
-    # Root 0: g(x0) = -5, the goal (reward -1) is 4 steps away: improvement
-    # >= 0.3 is found in the first n_min = 20 iterations -> stop at 20.
+    # Root 0: g(x0) = -5, the goal is 4 steps away (reward -1 - 4 * 0.25 = -2,
+    # improvement 0.6): improvement >= 0.3 is found in the first n_min = 20
+    # iterations -> stop at 20.
     # Root 1: sits on the goal, g(x0) = -1 is the global maximum: no
     # improvement ever -> blocks of 20 up to n_max = 60.
     roots = [grid_root((0, 0), (0, 4)), grid_root((4, 4), (4, 4))]
