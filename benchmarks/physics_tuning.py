@@ -34,12 +34,12 @@ VARIANTS = {
     "ls_iterations=6": dict(ls_iterations=6),
     "condim=1": dict(condim=1),
     "push_steps=12": dict(push_steps=12),
-    "push_steps=24": dict(push_steps=24),
+    "push_steps=16": dict(push_steps=16),
     "timestep=0.01,push_steps=8": dict(timestep=0.01, push_steps=8),
     "timestep=0.0025,push_steps=32": dict(timestep=0.0025, push_steps=32, settle_steps=8),
     "hinge_armature_ratio=0": dict(hinge_armature_ratio=0.0),
 }
-REFERENCE = dict(timestep=0.001, push_steps=80, settle_steps=20, solver_iterations=50, ls_iterations=50)
+REFERENCE = dict(timestep=0.001, push_steps=120, settle_steps=20, solver_iterations=50, ls_iterations=50)
 
 
 def action_plan(spec, count, rng):

@@ -102,7 +102,7 @@ class PhysicsConfig:
     """
 
     timestep: float = 0.005
-    push_steps: int = 16
+    push_steps: int = 24
     settle_steps: int = 4
     solver_iterations: int = 20
     ls_iterations: int = 20
@@ -502,7 +502,7 @@ def _path(start: jax.Array, end: jax.Array, fractions: jax.Array) -> jax.Array:
 def path_blocked(world: World, arrays: SceneArrays, pusher_pose: jax.Array, action: jax.Array) -> jax.Array:
     """True if the pusher's own motion would leave the workspace or enter an obstacle.
 
-    The path is checked at every substep position (at most 3.1 mm apart for the default 16
+    The path is checked at every substep position (at most 3.1 mm apart for 16 or more
     substeps, well below the smallest obstacle side), which is what the simulation would do.
     """
     end = target_pose(world, pusher_pose, action)
