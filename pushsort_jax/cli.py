@@ -82,6 +82,77 @@ def cmd_show(args, parser) -> int:
     return 0
 
 
+def _config_dict(obj):
+    import dataclasses
+
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _config_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [_config_dict(v) for v in obj]
+    return obj if isinstance(obj, (int, float, str, bool, type(None))) else repr(obj)
+
+
+def cmd_solve(args, parser) -> int:
+    """Sort one random scene with MCTS (Algorithm 1) and write result.json and episode.gif."""
+    dist = _distribution(args, parser)
+    if args.iterations < 1:
+        parser.error(f"--iterations must be at least 1, got {args.iterations}")
+    if not 1 <= args.leaves <= args.iterations:
+        parser.error(f"--leaves must be in [1, --iterations={args.iterations}], got {args.leaves}")
+    if args.depth < 0:
+        parser.error(f"--depth must be non-negative, got {args.depth}")
+    if args.max_steps < 1:
+        parser.error(f"--max-steps must be at least 1, got {args.max_steps}")
+    if not args.lam > 0:
+        parser.error(f"--lam must be positive, got {args.lam}")
+    from pushsort_jax import mcts as mcts_lib
+
+    if args.variant not in mcts_lib.EXPLOITATION_TERMS:
+        parser.error(f"--variant must be one of {sorted(mcts_lib.EXPLOITATION_TERMS)}, got {args.variant!r}")
+    import jax
+
+    from pushsort_jax import engines, episode, show
+    from pushsort_jax.scene import sample_scene
+
+    try:
+        engine, push_fn = engines.resolve_engine(args.engine)
+    except ValueError as err:
+        parser.error(f"--engine: {err}")
+    config = episode.PlannerConfig(
+        mcts=mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves, rollout_depth=args.depth,
+                                 variant=args.variant),
+        lam=args.lam,
+        max_steps=args.max_steps,
+    )
+    try:
+        spec = sample_scene(dist, seed=args.seed)
+    except ValueError as err:
+        parser.error(str(err))
+    os.makedirs(args.out, exist_ok=True)
+    print(f"engine: {engine}   device: {jax.devices()[0].platform}   scene: {spec.num_objects} objects, "
+          f"{spec.num_classes} classes, {len(spec.obstacles)} obstacles, seed {args.seed}", flush=True)
+    print(f"planner: n_max {args.iterations}, K {args.leaves}, d_max {args.depth}, variant {args.variant}, "
+          f"lambda {args.lam}  (the first step includes compilation)", flush=True)
+
+    def line(row):
+        print(f"step {row['step']:3d}  g(x) {row['reward']:+9.4f}  g_hat {row['best_reward']:+9.4f}  "
+              f"action {row['action']}  contact {int(row['contact'])}  {row['seconds']:6.2f}s", flush=True)
+
+    result, carry = episode.solve(spec, config, jax.random.key(args.seed), push_fn=push_fn, on_step=line)
+    result.update(engine=engine, config=_config_dict(config), scene=_config_dict(dist), seed=args.seed,
+                  versions=episode.versions())
+    with open(os.path.join(args.out, "result.json"), "w") as f:
+        json.dump(result, f, indent=1)
+    steps = result["steps"]
+    gif = os.path.join(args.out, "episode.gif")
+    show.save_gif(gif, spec, carry.object_poses[: steps + 1], carry.pusher_poses[: steps + 1],
+                  [f"step {t}  g={float(carry.rewards[t]):+.3f}" for t in range(steps + 1)])
+    status = "sorted" if result["success"] else f"failed ({result['failure_reason']})"
+    print(f"{status} after {steps} steps; {result['planning_seconds_per_action']:.2f} s planning per action; "
+          f"wrote {os.path.join(args.out, 'result.json')} and {gif}")
+    return 0 if result["success"] else 1
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="pushsort", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -89,9 +160,20 @@ def main(argv=None) -> int:
     _scene_args(p)
     p.add_argument("--pushes", type=int, default=6, help="greedy one-step pushes to simulate (default 6)")
     p.add_argument("--out", default="out", help="output directory (default out/)")
-    p.set_defaults(func=cmd_show)
+    p.set_defaults(func=cmd_show, subparser=p)
+    p = sub.add_parser("solve", help="sort one random scene with MCTS (Algorithm 1)")
+    _scene_args(p)
+    p.add_argument("--iterations", type=int, default=200, help="MCTS iterations n_max per action (default 200; the paper: 500)")
+    p.add_argument("--leaves", type=int, default=8, help="leaves K expanded per wave (default 8)")
+    p.add_argument("--depth", type=int, default=3, help="rollout depth d_max (default 3)")
+    p.add_argument("--variant", default="max", help="tree policy: max (Ours) or avg (Ours-avg)")
+    p.add_argument("--lam", type=float, default=100.0, help="lambda of the reward (default 100)")
+    p.add_argument("--max-steps", type=int, default=150, help="step cap (default 150)")
+    p.add_argument("--engine", default="auto", help="physics: mjx, mujoco or auto (default)")
+    p.add_argument("--out", default="out", help="output directory (default out/)")
+    p.set_defaults(func=cmd_solve, subparser=p)
     args = parser.parse_args(argv)
-    return args.func(args, p)
+    return args.func(args, args.subparser)
 
 
 if __name__ == "__main__":

@@ -101,10 +101,10 @@ import dataclasses
 import math
 from typing import Any, Callable, Union
 
-import chex
-import flax.struct
 import jax
 import jax.numpy as jnp
+
+from pushsort_jax.pytree import assert_shape, pytree_dataclass
 
 from pushsort_jax import tree as tree_lib
 from pushsort_jax.tree import Tree
@@ -112,7 +112,7 @@ from pushsort_jax.tree import Tree
 State = Any
 
 
-@flax.struct.dataclass
+@pytree_dataclass
 class Transition:
     """Result of one push of one instance.
 
@@ -391,7 +391,7 @@ def relative_improvement(best_reward: jax.Array, root_reward: jax.Array) -> jax.
 # ---------------------------------------------------------------------------
 
 
-@flax.struct.dataclass
+@pytree_dataclass
 class SearchOutput:
     """Result of :func:`search` for one instance.
 
@@ -562,13 +562,13 @@ def _run_wave(
 
     parent_states = tree_lib.gather_states(tree, parents)
     transition = jax.vmap(model.step)(parent_states, actions)
-    chex.assert_shape(transition.valid, (config.num_leaves,))
+    assert_shape(transition.valid, (config.num_leaves,))
     created = active & transition.valid
     # Lanes that create no node continue from their (valid) parent state and
     # are discarded, so no model function ever sees an invalid state.
     start_states = _where_tree(created, transition.state, parent_states)
     new_masks = jax.vmap(model.action_mask)(start_states)
-    chex.assert_shape(new_masks, (config.num_leaves, model.num_actions))
+    assert_shape(new_masks, (config.num_leaves, model.num_actions))
     new_masks = jnp.asarray(new_masks, bool)
 
     reward = jnp.asarray(transition.reward, jnp.float32)
@@ -646,7 +646,7 @@ def search(
     expansion_key, rollout_key = jax.random.split(key)
     root_reward = jnp.asarray(model.reward(root_state), jnp.float32)
     root_mask = jnp.asarray(model.action_mask(root_state), bool)
-    chex.assert_shape(root_mask, (model.num_actions,))
+    assert_shape(root_mask, (model.num_actions,))
     tree = tree_lib.init_tree(root_state, root_reward, root_mask, config.capacity)
 
     n_min = jnp.asarray(config.min_iterations, jnp.int32)

@@ -287,6 +287,10 @@ class SceneDistribution:
         placed uniformly at random, without overlap, in a centred square whose area is the
         objects' total area divided by ``packing``. Higher is denser.
       min_gap: smallest distance between two objects when placed, so that contacts start open.
+      pusher_gap: ``(low, high)``: the pusher starts at a random pose whose distance to the
+        nearest object lies in this range, i.e. beside the clump, so that a search of a few
+        hundred iterations can reach an object (a pusher 25 cm away would see g(x) flat in
+        every rollout and trip the IsTrapped test of Sec. V-B at once).
     """
 
     num_objects: int = 20
@@ -297,6 +301,7 @@ class SceneDistribution:
     eps: float = 0.05
     packing: float = 0.45
     min_gap: float = 0.001
+    pusher_gap: tuple[float, float] = (0.01, 0.06)
 
     def __post_init__(self):
         if self.num_objects < 2:
@@ -320,6 +325,8 @@ class SceneDistribution:
             raise ValueError(f"packing: must be in (0, 0.9), got {self.packing}")
         if self.min_gap < 0:
             raise ValueError(f"min_gap: must be non-negative, got {self.min_gap}")
+        if not (len(self.pusher_gap) == 2 and 0 < self.pusher_gap[0] < self.pusher_gap[1]):
+            raise ValueError(f"pusher_gap: expected 0 < low < high, got {self.pusher_gap}")
 
     @property
     def num_u(self) -> int:
@@ -440,7 +447,10 @@ def _try_sample(dist: SceneDistribution, rng, shapes, side) -> SceneSpec | None:
             float(rng.choice(np.arange(8)) * math.pi / 4),
         )
         r = [rect_corners(pose[:2], PUSHER_HALF_EXTENTS, pose[2])]
-        if any(rects_overlap(r, other, 0.01) for other in all_rects):
+        low, high = dist.pusher_gap
+        if any(rects_overlap(r, other, low) for other in all_rects):
+            continue
+        if not any(rects_overlap(r, other, high) for _, _, other in placed):
             continue
         pusher = PusherSpec(pose)
         break

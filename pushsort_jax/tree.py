@@ -24,9 +24,10 @@ from __future__ import annotations
 
 from typing import Any
 
-import flax.struct
 import jax
 import jax.numpy as jnp
+
+from pushsort_jax.pytree import assert_shape, pytree_dataclass
 
 #: ``children`` entry of an action that has not been expanded (yet).
 UNEXPANDED = -1
@@ -40,7 +41,7 @@ NO_NODE = -1
 State = Any
 
 
-@flax.struct.dataclass
+@pytree_dataclass
 class Tree:
     """Search tree with a static capacity of ``C`` nodes and ``A`` actions.
 

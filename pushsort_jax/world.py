@@ -39,6 +39,7 @@ from mujoco import mjx
 
 from pushsort_jax import scene as scene_lib
 from pushsort_jax.geometry import box_footprint
+from pushsort_jax.pytree import pytree_dataclass
 from pushsort_jax.scene import SceneSpec
 
 NUM_ACTIONS = 10
@@ -160,13 +161,6 @@ class PhysicsConfig:
 
 # ----------------------------------------------------------------------------------------
 # Pytrees
-
-
-def pytree_dataclass(cls):
-    """A frozen dataclass registered as a JAX pytree whose fields are all arrays."""
-    cls = dataclasses.dataclass(frozen=True)(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    return jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
 
 
 @pytree_dataclass

@@ -1,0 +1,353 @@
+"""The push transition Gamma simulated by MuJoCo's C engine on a host thread pool.
+
+`push` has the signature and outputs of `world.push` and is written for ONE instance;
+callers vmap it. Path checking, the target pose and validity (`world.finish_push`) stay in
+JAX; only the simulation of the push, the counterpart of MJX's ``lax.scan`` of ``mjx.step``,
+goes to the host through ``jax.pure_callback`` with ``vmap_method="expand_dims"``. So
+``jax.vmap(push)``, and a vmap of vmaps (trials x K leaves, as the search does), becomes ONE
+host call per batch, which steps every unblocked push with ``mujoco.rollout`` on a pool of
+C threads (the GIL is released for the whole batch).
+
+Design, measured in ``benchmarks/engine_speed.py``:
+
+* Thread pool: one persistent ``mujoco.rollout.Rollout`` pool per world and engine, with one
+  ``MjData`` per thread. Rollout resets every push from its full physics state (time, qpos,
+  qvel) and zeroes the warmstart, and the MJCF disables warmstart, so each push depends on
+  its own inputs only: results are bit-identical whatever the thread count or the order in
+  which threads pick pushes up.
+* Models: pushes of one trial share one ``MjModel`` (obstacles and friction written in by
+  `world.mj_model_for`), cached by the bytes of the trial's arrays (LRU). Under the search's
+  vmap of vmaps the trial arrays arrive with a size-1 leaf axis, so a call looks up one
+  model per trial, not one per push.
+* Contact flag and penetration: the engine's model is the world's MJCF plus two contact
+  sensors (``data="dist" reduce="mindist"``), one on the pusher geom and one on every
+  contact. Sensors are evaluated inside ``mj_step`` on the contacts of that step, before
+  integration: exactly the contacts `world.simulate_c` (and MJX) inspect after each step.
+  So the pusher touched an object iff its sensor read a negative distance at some step, and
+  the final penetration is minus the other sensor's last reading: no extra collision pass.
+  The final pose and speed come from the last recorded state.
+* Divergence: MuJoCo C never returns NaN; on a bad acceleration it warns and resets the data,
+  and ``rollout`` stops stepping a push at its first warning. Either way the last state's time
+  falls short of the full push duration, and such a push is reported as diverged.
+
+The C model is the world's with two fixes that make obstacles written per trial collide as
+placed (`world.mj_model_for` writes their pose and size into a model compiled with
+placeholder obstacles): obstacle geoms get ``geom_sameframe = NONE`` (compiled with an
+identity quaternion, they would otherwise keep the world body's orientation and ignore their
+yaw), a matching ``geom_aabb``, and the mid-phase is disabled (the world body's bounding
+volume hierarchy is built around the placeholder positions and would cull every obstacle
+contact once there are two or more obstacles).
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import os
+import threading
+import weakref
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from pushsort_jax import world as world_lib
+from pushsort_jax.world import PushInfo, SceneArrays, World, WorldState
+
+_FULL_PHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
+_CONTROL_SPEC = mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT
+
+# Core (per instance) ranks of the callback's arguments, in order: obstacle_poses [M, 3],
+# obstacle_half_extents [M, 2], friction_scale [N], object_poses [N, 3], pusher_pose [3],
+# end [3], blocked []. Everything in front of them is batch axes.
+_CORE_NDIM = (2, 2, 1, 2, 1, 1, 0)
+_NUM_TRIAL_ARGS = 3
+
+
+def engine_model(world: World) -> mujoco.MjModel:
+    """The world's MjModel with the contact sensors and obstacle fixes of this engine.
+
+    Sensor data per step ``[2]``: the smallest contact distance of the pusher geom, and the
+    smallest of every contact (0 when there is none).
+    """
+    spec = mujoco.MjSpec.from_string(world.mjcf)
+    dist_only = [1 << int(mujoco.mjtConDataField.mjCONDATA_DIST), 1, 1]  # dataspec, reduce=mindist, num
+    spec.add_sensor(name="pusher_contact", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                    objtype=mujoco.mjtObj.mjOBJ_GEOM, objname="pusher", intprm=dist_only)
+    spec.add_sensor(name="any_contact", type=mujoco.mjtSensor.mjSENS_CONTACT, intprm=dist_only)
+    model = spec.compile()
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+    model.geom_sameframe[world.obstacle_geoms] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
+    return model
+
+
+def trial_model(world: World, arrays: SceneArrays, base: mujoco.MjModel | None = None) -> mujoco.MjModel:
+    """A copy of ``base`` (default `engine_model`) with one trial's obstacles and friction."""
+    base = base if base is not None else engine_model(world)
+    model = world_lib.mj_model_for(world, arrays, base.__copy__())
+    for g in world.obstacle_geoms:
+        model.geom_aabb[g] = (0.0, 0.0, 0.0, *model.geom_size[g])
+    return model
+
+
+def _state_offset(model: mujoco.MjModel, component: int) -> int:
+    """Offset of ``component`` (an mjtState bit) inside a full-physics state vector."""
+    below = [b for b in mujoco.mjtState.__members__.values()
+             if int(b) < int(component) and int(b) & int(_FULL_PHYSICS) and bin(int(b)).count("1") == 1]
+    return sum(mujoco.mj_stateSize(model, b) for b in below)
+
+
+class Simulator:
+    """Host side of the C engine for one world: thread pool, per-thread data, model cache.
+
+    `simulate` is the raw batched call (host numpy in and out); `host_push` is what the
+    ``pure_callback`` of `push` runs. Calls are serialised by a lock (one pool, one set of
+    per-thread data); ``num_calls`` and ``num_simulated`` count host calls and simulated
+    pushes, for tests and benchmarks.
+    """
+
+    def __init__(self, world: World, nthread: int | None = None, model_cache_size: int = 256,
+                 max_chunk: int = 1024):
+        # Weak: the engine maps worlds to simulators weakly, and a strong reference from the
+        # value would keep every world (and its pool) alive.
+        self._world = weakref.ref(world)
+        self.physics = world.physics
+        self.nthread = os.cpu_count() if nthread is None else int(nthread)
+        if self.nthread < 1:
+            raise ValueError(f"nthread: must be at least 1, got {nthread}")
+        self.model_cache_size = model_cache_size
+        self.max_chunk = max_chunk  # pushes per rollout call: bounds the trajectory buffer
+        self.base_model = engine_model(world)
+        # nthread=0 runs on the calling thread: no pool to hand a single thread to.
+        self._pool = mj_rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
+        self._datas = [mujoco.MjData(self.base_model) for _ in range(self.nthread)]
+        self._models: collections.OrderedDict[bytes, mujoco.MjModel] = collections.OrderedDict()
+        self._lock = threading.Lock()
+        self._buffers: tuple[np.ndarray, np.ndarray] | None = None
+        self.num_calls = 0
+        self.num_simulated = 0
+
+        m = self.base_model
+        self.fractions = world_lib.substep_fractions(world.physics).astype(np.float64)  # [S]
+        self.nstate = mujoco.mj_stateSize(m, _FULL_PHYSICS)
+        self._qpos_at = _state_offset(m, mujoco.mjtState.mjSTATE_QPOS)
+        self._qvel_at = _state_offset(m, mujoco.mjtState.mjSTATE_QVEL)
+        self._time_at = _state_offset(m, mujoco.mjtState.mjSTATE_TIME)
+        data = mujoco.MjData(m)
+        self._state0 = np.empty(self.nstate)
+        mujoco.mj_getState(m, data, self._state0, _FULL_PHYSICS)
+        # MuJoCo advances time by repeated addition; a push that ran every step ends here.
+        duration = 0.0
+        for _ in range(world.physics.num_substeps):
+            duration += m.opt.timestep
+        self._duration = duration
+
+    @property
+    def world(self) -> World:
+        world = self._world()
+        if world is None:
+            raise RuntimeError("the world of this simulator was garbage collected")
+        return world
+
+    def close(self):
+        """Stop the thread pool (also done when the simulator is collected)."""
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
+
+    # --------------------------------------------------------------------------------------
+    # Models
+
+    def model_for(self, obstacle_poses: np.ndarray, obstacle_half_extents: np.ndarray,
+                  friction_scale: np.ndarray) -> mujoco.MjModel:
+        """The cached model of one trial (float32 arrays ``[M, 3]``, ``[M, 2]``, ``[N]``)."""
+        key = obstacle_poses.tobytes() + obstacle_half_extents.tobytes() + friction_scale.tobytes()
+        model = self._models.get(key)
+        if model is None:
+            arrays = SceneArrays(classes=None, obstacle_poses=obstacle_poses,
+                                 obstacle_half_extents=obstacle_half_extents, friction_scale=friction_scale)
+            model = trial_model(self.world, arrays, self.base_model)
+            self._models[key] = model
+            if len(self._models) > self.model_cache_size:
+                self._models.popitem(last=False)
+        else:
+            self._models.move_to_end(key)
+        return model
+
+    # --------------------------------------------------------------------------------------
+    # Simulation
+
+    def _controls(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+        """``[B, S, 7]`` mocap position and quaternion per substep, as in `world.simulate_c`."""
+        # Trigonometry through libm (math), as `world.simulate_c` does: numpy's SIMD float64
+        # kernels may differ in the last bit, and the C engine is meant to be that oracle, bit
+        # for bit. It costs ~3 us per push.
+        libm = lambda fn, x: np.array([fn(v) for v in x.ravel().tolist()]).reshape(x.shape)
+        turn = end[:, 2] - start[:, 2]
+        dyaw = np.array([math.atan2(math.sin(t), math.cos(t)) for t in turn.tolist()])
+        delta = np.concatenate([end[:, :2] - start[:, :2], dyaw[:, None]], 1)
+        target = start[:, None, :] + self.fractions[None, :, None] * delta[:, None, :]  # [B, S, 3]
+        half_yaw = target[..., 2] / 2
+        zero = np.zeros_like(half_yaw)
+        return np.stack([target[..., 0], target[..., 1], zero, libm(math.cos, half_yaw), zero, zero,
+                         libm(math.sin, half_yaw)], -1)
+
+    def _trajectory_buffers(self, batch: int) -> tuple[np.ndarray, np.ndarray]:
+        steps = self.physics.num_substeps
+        if self._buffers is None or self._buffers[0].shape[0] < batch:
+            self._buffers = (np.empty((batch, steps, self.nstate)), np.empty((batch, steps, self.base_model.nsensordata)))
+        state, sensor = self._buffers
+        return state[:batch], sensor[:batch]
+
+    def simulate(self, models: list[mujoco.MjModel], object_poses: np.ndarray, start: np.ndarray,
+                 end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Step B pushes in MuJoCo C on the pool; the batched counterpart of `world.simulate_c`.
+
+        Args:
+          models: B models (one per push; pushes of a trial share one).
+          object_poses: ``[B, N, 3]`` object poses before the push.
+          start, end: ``[B, 3]`` pusher pose before the push and its commanded target.
+
+        Returns:
+          poses ``[B, 1 + N, 3]`` float64 (pusher first), touched ``[B]`` bool, penetration
+          ``[B]`` and max joint speed ``[B]`` float64 (inf where the push diverged).
+        """
+        batch = len(models)
+        start = np.asarray(start, np.float64)
+        end = np.asarray(end, np.float64)
+        init = np.tile(self._state0, (batch, 1))
+        qpos = np.concatenate([start[:, None, :], np.asarray(object_poses, np.float64)], 1).reshape(batch, -1)
+        init[:, self._qpos_at:self._qpos_at + qpos.shape[1]] = qpos
+        control = self._controls(start, end)
+        steps, nq, nv = self.physics.num_substeps, self.base_model.nq, self.base_model.nv
+        final = np.empty((batch, self.nstate))
+        touched = np.empty(batch, bool)
+        last_dist = np.empty(batch)
+        with self._lock:
+            for lo in range(0, batch, self.max_chunk):
+                hi = min(batch, lo + self.max_chunk)
+                state, sensor = self._trajectory_buffers(hi - lo)
+                # chunk_size=1: a push costs ~1 ms, far above the pool's per-job overhead, and
+                # the finest granularity balances threads best.
+                self._pool.rollout(models[lo:hi], self._datas, init[lo:hi], control[lo:hi],
+                                   control_spec=_CONTROL_SPEC, skip_checks=True, nstep=steps,
+                                   state=state, sensordata=sensor, chunk_size=1)
+                final[lo:hi] = state[:, -1]
+                touched[lo:hi] = np.any(sensor[:, :, 0] < 0, axis=1)
+                last_dist[lo:hi] = sensor[:, -1, 1]
+            self.num_simulated += batch
+        poses = final[:, self._qpos_at:self._qpos_at + nq].reshape(batch, -1, 3)
+        speed = np.abs(final[:, self._qvel_at:self._qvel_at + nv]).max(axis=1)
+        speed = np.where(final[:, self._time_at] == self._duration, speed, np.inf)
+        penetration = np.where(last_dist < 0, -last_dist, 0.0)
+        return poses, touched, penetration, speed
+
+    def host_push(self, obstacle_poses, obstacle_half_extents, friction_scale, object_poses, pusher_pose, end, blocked):
+        """The ``pure_callback`` body: any leading batch axes (size 1 where unbatched).
+
+        Returns poses ``[*batch, 1 + N, 3]`` float32, touched ``[*batch]`` bool, penetration
+        and speed ``[*batch]`` float32. Blocked pushes are not simulated: they return their
+        input poses and no contact (`world.finish_push` keeps their state anyway).
+        """
+        args = [np.asarray(a) for a in (obstacle_poses, obstacle_half_extents, friction_scale,
+                                        object_poses, pusher_pose, end, blocked)]
+        leads = [a.shape[:a.ndim - k] for a, k in zip(args, _CORE_NDIM)]
+        batch_shape = np.broadcast_shapes(*leads)
+
+        def flat(a, k, shape):  # broadcast the batch axes to `shape`, then flatten them
+            core = a.shape[a.ndim - k:]
+            return np.broadcast_to(a, shape + core).reshape((math.prod(shape),) + core)
+
+        # Trials: the broadcast shape of the trial arrays alone, typically [T, 1] under the
+        # search's vmap over trials of a vmap over leaves.
+        trial_shape = np.broadcast_shapes(*leads[:_NUM_TRIAL_ARGS])
+        trials = [flat(a, k, trial_shape) for a, k in zip(args[:_NUM_TRIAL_ARGS], _CORE_NDIM)]
+        trial_of_push = np.broadcast_to(np.arange(len(trials[0])).reshape(trial_shape), batch_shape).reshape(-1)
+        objects, start, target, is_blocked = (flat(a, k, batch_shape) for a, k in
+                                              zip(args[_NUM_TRIAL_ARGS:], _CORE_NDIM[_NUM_TRIAL_ARGS:]))
+        size = len(trial_of_push)
+        poses = np.concatenate([start[:, None, :], objects], 1).astype(np.float32)
+        touched = np.zeros(size, bool)
+        penetration = np.zeros(size, np.float32)
+        speed = np.zeros(size, np.float32)
+        run = np.flatnonzero(~is_blocked)
+        with self._lock:
+            self.num_calls += 1
+            models = {}
+            for t in np.unique(trial_of_push[run]):
+                models[t] = self.model_for(trials[0][t], trials[1][t], trials[2][t])
+        if run.size:
+            sim_poses, sim_touched, sim_pen, sim_speed = self.simulate(
+                [models[t] for t in trial_of_push[run]], objects[run], start[run], target[run])
+            poses[run] = sim_poses
+            touched[run] = sim_touched
+            penetration[run] = sim_pen
+            speed[run] = sim_speed
+        core = poses.shape[1:]
+        return (poses.reshape(batch_shape + core), touched.reshape(batch_shape),
+                penetration.reshape(batch_shape), speed.reshape(batch_shape))
+
+
+class MujocoEngine:
+    """The C-engine transition, called like `world.push`: ``(world, arrays, state, action)``.
+
+    Holds one `Simulator` per world (created on first use, at trace time, and dropped with
+    the world). ``nthread`` defaults to ``os.cpu_count()``.
+    """
+
+    def __init__(self, nthread: int | None = None, model_cache_size: int = 256, max_chunk: int = 1024):
+        self.nthread = nthread
+        self.model_cache_size = model_cache_size
+        self.max_chunk = max_chunk
+        self._simulators: weakref.WeakKeyDictionary[World, Simulator] = weakref.WeakKeyDictionary()
+        self._lock = threading.Lock()
+
+    def simulator(self, world: World) -> Simulator:
+        """The host simulator of ``world`` for this engine."""
+        with self._lock:
+            sim = self._simulators.get(world)
+            if sim is None:
+                sim = Simulator(world, self.nthread, self.model_cache_size, self.max_chunk)
+                self._simulators[world] = sim
+            return sim
+
+    def __call__(self, world: World, arrays: SceneArrays, state: WorldState,
+                 action: jax.Array) -> tuple[WorldState, PushInfo]:
+        """The transition Gamma(x, a) for one instance (Sec. V-A), simulated in MuJoCo C.
+
+        Same contract as `world.push`: a blocked push is not simulated and comes back
+        unchanged and invalid; otherwise the result is valid unless an object left the
+        workspace, objects are jammed deeper than the tolerance, or the physics diverged.
+        """
+        blocked = world_lib.path_blocked(world, arrays, state.pusher_pose, action)
+        end = world_lib.target_pose(world, state.pusher_pose, action)
+        n = world.num_objects
+        result_shapes = (
+            jax.ShapeDtypeStruct((1 + n, 3), jnp.float32),  # poses, pusher first
+            jax.ShapeDtypeStruct((), jnp.bool_),  # touched
+            jax.ShapeDtypeStruct((), jnp.float32),  # penetration
+            jax.ShapeDtypeStruct((), jnp.float32),  # max joint speed
+        )
+        f32 = lambda x: jnp.asarray(x, jnp.float32)
+        poses, touched, penetration, speed = jax.pure_callback(
+            self.simulator(world).host_push, result_shapes,
+            f32(arrays.obstacle_poses), f32(arrays.obstacle_half_extents), f32(arrays.friction_scale),
+            f32(state.object_poses), f32(state.pusher_pose), f32(end), blocked,
+            vmap_method="expand_dims",
+        )
+        return world_lib.finish_push(world, state, blocked, poses, touched, penetration, speed)
+
+
+def make_push(nthread: int | None = None, model_cache_size: int = 256, max_chunk: int = 1024) -> MujocoEngine:
+    """A C-engine ``push`` with its own thread pools: ``nthread`` C threads per world.
+
+    ``model_cache_size`` trial models are kept (LRU); ``max_chunk`` pushes go to the pool per
+    rollout call, which bounds the recorded trajectories to ``max_chunk x S x nstate`` doubles.
+    """
+    return MujocoEngine(nthread, model_cache_size, max_chunk)
+
+
+push = make_push()
+"""The C-engine transition with ``os.cpu_count()`` threads; a drop-in for `world.push`."""

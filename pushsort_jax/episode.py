@@ -1,0 +1,335 @@
+"""The closed loop of Algorithm 1 (Sec. V-B): plan with MCTS, execute a*, observe, repeat.
+
+One episode is a `lax.while_loop` over `episode_step`, so a batch of independent trials is
+`jax.vmap(run_episode)`: one program, no recompilation between actions or trials of the
+same shape. `episode_step` is also what the CLI calls from a host loop to print a line per
+action; both paths run the same function.
+
+Termination (Sec. V-B, VI-A), recorded as a `FailureReason`:
+
+* success: Sorted(x) (Eq. 2) holds;
+* IsTrapped, no contact: more than ``max_no_contact`` consecutive actions without contact;
+* IsTrapped, no improvement: (g_hat - g(x)) / |g(x)| < nu after a search;
+* the step cap;
+* the executed push was invalid (an object left the workspace or got jammed), or the physics
+  diverged; or the search found no valid action at all.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import functools
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from pushsort_jax import mcts as mcts_lib
+from pushsort_jax import objective
+from pushsort_jax import world as world_lib
+from pushsort_jax.pytree import pytree_dataclass
+from pushsort_jax.world import PushInfo, SceneArrays, World, WorldState
+
+DEFAULT_LAMBDA = 100.0
+"""lambda of p_i(x) = exp(-lambda ||x - mu_i||^2) (Sec. V-A), positions in metres.
+
+The paper gives no value. 100 m^-2 puts p_i at 1/e 10 cm from a class mean: about the radius
+of a sorted cluster of 10-20 cubes, so E_self separates compact from spread classes while
+E_other still sees classes 10-30 cm apart. See benchmarks/ for the measured effect.
+"""
+
+PushFn = Callable[[World, SceneArrays, WorldState, jax.Array], tuple[WorldState, PushInfo]]
+
+
+class FailureReason(enum.IntEnum):
+    """Why an episode ended (0 = it did not fail)."""
+
+    NONE = 0
+    NO_CONTACT = 1
+    NO_IMPROVEMENT = 2
+    STEP_CAP = 3
+    INVALID_STATE = 4
+    DIVERGED = 5
+    NO_VALID_ACTION = 6
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """Everything the closed loop needs besides the scene (frozen, hashable, static).
+
+    Attributes:
+      mcts: the search's parameters (n_min, n_max, K, d_max, C, nu_t, variant).
+      lam: lambda of the reward (Eq. 3-5).
+      trap_threshold: nu of IsTrapped (Sec. V-B); default 0.05.
+      use_trap_test: whether the (g_hat - g(x)) / |g(x)| < nu test ends an episode.
+      max_no_contact: consecutive actions without contact allowed (Sec. VI-A: 15).
+      max_steps: the step cap of an episode.
+    """
+
+    mcts: mcts_lib.MCTSConfig = mcts_lib.MCTSConfig()
+    lam: float = DEFAULT_LAMBDA
+    trap_threshold: float = 0.05
+    use_trap_test: bool = True
+    max_no_contact: int = 15
+    max_steps: int = 300
+
+    def __post_init__(self):
+        if not self.lam > 0:
+            raise ValueError(f"lam: must be positive, got {self.lam}")
+        if not self.trap_threshold >= 0:
+            raise ValueError(f"trap_threshold: must be non-negative, got {self.trap_threshold}")
+        if self.max_no_contact < 1:
+            raise ValueError(f"max_no_contact: must be at least 1, got {self.max_no_contact}")
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps: must be at least 1, got {self.max_steps}")
+
+
+# ----------------------------------------------------------------------------------------
+# The sorting problem as seen by the search
+
+
+def reward(world: World, arrays: SceneArrays, state: WorldState, *, num_classes: int, lam: float) -> jax.Array:
+    """g(x) of Eq. (7) for a world state."""
+    return objective.heuristic_reward(
+        state.object_poses[:, :2], arrays.classes, arrays.obstacle_poses[:, :2], num_classes=num_classes, lam=lam
+    )
+
+
+def sorted_state(world: World, arrays: SceneArrays, state: WorldState, *, num_classes: int, eps: float) -> jax.Array:
+    """Sorted(x) of Eq. (2) for a world state."""
+    return objective.is_sorted(
+        world_lib.object_footprints(world, state), arrays.classes, world_lib.obstacle_footprints(arrays),
+        num_classes=num_classes, eps=eps,
+    )
+
+
+def search_model(world: World, arrays: SceneArrays, push_fn: PushFn, *, num_classes: int, lam: float) -> mcts_lib.SearchModel:
+    """The MCTS environment of one trial: Gamma = ``push_fn``, g = Eq. (7)."""
+    g = functools.partial(reward, world, arrays, num_classes=num_classes, lam=lam)
+
+    def step(state, action):
+        nxt, info = push_fn(world, arrays, state, action)
+        return mcts_lib.Transition(state=nxt, reward=g(nxt), contact=info.contact, valid=info.valid)
+
+    return mcts_lib.SearchModel(
+        num_actions=world_lib.NUM_ACTIONS,
+        step=step,
+        reward=g,
+        action_mask=functools.partial(world_lib.action_mask, world, arrays),
+    )
+
+
+# ----------------------------------------------------------------------------------------
+# The loop
+
+
+@pytree_dataclass
+class EpisodeState:
+    """The carry of the closed loop for one trial.
+
+    Attributes:
+      state: the current world state x.
+      key: the PRNG key for the remaining episode.
+      step: ``[]`` i32, actions executed so far.
+      no_contact: ``[]`` i32, consecutive actions without contact.
+      done, success: ``[]`` bool.
+      failure: ``[]`` i32 `FailureReason`.
+      object_poses: ``[T + 1, N, 3]`` the trajectory (T = max_steps), row t after t actions.
+      pusher_poses: ``[T + 1, 3]``.
+      rewards: ``[T + 1]`` g(x) after t actions.
+      best_rewards: ``[T]`` g_hat of the search before action t.
+      actions: ``[T]`` i32 executed actions (-1 = none).
+      contacts: ``[T]`` bool.
+      iterations: ``[T]`` i32 MCTS iterations spent on action t.
+      q_values: ``[T, A]`` root exploitation terms Q(A) before action t (training data).
+    """
+
+    state: WorldState
+    key: jax.Array
+    step: jax.Array
+    no_contact: jax.Array
+    done: jax.Array
+    success: jax.Array
+    failure: jax.Array
+    object_poses: jax.Array
+    pusher_poses: jax.Array
+    rewards: jax.Array
+    best_rewards: jax.Array
+    actions: jax.Array
+    contacts: jax.Array
+    iterations: jax.Array
+    q_values: jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """A layout's static description for the loop: world, classes count, eps, engines.
+
+    Attributes:
+      world: the compiled layout.
+      num_classes: ``|C|``.
+      eps: epsilon of Eq. (2).
+      plan_push: the transition the planner simulates.
+      execute_push: the transition that plays the real world; by default the same. The noise
+        experiment (Table III) executes with perturbed friction via ``execute_arrays``.
+    """
+
+    world: World
+    num_classes: int
+    eps: float
+    plan_push: PushFn = world_lib.push
+    execute_push: PushFn | None = None
+
+
+def init_episode(problem: Problem, config: PlannerConfig, arrays: SceneArrays, state: WorldState, key: jax.Array) -> EpisodeState:
+    """The loop's carry at the initial state (for one trial)."""
+    t = config.max_steps
+    n = problem.world.num_objects
+    g0 = reward(problem.world, arrays, state, num_classes=problem.num_classes, lam=config.lam)
+    done = sorted_state(problem.world, arrays, state, num_classes=problem.num_classes, eps=problem.eps)
+    return EpisodeState(
+        state=state,
+        key=key,
+        step=jnp.asarray(0, jnp.int32),
+        no_contact=jnp.asarray(0, jnp.int32),
+        done=done,
+        success=done,
+        failure=jnp.asarray(FailureReason.NONE, jnp.int32),
+        object_poses=jnp.zeros((t + 1, n, 3), jnp.float32).at[0].set(state.object_poses),
+        pusher_poses=jnp.zeros((t + 1, 3), jnp.float32).at[0].set(state.pusher_pose),
+        rewards=jnp.zeros(t + 1, jnp.float32).at[0].set(g0),
+        best_rewards=jnp.zeros(t, jnp.float32),
+        actions=jnp.full(t, -1, jnp.int32),
+        contacts=jnp.zeros(t, bool),
+        iterations=jnp.zeros(t, jnp.int32),
+        q_values=jnp.zeros((t, world_lib.NUM_ACTIONS), jnp.float32),
+    )
+
+
+def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, execute_arrays: SceneArrays,
+                 carry: EpisodeState, rollout_policy: mcts_lib.RolloutPolicy = mcts_lib.uniform_rollout_policy) -> EpisodeState:
+    """One pass of Algorithm 1's loop body: MCTS(x), IsTrapped, Execute(a*), observe.
+
+    Does nothing once ``carry.done``. Pure; jit and vmap it from outside.
+    """
+    world = problem.world
+    model = search_model(world, arrays, problem.plan_push, num_classes=problem.num_classes, lam=config.lam)
+    key, search_key = jax.random.split(carry.key)
+    out = mcts_lib.search(model, config.mcts, search_key, carry.state, rollout_policy)
+    g = out.root_reward
+    trapped = config.use_trap_test & (out.improvement < config.trap_threshold)
+    no_action = out.no_valid_action
+    action = jnp.maximum(out.action, 0)
+    execute = problem.execute_push or problem.plan_push
+    nxt, info = execute(world, execute_arrays, carry.state, action)
+    go = ~trapped & ~no_action
+    no_contact = jnp.where(info.contact, 0, carry.no_contact + 1)
+    g_next = reward(world, arrays, nxt, num_classes=problem.num_classes, lam=config.lam)
+    is_sorted_next = sorted_state(world, arrays, nxt, num_classes=problem.num_classes, eps=problem.eps)
+    step = carry.step + 1
+    failure = jnp.select(
+        [no_action, trapped, info.diverged, ~info.valid, is_sorted_next, no_contact > config.max_no_contact, step >= config.max_steps],
+        [FailureReason.NO_VALID_ACTION, FailureReason.NO_IMPROVEMENT, FailureReason.DIVERGED, FailureReason.INVALID_STATE,
+         FailureReason.NONE, FailureReason.NO_CONTACT, FailureReason.STEP_CAP],
+        FailureReason.NONE,
+    ).astype(jnp.int32)
+    success = go & info.valid & is_sorted_next
+    ended = ~go | ~info.valid | success | (failure != FailureReason.NONE)
+    i = carry.step
+    executed = go & info.valid
+    updated = EpisodeState(
+        state=jax.tree.map(lambda a, b: jnp.where(executed, a, b), nxt, carry.state),
+        key=key,
+        step=jnp.where(go, step, carry.step),
+        no_contact=no_contact,
+        done=ended,
+        success=success,
+        failure=failure,
+        object_poses=carry.object_poses.at[i + 1].set(jnp.where(go, nxt.object_poses, carry.state.object_poses)),
+        pusher_poses=carry.pusher_poses.at[i + 1].set(jnp.where(go, nxt.pusher_pose, carry.state.pusher_pose)),
+        rewards=carry.rewards.at[i + 1].set(jnp.where(go, g_next, g)),
+        best_rewards=carry.best_rewards.at[i].set(out.best_reward),
+        actions=carry.actions.at[i].set(jnp.where(go, action, -1)),
+        contacts=carry.contacts.at[i].set(go & info.contact),
+        iterations=carry.iterations.at[i].set(out.num_iterations),
+        q_values=carry.q_values.at[i].set(out.q_values),
+    )
+    return jax.tree.map(lambda new, old: jnp.where(carry.done, old, new), updated, carry)
+
+
+def run_episode(problem: Problem, config: PlannerConfig, arrays: SceneArrays, state: WorldState, key: jax.Array,
+                execute_arrays: SceneArrays | None = None,
+                rollout_policy: mcts_lib.RolloutPolicy = mcts_lib.uniform_rollout_policy) -> EpisodeState:
+    """A whole episode of Algorithm 1 for one trial, as one `lax.while_loop`.
+
+    Vmap it over trials (``arrays``, ``state``, ``key`` batched) for a batch evaluation.
+    """
+    execute_arrays = arrays if execute_arrays is None else execute_arrays
+    carry = init_episode(problem, config, arrays, state, key)
+    body = functools.partial(episode_step, problem, config, arrays, execute_arrays, rollout_policy=rollout_policy)
+    return jax.lax.while_loop(lambda c: ~c.done, body, carry)
+
+
+# ----------------------------------------------------------------------------------------
+# One episode from the host, a line per action (the CLI's `solve`)
+
+
+def versions() -> dict:
+    """Package versions that a result depends on."""
+    import importlib.metadata as md
+
+    out = {}
+    for name in ("pushsort_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def solve(spec, config: PlannerConfig, key: jax.Array, push_fn: PushFn = world_lib.push,
+          physics: world_lib.PhysicsConfig = world_lib.PhysicsConfig(), on_step=None) -> tuple[dict, EpisodeState]:
+    """Sort one scene with Algorithm 1, stepping the jitted loop body from the host.
+
+    Returns a result dict (success, failure_reason, steps, planning_seconds_per_action,
+    final_reward, ...) and the final `EpisodeState` (the trajectory for pictures).
+    ``on_step`` is called with a dict per executed action.
+    """
+    import time
+
+    import numpy as np
+
+    world = world_lib.make_world(spec, physics)
+    problem = Problem(world=world, num_classes=spec.num_classes, eps=spec.eps, plan_push=push_fn)
+    arrays = world_lib.scene_arrays(spec)
+    state = world_lib.initial_state(spec)
+    carry = jax.jit(functools.partial(init_episode, problem, config))(arrays, state, key)
+    step_fn = jax.jit(functools.partial(episode_step, problem, config, arrays, arrays))
+    seconds = []
+    while not bool(carry.done):
+        t0 = time.perf_counter()
+        carry = jax.block_until_ready(step_fn(carry))
+        seconds.append(time.perf_counter() - t0)
+        i = int(carry.step)
+        if on_step is not None and i > 0:
+            on_step(dict(step=i, reward=float(carry.rewards[i]), best_reward=float(carry.best_rewards[i - 1]),
+                         contact=bool(carry.contacts[i - 1]), action=int(carry.actions[i - 1]),
+                         iterations=int(carry.iterations[i - 1]), seconds=seconds[-1]))
+    steps = int(carry.step)
+    # The first call compiles; report it apart from the planning time.
+    planning = seconds[1:] if len(seconds) > 1 else seconds
+    result = dict(
+        success=bool(carry.success),
+        failure_reason=FailureReason(int(carry.failure)).label,
+        steps=steps,
+        planning_seconds_per_action=float(np.mean(planning)) if planning else 0.0,
+        first_call_seconds=seconds[0] if seconds else 0.0,
+        final_reward=float(carry.rewards[steps]),
+        initial_reward=float(carry.rewards[0]),
+    )
+    return result, carry

@@ -1,0 +1,21 @@
+"""Frozen dataclasses that are JAX pytrees (every field an array or a pytree)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+
+
+def pytree_dataclass(cls):
+    """A frozen dataclass registered as a JAX pytree, with a ``replace`` method."""
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    cls.replace = lambda self, **changes: dataclasses.replace(self, **changes)
+    names = [f.name for f in dataclasses.fields(cls)]
+    return jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
+
+
+def assert_shape(x, shape: tuple, name: str = "array") -> None:
+    """Static shape check at trace time (shapes are static, so this costs nothing at run time)."""
+    if tuple(x.shape) != tuple(shape):
+        raise ValueError(f"{name}: expected shape {tuple(shape)}, got {tuple(x.shape)}")

@@ -1,0 +1,126 @@
+"""The closed loop of Algorithm 1: termination rules, batching, determinism, end to end.
+
+Runs on MuJoCo's C engine (the CPU engine), so that whole episodes fit the CPU test budget;
+tests/test_engines.py holds both engines to the same transition contract.
+"""
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pushsort_jax as P
+from pushsort_jax import engines, episode as E, mcts as M
+from pushsort_jax import scene as S
+
+_, C_PUSH = engines.resolve_engine("mujoco")
+
+SMALL = E.PlannerConfig(mcts=M.MCTSConfig(max_iterations=24, num_leaves=4, rollout_depth=2), max_steps=6)
+
+
+def _problem(spec):
+    return E.Problem(world=P.make_world(spec), num_classes=spec.num_classes, eps=spec.eps, plan_push=C_PUSH)
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return S.sample_scene(S.SceneDistribution(num_objects=6, num_classes=2), seed=3)
+
+
+@pytest.fixture(scope="module")
+def problem(spec):
+    return _problem(spec)
+
+
+def _run(problem, config, spec, seed=0, **kw):
+    run = jax.jit(functools.partial(E.run_episode, problem, config))
+    return run(P.scene_arrays(spec), P.initial_state(spec), jax.random.key(seed), **kw)
+
+
+def test_an_already_sorted_scene_succeeds_without_acting(problem, spec):
+    objects = tuple(
+        dataclasses.replace(o, pose=(-0.15 + 0.04 * (i // 2), 0.15 if o.class_id else -0.15, 0.0))
+        for i, o in enumerate(spec.objects)
+    )
+    sorted_spec = dataclasses.replace(spec, objects=objects, pusher=S.PusherSpec((0.0, 0.0, 0.0)))
+    out = _run(problem, SMALL, sorted_spec)
+    assert bool(out.success) and int(out.step) == 0 and int(out.failure) == E.FailureReason.NONE
+
+
+@pytest.mark.parametrize(
+    "overrides, reason, steps",
+    [
+        # nu so high that no search can satisfy it: IsTrapped before the first action.
+        (dict(trap_threshold=1e6), E.FailureReason.NO_IMPROVEMENT, 0),
+        # No trap test and a 6-step cap.
+        (dict(use_trap_test=False), None, 6),
+    ],
+)
+def test_termination_rules(problem, spec, overrides, reason, steps):
+    config = dataclasses.replace(SMALL, **overrides)
+    out = _run(problem, config, spec)
+    assert bool(out.done) and not bool(out.success)
+    if reason is not None:
+        assert int(out.failure) == reason
+    else:
+        assert int(out.failure) in (E.FailureReason.STEP_CAP, E.FailureReason.NO_CONTACT, E.FailureReason.INVALID_STATE)
+    assert int(out.step) == steps or reason is None
+
+
+def test_no_contact_trap():
+    # The pusher starts in a far corner; with the trap test off and a 2-action allowance,
+    # the episode ends because it never touches an object.
+    spec = S.sample_scene(S.SceneDistribution(num_objects=6, num_classes=2), seed=3)
+    spec = dataclasses.replace(spec, pusher=S.PusherSpec((0.2, 0.2, 0.0)))
+    config = dataclasses.replace(SMALL, use_trap_test=False, max_no_contact=2)
+    out = _run(_problem(spec), config, spec)
+    assert int(out.failure) == E.FailureReason.NO_CONTACT
+    assert int(out.step) == 3
+    assert not bool(jnp.any(out.contacts))
+
+
+def test_batched_trials_equal_single_runs_and_compile_once(problem):
+    dist = S.SceneDistribution(num_objects=6, num_classes=2)
+    specs = [S.sample_scene(dist, seed=s) for s in (3, 4, 5)]
+    arrays = jax.tree.map(lambda *a: jnp.stack(a), *[P.scene_arrays(s) for s in specs])
+    states = jax.tree.map(lambda *a: jnp.stack(a), *[P.initial_state(s) for s in specs])
+    keys = jax.random.split(jax.random.key(0), 3)
+    traces = []
+
+    def counted(a, s, k):
+        traces.append(1)
+        return E.run_episode(problem, SMALL, a, s, k)
+
+    batched = jax.jit(jax.vmap(counted))
+    out = batched(arrays, states, keys)
+    # A second batch of new trials of the same shape: no retrace.
+    batched(arrays, states, jax.random.split(jax.random.key(1), 3))
+    assert len(traces) == 1
+    single = jax.jit(functools.partial(E.run_episode, problem, SMALL))
+    for i, s in enumerate(specs):
+        one = single(P.scene_arrays(s), P.initial_state(s), keys[i])
+        assert int(one.step) == int(out.step[i])
+        np.testing.assert_array_equal(np.asarray(one.actions), np.asarray(out.actions[i]))
+        np.testing.assert_allclose(np.asarray(one.object_poses), np.asarray(out.object_poses[i]), atol=1e-6)
+
+
+def test_same_seed_same_episode(problem, spec):
+    a = _run(problem, SMALL, spec, seed=7)
+    b = _run(problem, SMALL, spec, seed=7)
+    np.testing.assert_array_equal(np.asarray(a.actions), np.asarray(b.actions))
+    np.testing.assert_array_equal(np.asarray(a.object_poses), np.asarray(b.object_poses))
+
+
+def test_a_small_scene_gets_sorted_end_to_end():
+    """6 cubes, 2 classes, the real physics and planner: sorted within the step cap."""
+    spec = S.sample_scene(S.SceneDistribution(num_objects=6, num_classes=2), seed=0)
+    config = E.PlannerConfig(mcts=M.MCTSConfig(max_iterations=100, num_leaves=8, rollout_depth=3), max_steps=60)
+    out = _run(_problem(spec), config, spec)
+    steps = int(out.step)
+    assert bool(out.success), (E.FailureReason(int(out.failure)).label, steps)
+    # g(x) ends higher than it started (Sec. V-A: it increases as the state gets more sorted).
+    assert float(out.rewards[steps]) > float(out.rewards[0])
