@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import pushsort_jax as P
+from pushsort_jax.pytree import stack
 from pushsort_jax import engines, episode as E, mcts as M
 from pushsort_jax import scene as S
 
@@ -45,7 +46,6 @@ def main():
     specs = [S.sample_scene(dist, seed=args.seed + i) for i in range(args.trials)]
     world = P.make_world(specs[0])
     problem = E.Problem(world=world, num_classes=args.classes, eps=specs[0].eps, plan_push=push_fn)
-    stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)
     arrays = stack([P.scene_arrays(s) for s in specs])
     states = stack([P.initial_state(s) for s in specs])
     keys = jax.random.split(jax.random.key(args.seed), args.trials)

@@ -33,6 +33,7 @@ import mujoco
 import numpy as np
 
 import pushsort_jax as P
+from pushsort_jax.pytree import stack
 from pushsort_jax import world as W
 from pushsort_jax.engines import mujoco_c
 
@@ -41,7 +42,7 @@ from transition_speed import aimed_scenes, device_name
 
 def _batch(specs, batch: int):
     """Arrays, states and actions (all 0, aimed) of ``batch`` pushes cycling over the scenes."""
-    pick = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *[xs[i % len(xs)] for i in range(batch)])
+    pick = lambda xs: stack([xs[i % len(xs)] for i in range(batch)])
     return (pick([P.scene_arrays(s) for s in specs]), pick([P.initial_state(s) for s in specs]),
             jnp.zeros(batch, jnp.int32))
 

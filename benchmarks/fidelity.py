@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 import pushsort_jax as P
+from pushsort_jax.pytree import stack
 from pushsort_jax import scene as S
 from pushsort_jax import world as W
 
@@ -30,18 +31,11 @@ def main():
     p.add_argument("--json", default=None)
     args = p.parse_args()
     dist = S.SceneDistribution(num_objects=args.objects, num_classes=2, num_obstacles=1)
-    specs, seed = [], 0
-    while len(specs) < args.scenes:
-        try:
-            specs.append(S.aim_pusher(S.sample_scene(dist, seed=seed)))
-        except ValueError:
-            pass
-        seed += 1
+    specs = S.sample_aimed_scenes(dist, args.scenes)
     physics = P.PhysicsConfig(max_geom_pairs=args.max_geom_pairs, max_contact_points=args.max_contact_points)
     world = P.make_world(specs[0], physics)
     # The oracle: MuJoCo C on the same MJCF with every contact (culling is MJX-only).
     c_world = P.make_world(specs[0], P.PhysicsConfig())
-    stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)
     new, info = jax.jit(jax.vmap(functools.partial(P.push, world)))(
         stack([P.scene_arrays(s) for s in specs]), stack([P.initial_state(s) for s in specs]),
         jnp.zeros(len(specs), jnp.int32))

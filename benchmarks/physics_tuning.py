@@ -87,14 +87,7 @@ def main():
     args = p.parse_args()
     dist = S.SceneDistribution(num_objects=args.objects, num_classes=2, num_obstacles=1)
     rng = np.random.default_rng(0)
-    specs = []
-    seed = 0
-    while len(specs) < args.scenes:
-        try:
-            specs.append(S.aim_pusher(S.sample_scene(dist, seed=seed)))
-        except ValueError:
-            pass
-        seed += 1
+    specs = S.sample_aimed_scenes(dist, args.scenes)
     plans = [action_plan(s, args.pushes, rng) for s in specs]
     print(f"device: CPU, {os.cpu_count()} cores, MuJoCo C single thread; {args.scenes} scenes x {args.pushes} pushes, {args.objects} objects")
     print(f"{'variant':32s} {'diverged':>9s} {'pen max mm':>10s} {'err p50 mm':>10s} {'err p95 mm':>10s} {'steps/s':>9s} {'pushes/s':>9s}")

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import pushsort_jax as P
+from pushsort_jax.pytree import stack
 from pushsort_jax import engines, episode as E, mcts as M
 from pushsort_jax import scene as S
 
@@ -56,7 +57,6 @@ def main():
     dist = S.SceneDistribution(num_objects=args.objects, num_classes=args.classes)
     specs = [S.sample_scene(dist, seed=s) for s in range(args.trials)]
     world = P.make_world(specs[0])
-    stack = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *xs)
     arrays = stack([P.scene_arrays(s) for s in specs])
     states = stack([P.initial_state(s) for s in specs])
     keys = jax.random.split(jax.random.key(0), args.trials)

@@ -24,6 +24,7 @@ import numpy as np
 from mujoco import rollout
 
 import pushsort_jax as P
+from pushsort_jax.pytree import stack
 from pushsort_jax import scene as S
 from pushsort_jax import world as W
 
@@ -36,21 +37,13 @@ def device_name() -> str:
 
 
 def aimed_scenes(num_objects: int, count: int) -> list:
-    dist = S.SceneDistribution(num_objects=num_objects, num_classes=2)
-    out, seed = [], 0
-    while len(out) < count:
-        try:
-            out.append(S.aim_pusher(S.sample_scene(dist, seed=seed)))
-        except ValueError:
-            pass
-        seed += 1
-    return out
+    return S.sample_aimed_scenes(S.SceneDistribution(num_objects=num_objects, num_classes=2), count)
 
 
 def bench_mjx(world, specs, batch: int, repeats: int) -> dict:
     arrays = [P.scene_arrays(s) for s in specs]
     states = [P.initial_state(s) for s in specs]
-    pick = lambda xs: jax.tree.map(lambda *a: jnp.stack(a), *[xs[i % len(xs)] for i in range(batch)])
+    pick = lambda xs: stack([xs[i % len(xs)] for i in range(batch)])
     a, s = pick(arrays), pick(states)
     actions = jnp.zeros(batch, jnp.int32)
     fn = jax.jit(jax.vmap(functools.partial(P.push, world)))

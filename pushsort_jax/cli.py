@@ -114,10 +114,9 @@ def cmd_solve(args, parser) -> int:
     from pushsort_jax import engines, episode, show
     from pushsort_jax.scene import sample_scene
 
-    try:
-        engine, push_fn = engines.resolve_engine(args.engine)
-    except ValueError as err:
-        parser.error(f"--engine: {err}")
+    if args.engine not in ("auto", *engines.ENGINES):
+        parser.error(f"--engine must be one of {['auto', *engines.ENGINES]}, got {args.engine!r}")
+    engine, push_fn = engines.resolve_engine(args.engine)
     config = episode.PlannerConfig(
         mcts=mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves, rollout_depth=args.depth,
                                  variant=args.variant),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import jax
+import jax.numpy
 
 
 def pytree_dataclass(cls):
@@ -19,3 +20,8 @@ def assert_shape(x, shape: tuple, name: str = "array") -> None:
     """Static shape check at trace time (shapes are static, so this costs nothing at run time)."""
     if tuple(x.shape) != tuple(shape):
         raise ValueError(f"{name}: expected shape {tuple(shape)}, got {tuple(x.shape)}")
+
+
+def stack(trees):
+    """Stack a list of same-structure pytrees along a new leading axis (a batch of trials)."""
+    return jax.tree.map(lambda *leaves: jax.numpy.stack(leaves), *trees)

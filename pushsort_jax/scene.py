@@ -477,3 +477,16 @@ def aim_pusher(spec: SceneSpec, gap: float = 0.01) -> SceneSpec:
     x = poses[target, 0] - shape_radius(spec.objects[target].shape) - spec.pusher.half_extents[0] - gap
     pusher = PusherSpec((float(x), float(poses[target, 1]), 0.0), spec.pusher.half_extents)
     return dataclasses.replace(spec, pusher=pusher)
+
+
+def sample_aimed_scenes(dist: SceneDistribution, count: int, first_seed: int = 0) -> list[SceneSpec]:
+    """``count`` scenes of ``dist`` passed through `aim_pusher`, from consecutive seeds
+    (seeds whose pusher does not fit beside the clump are skipped)."""
+    out, seed = [], first_seed
+    while len(out) < count:
+        try:
+            out.append(aim_pusher(sample_scene(dist, seed=seed)))
+        except ValueError:
+            pass
+        seed += 1
+    return out

@@ -660,12 +660,20 @@ def mj_model_for(world: World, arrays: SceneArrays, model: mujoco.MjModel | None
     m = model if model is not None else mujoco.MjModel.from_xml_string(world.mjcf)
     obstacle_poses = np.asarray(arrays.obstacle_poses, np.float64)
     half = np.asarray(arrays.obstacle_half_extents, np.float64)
+    if world.num_obstacles:
+        # The model was compiled with placeholder obstacles. Written-in poses only collide as
+        # placed if MuJoCo stops assuming their frame equals the world body's (sameframe),
+        # their bounding boxes match, and the world body's mid-phase tree (built around the
+        # placeholders) is not used to cull their pairs.
+        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+        m.geom_sameframe[world.obstacle_geoms] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
     for k, g in enumerate(world.obstacle_geoms):
         m.geom_pos[g] = (obstacle_poses[k, 0], obstacle_poses[k, 1], 0.0)
         yaw = obstacle_poses[k, 2]
         m.geom_quat[g] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
         m.geom_size[g] = (half[k, 0], half[k, 1], _Z_HALF)
         m.geom_rbound[g] = float(np.linalg.norm(m.geom_size[g]))
+        m.geom_aabb[g] = (0.0, 0.0, 0.0, half[k, 0], half[k, 1], _Z_HALF)
     scale = np.concatenate([np.ones(3), np.repeat(np.asarray(arrays.friction_scale, np.float64), 3)])
     m.dof_frictionloss[:] = world.mj_model.dof_frictionloss * scale
     return m

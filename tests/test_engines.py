@@ -2,7 +2,10 @@
 
 Every engine runs the same assertions (`ENGINES` is parametrised); the MuJoCo C engine is also
 checked push by push against `world.simulate_c`, for its one host call per batch and for
-thread-count independence. Layout: 8 cubes, 1 obstacle; each jitted function compiles once.
+thread-count independence. The oracle runs on the engine's own trial models
+(`mujoco_c.trial_model`: the world's model plus sensors and the obstacle fixes), which have the
+world model's dynamics wherever obstacles are not involved (tested). Layout: 8 cubes,
+1 obstacle; each jitted function compiles once.
 """
 
 import dataclasses
@@ -16,19 +19,20 @@ import numpy as np
 import pytest
 
 import pushsort_jax as P
+from pushsort_jax.pytree import stack
 from pushsort_jax import scene as S
 from pushsort_jax import world as W
 from pushsort_jax.engines import ENGINES, mujoco_c, resolve_engine
 
 from conftest import aimed_scene
+from test_world import FIDELITY_TOL  # MJX against MuJoCo C after one push, in metres
 
 NUM_OBJECTS = 8
-FIDELITY_TOL = 0.002  # metres; the MJX-vs-C tolerance of tests/test_world.py, same reasoning
 BACK = 4  # straight back: away from the object an aimed push faces
 
 
 def _stack(xs):
-    return jax.tree.map(lambda *a: jnp.stack(a), *xs)
+    return stack(xs)
 
 
 @pytest.fixture(scope="module")
@@ -236,14 +240,7 @@ def test_c_results_do_not_depend_on_the_thread_count(world, cases):
 
 
 def _aimed_scenes(dist: S.SceneDistribution, count: int) -> list:
-    out, seed = [], 0
-    while len(out) < count:
-        try:
-            out.append(S.aim_pusher(S.sample_scene(dist, seed=seed)))
-        except ValueError:
-            pass
-        seed += 1
-    return out
+    return S.sample_aimed_scenes(dist, count)
 
 
 @pytest.mark.parametrize("u_share, num_obstacles", [(0.25, 0), (0.0, 2)])

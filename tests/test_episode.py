@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import pushsort_jax as P
+from pushsort_jax.pytree import stack
 from pushsort_jax import engines, episode as E, mcts as M
 from pushsort_jax import scene as S
 
@@ -36,9 +37,14 @@ def problem(spec):
     return _problem(spec)
 
 
-def _run(problem, config, spec, seed=0, **kw):
-    run = jax.jit(functools.partial(E.run_episode, problem, config))
-    return run(P.scene_arrays(spec), P.initial_state(spec), jax.random.key(seed), **kw)
+@functools.lru_cache(maxsize=None)
+def _runner(problem, config):
+    # One compilation per (layout, config) for the whole module.
+    return jax.jit(functools.partial(E.run_episode, problem, config))
+
+
+def _run(problem, config, spec, seed=0):
+    return _runner(problem, config)(P.scene_arrays(spec), P.initial_state(spec), jax.random.key(seed))
 
 
 def test_an_already_sorted_scene_succeeds_without_acting(problem, spec):
@@ -86,8 +92,8 @@ def test_no_contact_trap():
 def test_batched_trials_equal_single_runs_and_compile_once(problem):
     dist = S.SceneDistribution(num_objects=6, num_classes=2)
     specs = [S.sample_scene(dist, seed=s) for s in (3, 4, 5)]
-    arrays = jax.tree.map(lambda *a: jnp.stack(a), *[P.scene_arrays(s) for s in specs])
-    states = jax.tree.map(lambda *a: jnp.stack(a), *[P.initial_state(s) for s in specs])
+    arrays = stack([P.scene_arrays(s) for s in specs])
+    states = stack([P.initial_state(s) for s in specs])
     keys = jax.random.split(jax.random.key(0), 3)
     traces = []
 
@@ -100,7 +106,7 @@ def test_batched_trials_equal_single_runs_and_compile_once(problem):
     # A second batch of new trials of the same shape: no retrace.
     batched(arrays, states, jax.random.split(jax.random.key(1), 3))
     assert len(traces) == 1
-    single = jax.jit(functools.partial(E.run_episode, problem, SMALL))
+    single = _runner(problem, SMALL)
     for i, s in enumerate(specs):
         one = single(P.scene_arrays(s), P.initial_state(s), keys[i])
         assert int(one.step) == int(out.step[i])

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import pushsort_jax as P
+from pushsort_jax.pytree import stack
 from pushsort_jax import scene as S
 from pushsort_jax import world as W
 
@@ -44,7 +45,7 @@ def batched_push(world):
 
 
 def _stack(xs):
-    return jax.tree.map(lambda *a: jnp.stack(a), *xs)
+    return stack(xs)
 
 
 def _c_push(world, spec, state, action, arrays=None):

@@ -30,7 +30,7 @@ Design, measured in ``benchmarks/engine_speed.py``:
   and ``rollout`` stops stepping a push at its first warning. Either way the last state's time
   falls short of the full push duration, and such a push is reported as diverged.
 
-The C model is the world's with two fixes that make obstacles written per trial collide as
+The C model is the world's with three fixes that make obstacles written per trial collide as
 placed (`world.mj_model_for` writes their pose and size into a model compiled with
 placeholder obstacles): obstacle geoms get ``geom_sameframe = NONE`` (compiled with an
 identity quaternion, they would otherwise keep the world body's orientation and ignore their
@@ -78,8 +78,9 @@ def engine_model(world: World) -> mujoco.MjModel:
                     objtype=mujoco.mjtObj.mjOBJ_GEOM, objname="pusher", intprm=dist_only)
     spec.add_sensor(name="any_contact", type=mujoco.mjtSensor.mjSENS_CONTACT, intprm=dist_only)
     model = spec.compile()
-    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
-    model.geom_sameframe[world.obstacle_geoms] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
+    if world.num_obstacles:  # the same condition as `world.mj_model_for`'s own fix, if present
+        model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+        model.geom_sameframe[world.obstacle_geoms] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
     return model
 
 
@@ -182,17 +183,25 @@ class Simulator:
     def _controls(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
         """``[B, S, 7]`` mocap position and quaternion per substep, as in `world.simulate_c`."""
         # Trigonometry through libm (math), as `world.simulate_c` does: numpy's SIMD float64
-        # kernels may differ in the last bit, and the C engine is meant to be that oracle, bit
-        # for bit. It costs ~3 us per push.
+        # kernels may differ in the last bit (its arctan2 does here), and the C engine is meant
+        # to be that oracle bit for bit.
         libm = lambda fn, x: np.array([fn(v) for v in x.ravel().tolist()]).reshape(x.shape)
         turn = end[:, 2] - start[:, 2]
         dyaw = np.array([math.atan2(math.sin(t), math.cos(t)) for t in turn.tolist()])
         delta = np.concatenate([end[:, :2] - start[:, :2], dyaw[:, None]], 1)
         target = start[:, None, :] + self.fractions[None, :, None] * delta[:, None, :]  # [B, S, 3]
-        half_yaw = target[..., 2] / 2
+        half_yaw = target[..., 2] / 2  # [B, S]
+        # A translation keeps the same yaw bits at every substep: one cos/sin per push instead
+        # of one per substep (libm costs ~10 us per push otherwise, ~10% of a 16-thread pool).
+        bits = half_yaw.view(np.int64)
+        still = np.all(bits == bits[:, :1], axis=1)
+        cos, sin = np.empty_like(half_yaw), np.empty_like(half_yaw)
+        cos[still] = libm(math.cos, half_yaw[still, :1])
+        sin[still] = libm(math.sin, half_yaw[still, :1])
+        cos[~still] = libm(math.cos, half_yaw[~still])
+        sin[~still] = libm(math.sin, half_yaw[~still])
         zero = np.zeros_like(half_yaw)
-        return np.stack([target[..., 0], target[..., 1], zero, libm(math.cos, half_yaw), zero, zero,
-                         libm(math.sin, half_yaw)], -1)
+        return np.stack([target[..., 0], target[..., 1], zero, cos, zero, zero, sin], -1)
 
     def _trajectory_buffers(self, batch: int) -> tuple[np.ndarray, np.ndarray]:
         steps = self.physics.num_substeps
