@@ -30,13 +30,9 @@ Design, measured in ``benchmarks/engine_speed.py``:
   and ``rollout`` stops stepping a push at its first warning. Either way the last state's time
   falls short of the full push duration, and such a push is reported as diverged.
 
-The C model is the world's with three fixes that make obstacles written per trial collide as
-placed (`world.mj_model_for` writes their pose and size into a model compiled with
-placeholder obstacles): obstacle geoms get ``geom_sameframe = NONE`` (compiled with an
-identity quaternion, they would otherwise keep the world body's orientation and ignore their
-yaw), a matching ``geom_aabb``, and the mid-phase is disabled (the world body's bounding
-volume hierarchy is built around the placeholder positions and would cull every obstacle
-contact once there are two or more obstacles).
+Obstacles: `world.mj_model_for` writes each trial's obstacles into a model compiled with
+placeholders and makes them collide as placed (``geom_sameframe = NONE``, a matching
+``geom_aabb``, no mid-phase); see its comments.
 """
 
 from __future__ import annotations
@@ -67,7 +63,7 @@ _NUM_TRIAL_ARGS = 3
 
 
 def engine_model(world: World) -> mujoco.MjModel:
-    """The world's MjModel with the contact sensors and obstacle fixes of this engine.
+    """The world's MjModel with the contact sensors of this engine.
 
     Sensor data per step ``[2]``: the smallest contact distance of the pusher geom, and the
     smallest of every contact (0 when there is none).
@@ -77,20 +73,13 @@ def engine_model(world: World) -> mujoco.MjModel:
     spec.add_sensor(name="pusher_contact", type=mujoco.mjtSensor.mjSENS_CONTACT,
                     objtype=mujoco.mjtObj.mjOBJ_GEOM, objname="pusher", intprm=dist_only)
     spec.add_sensor(name="any_contact", type=mujoco.mjtSensor.mjSENS_CONTACT, intprm=dist_only)
-    model = spec.compile()
-    if world.num_obstacles:  # the same condition as `world.mj_model_for`'s own fix, if present
-        model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
-        model.geom_sameframe[world.obstacle_geoms] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
-    return model
+    return spec.compile()
 
 
 def trial_model(world: World, arrays: SceneArrays, base: mujoco.MjModel | None = None) -> mujoco.MjModel:
     """A copy of ``base`` (default `engine_model`) with one trial's obstacles and friction."""
     base = base if base is not None else engine_model(world)
-    model = world_lib.mj_model_for(world, arrays, base.__copy__())
-    for g in world.obstacle_geoms:
-        model.geom_aabb[g] = (0.0, 0.0, 0.0, *model.geom_size[g])
-    return model
+    return world_lib.mj_model_for(world, arrays, base.__copy__())
 
 
 def _state_offset(model: mujoco.MjModel, component: int) -> int:
