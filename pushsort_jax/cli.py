@@ -166,7 +166,7 @@ def main(argv=None) -> int:
     p.add_argument("--leaves", type=int, default=8, help="leaves K expanded per wave (default 8)")
     p.add_argument("--depth", type=int, default=3, help="rollout depth d_max (default 3)")
     p.add_argument("--variant", default="max", help="tree policy: max (Ours) or avg (Ours-avg)")
-    p.add_argument("--lam", type=float, default=100.0, help="lambda of the reward (default 100)")
+    p.add_argument("--lam", type=float, default=100.0, help="lambda of the reward (default 100 = episode.DEFAULT_LAMBDA)")
     p.add_argument("--max-steps", type=int, default=150, help="step cap (default 150)")
     p.add_argument("--engine", default="auto", help="physics: mjx, mujoco or auto (default)")
     p.add_argument("--out", default="out", help="output directory (default out/)")

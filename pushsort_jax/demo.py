@@ -13,28 +13,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pushsort_jax import objective, world as world_lib
+from pushsort_jax import world as world_lib
+from pushsort_jax.episode import DEFAULT_LAMBDA, reward as state_reward, sorted_state
 from pushsort_jax.scene import SceneSpec
-
-DEFAULT_LAMBDA = 100.0
 
 
 def greedy_pushes(spec: SceneSpec, num_pushes: int, lam: float = DEFAULT_LAMBDA, on_step=None) -> dict:
     """Execute ``num_pushes`` greedy one-step pushes; returns the frames and per-step values."""
     world = world_lib.make_world(spec)
     arrays = world_lib.scene_arrays(spec)
-    obstacle_centroids = arrays.obstacle_poses[:, :2]
-
-    def reward(state):
-        return objective.heuristic_reward(
-            state.object_poses[:, :2], arrays.classes, obstacle_centroids, num_classes=spec.num_classes, lam=lam
-        )
-
-    def sorted_(state):
-        return objective.is_sorted(
-            world_lib.object_footprints(world, state), arrays.classes, world_lib.obstacle_footprints(arrays),
-            num_classes=spec.num_classes, eps=spec.eps,
-        )
+    reward = functools.partial(state_reward, world, arrays, num_classes=spec.num_classes, lam=lam)
+    sorted_ = functools.partial(sorted_state, world, arrays, num_classes=spec.num_classes, eps=spec.eps)
 
     @jax.jit
     def step(state):

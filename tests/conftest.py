@@ -1,5 +1,8 @@
 """Shared test fixtures: small scenes, so that every jitted function compiles quickly."""
 
+import pytest
+
+import pushsort_jax as P
 from pushsort_jax import scene as scene_lib
 
 
@@ -12,3 +15,17 @@ def aimed_scene(seed: int, num_objects: int = 8, num_obstacles: int = 0, num_cla
         except ValueError:
             continue
     raise RuntimeError("no aimed scene found")
+
+
+NUM_OBJECTS = 8
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    """Four aimed 8-cube scenes with one obstacle: the layout of the transition tests."""
+    return [aimed_scene(seed, num_objects=NUM_OBJECTS, num_obstacles=1) for seed in range(4)]
+
+
+@pytest.fixture(scope="module")
+def world(scenes):
+    return P.make_world(scenes[0])

@@ -24,25 +24,10 @@ from pushsort_jax import scene as S
 from pushsort_jax import world as W
 from pushsort_jax.engines import ENGINES, mujoco_c, resolve_engine
 
-from conftest import aimed_scene
+from conftest import NUM_OBJECTS
 from test_world import FIDELITY_TOL  # MJX against MuJoCo C after one push, in metres
 
-NUM_OBJECTS = 8
 BACK = 4  # straight back: away from the object an aimed push faces
-
-
-def _stack(xs):
-    return stack(xs)
-
-
-@pytest.fixture(scope="module")
-def scenes():
-    return [aimed_scene(seed, num_objects=NUM_OBJECTS, num_obstacles=1) for seed in range(4)]
-
-
-@pytest.fixture(scope="module")
-def world(scenes):
-    return P.make_world(scenes[0])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,7 +40,7 @@ class Cases:
     kinds: list
 
     def batch(self):
-        return _stack(self.arrays), _stack(self.states), jnp.asarray(self.actions)
+        return stack(self.arrays), stack(self.states), jnp.asarray(self.actions)
 
 
 def _touching_neighbour(spec: S.SceneSpec) -> W.WorldState:
@@ -204,7 +189,7 @@ def test_c_engine_under_vmap_of_vmap_is_simulate_c_with_one_host_call(world, sce
     # A cache smaller than the number of trials: models are evicted between calls, not within.
     engine = mujoco_c.make_push(model_cache_size=2)
     fn = jax.jit(jax.vmap(jax.vmap(functools.partial(engine, world), in_axes=(None, 0, 0))))
-    args = (_stack(trial_arrays), _stack([_stack(row) for row in leaf_states]), jnp.asarray(leaf_actions))
+    args = (stack(trial_arrays), stack([stack(row) for row in leaf_states]), jnp.asarray(leaf_actions))
     sim = engine.simulator(world)
     new, info = jax.block_until_ready(fn(*args))
     assert sim.num_calls == 1
@@ -218,7 +203,7 @@ def test_c_engine_under_vmap_of_vmap_is_simulate_c_with_one_host_call(world, sce
     flat_states = [s for row in leaf_states for s in row]
     poses, touched, penetration, speed = _c_oracle(world, flat_arrays, flat_states, leaf_actions.reshape(-1))
     expected = jax.jit(jax.vmap(functools.partial(W.finish_push, world)))(
-        _stack(flat_states), jnp.asarray(blocked), jnp.asarray(poses, jnp.float32), jnp.asarray(touched),
+        stack(flat_states), jnp.asarray(blocked), jnp.asarray(poses, jnp.float32), jnp.asarray(touched),
         jnp.asarray(penetration, jnp.float32), jnp.asarray(speed, jnp.float32))
     got = jax.tree.map(lambda x: np.asarray(x).reshape((-1,) + x.shape[2:]), (new, info))
     for g, e in zip(jax.tree.leaves(got), jax.tree.leaves(expected)):
@@ -239,22 +224,18 @@ def test_c_results_do_not_depend_on_the_thread_count(world, cases):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def _aimed_scenes(dist: S.SceneDistribution, count: int) -> list:
-    return S.sample_aimed_scenes(dist, count)
-
-
 @pytest.mark.parametrize("u_share, num_obstacles", [(0.25, 0), (0.0, 2)])
 def test_c_engine_is_simulate_c_on_other_layouts(u_share, num_obstacles):
     """U-shapes without obstacles, and two obstacles: the batched engine is the oracle."""
-    specs = _aimed_scenes(S.SceneDistribution(num_objects=NUM_OBJECTS, u_share=u_share, num_obstacles=num_obstacles), 2)
+    specs = S.sample_aimed_scenes(S.SceneDistribution(num_objects=NUM_OBJECTS, u_share=u_share, num_obstacles=num_obstacles), 2)
     world = P.make_world(specs[0])
     specs, actions = specs * 2, np.array([0, 0, 2, 6], np.int32)
     arrays, states = [P.scene_arrays(s) for s in specs], [P.initial_state(s) for s in specs]
-    new, info = jax.jit(jax.vmap(functools.partial(mujoco_c.push, world)))(_stack(arrays), _stack(states), jnp.asarray(actions))
+    new, info = jax.jit(jax.vmap(functools.partial(mujoco_c.push, world)))(stack(arrays), stack(states), jnp.asarray(actions))
     poses, touched, penetration, speed = _c_oracle(world, arrays, states, actions)
     assert bool(info.contact[0]) and bool(info.contact[1])
     expected = jax.jit(jax.vmap(functools.partial(W.finish_push, world)))(
-        _stack(states), info.path_blocked, jnp.asarray(poses, jnp.float32), jnp.asarray(touched),
+        stack(states), info.path_blocked, jnp.asarray(poses, jnp.float32), jnp.asarray(touched),
         jnp.asarray(penetration, jnp.float32), jnp.asarray(speed, jnp.float32))
     for g, e in zip(jax.tree.leaves((new, info)), jax.tree.leaves(expected)):
         np.testing.assert_array_equal(np.asarray(g), np.asarray(e))

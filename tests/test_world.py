@@ -18,9 +18,8 @@ from pushsort_jax.pytree import stack
 from pushsort_jax import scene as S
 from pushsort_jax import world as W
 
-from conftest import aimed_scene
+from conftest import NUM_OBJECTS
 
-NUM_OBJECTS = 8
 # Tolerance of MJX against MuJoCo C after one push, in metres. Both engines run the same MJCF
 # with the same substeps; they differ in contact generation details (MJX box-box emits up to
 # 4 points per pair, C up to 8) and in float32 vs float64. 2 mm is under a tenth of a cube and
@@ -30,22 +29,8 @@ FIDELITY_TOL = 0.002
 
 
 @pytest.fixture(scope="module")
-def scenes():
-    return [aimed_scene(seed, num_objects=NUM_OBJECTS, num_obstacles=1) for seed in range(4)]
-
-
-@pytest.fixture(scope="module")
-def world(scenes):
-    return P.make_world(scenes[0])
-
-
-@pytest.fixture(scope="module")
 def batched_push(world):
     return jax.jit(jax.vmap(functools.partial(P.push, world)))
-
-
-def _stack(xs):
-    return stack(xs)
 
 
 def _c_push(world, spec, state, action, arrays=None):
@@ -59,8 +44,8 @@ def _c_push(world, spec, state, action, arrays=None):
 
 @pytest.fixture(scope="module")
 def aimed_results(scenes, batched_push):
-    arrays = _stack([P.scene_arrays(s) for s in scenes])
-    states = _stack([P.initial_state(s) for s in scenes])
+    arrays = stack([P.scene_arrays(s) for s in scenes])
+    states = stack([P.initial_state(s) for s in scenes])
     actions = jnp.zeros(len(scenes), jnp.int32)
     return batched_push(arrays, states, actions)
 
@@ -158,8 +143,8 @@ def test_invalid_pushes_are_reported_and_not_simulated(scenes, world, batched_pu
     objects[0] = dataclasses.replace(objects[0], pose=(-w / 2 + 0.04, 0.2, 0.0))
     edge = dataclasses.replace(spec, objects=tuple(objects), pusher=S.PusherSpec((-w / 2 + 0.07, 0.2, math.pi)))
     cases = [wall, into_obstacle, edge, spec]
-    arrays = _stack([P.scene_arrays(s) for s in cases])
-    states = _stack([P.initial_state(s) for s in cases])
+    arrays = stack([P.scene_arrays(s) for s in cases])
+    states = stack([P.initial_state(s) for s in cases])
     new, info = batched_push(arrays, states, jnp.zeros(4, jnp.int32))
     assert bool(info.path_blocked[0]) and not bool(info.valid[0])
     assert bool(info.path_blocked[1]) and not bool(info.valid[1])
