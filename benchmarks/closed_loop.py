@@ -58,7 +58,7 @@ def main():
     for lam in args.lam:
         for trap in traps:
             config = E.PlannerConfig(
-                mcts=M.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves, rollout_depth=args.depth),
+                planner=M.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves, rollout_depth=args.depth),
                 lam=lam, use_trap_test=trap, max_steps=args.max_steps,
             )
             run = jax.jit(jax.vmap(functools.partial(E.run_episode, problem, config)))

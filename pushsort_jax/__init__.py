@@ -6,9 +6,18 @@ The public API; implementation modules sit behind it:
 * `world`     - MJCF, the MJX push transition Gamma and validity (Sec. V-A)
 * `geometry`, `objective` - convex-hull distances, g(x) and Sorted(x) (Eq. 1-7)
 * `tree`, `mcts` - the search tree and batched-leaf MCTS (Sec. IV, V-C, Eq. 8-10)
+* `episode`   - the closed loop of Algorithm 1 (Sec. V-B), one trial, vmappable
+* `baselines` - the other planners of Table I (Sec. VI-B)
+* `experiment`, `evaluate` - the experiments of Sec. VI: configs, batched sharded runs, summaries
+* `engines`   - the physics engines of the transition (MJX, MuJoCo C)
 * `show`      - top-down pictures
 """
 
+from pushsort_jax.baselines import GreedyOneStep, GreedyPolicy, GreedyRollout, IteratedLocalSearch
+from pushsort_jax.episode import PlannerConfig, Problem, run_episode, solve
+from pushsort_jax.evaluate import batch_stats, run_batch
+from pushsort_jax.experiment import Experiment, Method, PaperResult, Task, load_experiment
+from pushsort_jax.mcts import MCTSConfig
 from pushsort_jax.objective import heuristic_reward, is_sorted
 from pushsort_jax.scene import (
     ObjectSpec,
@@ -35,6 +44,22 @@ from pushsort_jax.world import (
 __version__ = "0.1.0"
 
 __all__ = [
+    "Experiment",
+    "GreedyOneStep",
+    "GreedyPolicy",
+    "GreedyRollout",
+    "IteratedLocalSearch",
+    "MCTSConfig",
+    "Method",
+    "PaperResult",
+    "PlannerConfig",
+    "Problem",
+    "Task",
+    "batch_stats",
+    "load_experiment",
+    "run_batch",
+    "run_episode",
+    "solve",
     "NUM_ACTIONS",
     "ObjectSpec",
     "ObstacleSpec",

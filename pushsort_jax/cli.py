@@ -118,7 +118,7 @@ def cmd_solve(args, parser) -> int:
         parser.error(f"--engine must be one of {['auto', *engines.ENGINES]}, got {args.engine!r}")
     engine, push_fn = engines.resolve_engine(args.engine)
     config = episode.PlannerConfig(
-        mcts=mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves, rollout_depth=args.depth,
+        planner=mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves, rollout_depth=args.depth,
                                  variant=args.variant),
         lam=args.lam,
         max_steps=args.max_steps,
@@ -152,6 +152,60 @@ def cmd_solve(args, parser) -> int:
     return 0 if result["success"] else 1
 
 
+def cmd_eval(args, parser) -> int:
+    """Run an experiment config's trials (resumable), then write its summary."""
+    from pushsort_jax import evaluate, experiment
+
+    if args.trials is not None and args.trials < 1:
+        parser.error(f"--trials must be at least 1, got {args.trials}")
+    if args.seed_offset < 0:
+        parser.error(f"--seed-offset must be non-negative, got {args.seed_offset}")
+    if args.batch_size is not None and args.batch_size < 1:
+        parser.error(f"--batch-size must be at least 1, got {args.batch_size}")
+    try:
+        exp = experiment.load_experiment(args.config)
+    except ValueError as err:
+        parser.error(str(err))
+    out = args.out or os.path.join("runs", exp.name)
+    given = [args.coordinator is not None, args.num_processes is not None, args.process_id is not None]
+    if any(given) and not all(given):
+        parser.error("--coordinator, --num-processes and --process-id go together (or use --distributed alone)")
+    import jax
+
+    if all(given):
+        if not 0 <= args.process_id < args.num_processes:
+            parser.error(f"--process-id must be in [0, --num-processes={args.num_processes}), got {args.process_id}")
+        jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=args.num_processes,
+                                   process_id=args.process_id)
+    elif args.distributed:
+        jax.distributed.initialize()  # cluster auto-detection (SLURM, Open MPI, ...)
+
+    from pushsort_jax import engines
+
+    engine = args.engine or exp.engine
+    try:
+        engine_name, _ = engines.resolve_engine(engine)
+        if not args.summary_only:
+            devices = jax.devices()
+            subset = evaluate.select(exp, args.tasks, args.methods)
+            print(f"{exp.name}: {len(subset.tasks)} tasks x {len(subset.methods)} methods, "
+                  f"{args.trials or exp.trials} trials per cell from seed {args.seed_offset}; engine {engine_name}; "
+                  f"{len(devices)} device(s) ({devices[0].device_kind}) in {jax.process_count()} process(es); "
+                  f"results in {out}/", flush=True)
+            evaluate.run(exp, out, trials=args.trials, seed_offset=args.seed_offset, engine=engine,
+                         batch_size=args.batch_size, tasks=args.tasks, methods=args.methods)
+        else:
+            evaluate.prepare_out_dir(out, exp, exp.digest(engine_name), engine_name)
+    except ValueError as err:
+        parser.error(str(err))
+    if jax.process_index() == 0:
+        paths = evaluate.write_summary(exp, out)
+        with open(paths["md"]) as f:
+            print(f.read())
+        print(f"wrote {paths['md']}, {paths['csv']} and {paths['png']}")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="pushsort", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -171,6 +225,23 @@ def main(argv=None) -> int:
     p.add_argument("--engine", default="auto", help="physics: mjx, mujoco or auto (default)")
     p.add_argument("--out", default="out", help="output directory (default out/)")
     p.set_defaults(func=cmd_solve, subparser=p)
+    p = sub.add_parser("eval", help="run an experiment config (configs/NAME.py): batched, sharded, resumable")
+    p.add_argument("config", help="config name in configs/ (e.g. table1, smoke) or a path to a .py config")
+    p.add_argument("--trials", type=int, default=None, help="trials per cell (default: the config's, 100 for the paper's)")
+    p.add_argument("--seed-offset", type=int, default=0, help="first trial seed (default 0)")
+    p.add_argument("--out", default=None, help="output directory (default runs/CONFIG)")
+    p.add_argument("--engine", default=None, help="physics engine: mjx, mujoco or auto (default: the config's)")
+    p.add_argument("--batch-size", type=int, default=None, help="trials per compiled batch (default: the config's)")
+    p.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
+                   help='only these tasks, in this order (quote each: --tasks "20 objs, 2 classes")')
+    p.add_argument("--methods", nargs="+", default=None, metavar="METHOD", help="only these methods, in this order")
+    p.add_argument("--summary-only", action="store_true", help="only (re)write the summary of existing results")
+    p.add_argument("--distributed", action="store_true",
+                   help="multi-host: jax.distributed.initialize() with cluster auto-detection (SLURM, Open MPI)")
+    p.add_argument("--coordinator", default=None, help="multi-host: HOST:PORT of process 0 (with the next two)")
+    p.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes")
+    p.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
+    p.set_defaults(func=cmd_eval, subparser=p)
     args = parser.parse_args(argv)
     return args.func(args, args.subparser)
 

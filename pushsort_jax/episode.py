@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import functools
-from typing import Callable
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -40,6 +40,21 @@ E_other still sees classes 10-30 cm apart. See benchmarks/ for the measured effe
 """
 
 PushFn = Callable[[World, SceneArrays, WorldState, jax.Array], tuple[WorldState, PushInfo]]
+
+RolloutPolicyFn = Callable[[Any, World, SceneArrays], mcts_lib.RolloutPolicy]
+"""``(params, world, arrays) -> RolloutPolicy``: builds pi_roll of one trial.
+
+A learned policy renders I(x), which needs the trial's classes and obstacles (``arrays``);
+its weights come in as ``params``, a traced argument of `run_episode`, so that they are not
+baked into the compiled program as constants. The function itself is static (it is part of
+the hashable `PlannerConfig`).
+"""
+
+
+def uniform_rollout(params, world: World, arrays: SceneArrays) -> mcts_lib.RolloutPolicy:
+    """pi_roll^0 of Sec. V-C: uniform over the valid actions (ignores ``params``)."""
+    del params, world, arrays
+    return mcts_lib.uniform_rollout_policy
 
 
 class FailureReason(enum.IntEnum):
@@ -63,22 +78,48 @@ class PlannerConfig:
     """Everything the closed loop needs besides the scene (frozen, hashable, static).
 
     Attributes:
-      mcts: the search's parameters (n_min, n_max, K, d_max, C, nu_t, variant).
+      planner: what computes (a*, g_hat) in each step: an `mcts.MCTSConfig` ("Ours",
+        "Ours-avg", "MCTS-no-rollout") or a baseline of `baselines` (Sec. VI-B). Anything
+        with the `mcts.Planner` methods works.
       lam: lambda of the reward (Eq. 3-5).
       trap_threshold: nu of IsTrapped (Sec. V-B); default 0.05.
-      use_trap_test: whether the (g_hat - g(x)) / |g(x)| < nu test ends an episode.
+      use_trap_test: whether the (g_hat - g(x)) / |g(x)| < nu test ends an episode; ``None``
+        (default) takes the planner's ``uses_trap_test`` (on for every planner that looks
+        further than one push; see `baselines.GreedyOneStep`).
       max_no_contact: consecutive actions without contact allowed (Sec. VI-A: 15).
       max_steps: the step cap of an episode.
+      rollout_policy: builds pi_roll for a trial (`RolloutPolicyFn`); uniform by default.
+      reward_fn: g(x), ``(world, arrays, state, *, num_classes, lam) -> f32[]``; `reward`
+        (Eq. 7) by default. The search maximises it and IsTrapped compares with it; success
+        is always Sorted(x) of Eq. (2). Swap it for a research variant (another term mix).
     """
 
-    mcts: mcts_lib.MCTSConfig = mcts_lib.MCTSConfig()
+    planner: Any = mcts_lib.MCTSConfig()
     lam: float = DEFAULT_LAMBDA
     trap_threshold: float = 0.05
-    use_trap_test: bool = True
+    use_trap_test: bool | None = None
     max_no_contact: int = 15
     max_steps: int = 300
+    rollout_policy: RolloutPolicyFn = uniform_rollout
+    reward_fn: Callable[..., jax.Array] = None  # `reward`; set in __post_init__ (defined below)
+
+    @property
+    def trap_test(self) -> bool:
+        """Whether IsTrapped's improvement test is on (`use_trap_test`, else the planner's default)."""
+        if self.use_trap_test is None:
+            return bool(getattr(self.planner, "uses_trap_test", True))
+        return bool(self.use_trap_test)
 
     def __post_init__(self):
+        for name in ("init_memory", "plan"):
+            if not callable(getattr(self.planner, name, None)):
+                raise ValueError(f"planner: {type(self.planner).__name__} has no {name}() (see mcts.Planner)")
+        if self.reward_fn is None:
+            object.__setattr__(self, "reward_fn", reward)
+        if not callable(self.reward_fn):
+            raise ValueError(f"reward_fn: must be callable, got {self.reward_fn!r}")
+        if not callable(self.rollout_policy):
+            raise ValueError(f"rollout_policy: must be callable, got {self.rollout_policy!r}")
         if not self.lam > 0:
             raise ValueError(f"lam: must be positive, got {self.lam}")
         if not self.trap_threshold >= 0:
@@ -108,9 +149,10 @@ def sorted_state(world: World, arrays: SceneArrays, state: WorldState, *, num_cl
     )
 
 
-def search_model(world: World, arrays: SceneArrays, push_fn: PushFn, *, num_classes: int, lam: float) -> mcts_lib.SearchModel:
-    """The MCTS environment of one trial: Gamma = ``push_fn``, g = Eq. (7)."""
-    g = functools.partial(reward, world, arrays, num_classes=num_classes, lam=lam)
+def search_model(world: World, arrays: SceneArrays, push_fn: PushFn, *, num_classes: int, lam: float,
+                 reward_fn=reward) -> mcts_lib.SearchModel:
+    """The MCTS environment of one trial: Gamma = ``push_fn``, g = ``reward_fn`` (Eq. 7)."""
+    g = functools.partial(reward_fn, world, arrays, num_classes=num_classes, lam=lam)
 
     def step(state, action):
         nxt, info = push_fn(world, arrays, state, action)
@@ -147,6 +189,8 @@ class EpisodeState:
       contacts: ``[T]`` bool.
       iterations: ``[T]`` i32 MCTS iterations spent on action t.
       q_values: ``[T, A]`` root exploitation terms Q(A) before action t (training data).
+      memory: what the planner carries from one step to the next (ILS's trajectory; empty
+        for MCTS).
     """
 
     state: WorldState
@@ -164,6 +208,7 @@ class EpisodeState:
     contacts: jax.Array
     iterations: jax.Array
     q_values: jax.Array
+    memory: Any = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,7 +235,7 @@ def init_episode(problem: Problem, config: PlannerConfig, arrays: SceneArrays, s
     """The loop's carry at the initial state (for one trial)."""
     t = config.max_steps
     n = problem.world.num_objects
-    g0 = reward(problem.world, arrays, state, num_classes=problem.num_classes, lam=config.lam)
+    g0 = config.reward_fn(problem.world, arrays, state, num_classes=problem.num_classes, lam=config.lam)
     done = sorted_state(problem.world, arrays, state, num_classes=problem.num_classes, eps=problem.eps)
     return EpisodeState(
         state=state,
@@ -208,28 +253,32 @@ def init_episode(problem: Problem, config: PlannerConfig, arrays: SceneArrays, s
         contacts=jnp.zeros(t, bool),
         iterations=jnp.zeros(t, jnp.int32),
         q_values=jnp.zeros((t, world_lib.NUM_ACTIONS), jnp.float32),
+        memory=config.planner.init_memory(world_lib.NUM_ACTIONS),
     )
 
 
 def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, execute_arrays: SceneArrays,
-                 carry: EpisodeState, rollout_policy: mcts_lib.RolloutPolicy = mcts_lib.uniform_rollout_policy) -> EpisodeState:
+                 carry: EpisodeState, policy_params=None) -> EpisodeState:
     """One pass of Algorithm 1's loop body: MCTS(x), IsTrapped, Execute(a*), observe.
 
-    Does nothing once ``carry.done``. Pure; jit and vmap it from outside.
+    Does nothing once ``carry.done``. Pure; jit and vmap it from outside. ``policy_params``
+    are the rollout policy's weights (see `RolloutPolicyFn`).
     """
     world = problem.world
-    model = search_model(world, arrays, problem.plan_push, num_classes=problem.num_classes, lam=config.lam)
+    model = search_model(world, arrays, problem.plan_push, num_classes=problem.num_classes, lam=config.lam,
+                         reward_fn=config.reward_fn)
+    policy = config.rollout_policy(policy_params, world, arrays)
     key, search_key = jax.random.split(carry.key)
-    out = mcts_lib.search(model, config.mcts, search_key, carry.state, rollout_policy)
+    out, memory = config.planner.plan(model, search_key, carry.state, carry.memory, policy)
     g = out.root_reward
-    trapped = config.use_trap_test & (out.improvement < config.trap_threshold)
+    trapped = config.trap_test & (out.improvement < config.trap_threshold)
     no_action = out.no_valid_action
     action = jnp.maximum(out.action, 0)
     execute = problem.execute_push or problem.plan_push
     nxt, info = execute(world, execute_arrays, carry.state, action)
     go = ~trapped & ~no_action
     no_contact = jnp.where(info.contact, 0, carry.no_contact + 1)
-    g_next = reward(world, arrays, nxt, num_classes=problem.num_classes, lam=config.lam)
+    g_next = config.reward_fn(world, arrays, nxt, num_classes=problem.num_classes, lam=config.lam)
     is_sorted_next = sorted_state(world, arrays, nxt, num_classes=problem.num_classes, eps=problem.eps)
     step = carry.step + 1
     failure = jnp.select(
@@ -258,20 +307,21 @@ def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, e
         contacts=carry.contacts.at[i].set(go & info.contact),
         iterations=carry.iterations.at[i].set(out.num_iterations),
         q_values=carry.q_values.at[i].set(out.q_values),
+        memory=memory,
     )
     return jax.tree.map(lambda new, old: jnp.where(carry.done, old, new), updated, carry)
 
 
 def run_episode(problem: Problem, config: PlannerConfig, arrays: SceneArrays, state: WorldState, key: jax.Array,
-                execute_arrays: SceneArrays | None = None,
-                rollout_policy: mcts_lib.RolloutPolicy = mcts_lib.uniform_rollout_policy) -> EpisodeState:
+                execute_arrays: SceneArrays | None = None, policy_params=None) -> EpisodeState:
     """A whole episode of Algorithm 1 for one trial, as one `lax.while_loop`.
 
-    Vmap it over trials (``arrays``, ``state``, ``key`` batched) for a batch evaluation.
+    Vmap it over trials (``arrays``, ``state``, ``key`` batched; ``policy_params`` not) for a
+    batch evaluation; `evaluate.run_trials` does that and shards the trials over devices.
     """
     execute_arrays = arrays if execute_arrays is None else execute_arrays
     carry = init_episode(problem, config, arrays, state, key)
-    body = functools.partial(episode_step, problem, config, arrays, execute_arrays, rollout_policy=rollout_policy)
+    body = functools.partial(episode_step, problem, config, arrays, execute_arrays, policy_params=policy_params)
     return jax.lax.while_loop(lambda c: ~c.done, body, carry)
 
 
@@ -293,7 +343,8 @@ def versions() -> dict:
 
 
 def solve(spec, config: PlannerConfig, key: jax.Array, push_fn: PushFn = world_lib.push,
-          physics: world_lib.PhysicsConfig = world_lib.PhysicsConfig(), on_step=None) -> tuple[dict, EpisodeState]:
+          physics: world_lib.PhysicsConfig = world_lib.PhysicsConfig(), on_step=None,
+          policy_params=None) -> tuple[dict, EpisodeState]:
     """Sort one scene with Algorithm 1, stepping the jitted loop body from the host.
 
     Returns a result dict (success, failure_reason, steps, planning_seconds_per_action,
@@ -313,7 +364,7 @@ def solve(spec, config: PlannerConfig, key: jax.Array, push_fn: PushFn = world_l
     seconds = []
     while not bool(carry.done):
         t0 = time.perf_counter()
-        carry = jax.block_until_ready(step_fn(carry))
+        carry = jax.block_until_ready(step_fn(carry, policy_params))
         seconds.append(time.perf_counter() - t0)
         i = int(carry.step)
         if on_step is not None and i > 0:

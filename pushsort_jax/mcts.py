@@ -295,6 +295,19 @@ class MCTSConfig:
         elif not callable(self.variant):
             raise ValueError(f"variant must be a name or a callable, got {self.variant!r}")
 
+    # -- the Planner protocol (see `Plan`): how the closed loop calls MCTS ------------------
+
+    uses_trap_test = True
+
+    def init_memory(self, num_actions: int):
+        """MCTS keeps nothing between steps (Algorithm 1 re-initialises the tree)."""
+        del num_actions
+        return ()
+
+    def plan(self, model: "SearchModel", key: jax.Array, state: State, memory, rollout_policy: "RolloutPolicy"):
+        """``a*, g_hat <- MCTS(x)`` of Algorithm 1."""
+        return search(model, self, key, state, rollout_policy).plan(), memory
+
     @property
     def capacity(self) -> int:
         """Number of tree nodes: root + one per iteration."""
@@ -392,6 +405,38 @@ def relative_improvement(best_reward: jax.Array, root_reward: jax.Array) -> jax.
 
 
 @pytree_dataclass
+class Plan:
+    """What a planner hands the closed loop for one state: ``a*, g_hat`` of Algorithm 1.
+
+    Every planner (MCTS here, the baselines of `baselines`) is a frozen dataclass with
+
+    * ``uses_trap_test: bool``, whether IsTrapped's improvement test applies by default;
+    * ``init_memory(num_actions) -> memory``, a pytree carried between steps;
+    * ``plan(model, key, state, memory, rollout_policy) -> (Plan, memory)``, for ONE state;
+      the returned memory is what the next step sees if ``Plan.action`` gets executed (the
+      episode ends otherwise).
+
+    Attributes:
+      action: ``i32[]`` the action to execute (-1 if there is none).
+      best_reward: ``f32[]`` g_hat, the best reward the planner predicts reaching.
+      root_reward: ``f32[]`` g(x) of the state planned from.
+      improvement: ``f32[]`` (g_hat - g(x)) / |g(x)|, for IsTrapped.
+      q_values: ``f32[A]`` per-action scores in [0, 1] (for MCTS the root exploitation
+        terms of Eq. 10, the learned policy's training targets).
+      num_iterations: ``i32[]`` iterations (simulated leaves or rollouts) spent.
+      no_valid_action: ``bool[]`` nothing can be executed.
+    """
+
+    action: jax.Array
+    best_reward: jax.Array
+    root_reward: jax.Array
+    improvement: jax.Array
+    q_values: jax.Array
+    num_iterations: jax.Array
+    no_valid_action: jax.Array
+
+
+@pytree_dataclass
 class SearchOutput:
     """Result of :func:`search` for one instance.
 
@@ -429,8 +474,13 @@ class SearchOutput:
     no_valid_action: jax.Array
     tree: Tree
 
+    def plan(self) -> Plan:
+        return Plan(action=self.action, best_reward=self.best_reward, root_reward=self.root_reward,
+                    improvement=self.improvement, q_values=self.q_values, num_iterations=self.num_iterations,
+                    no_valid_action=self.no_valid_action)
 
-def _where_tree(condition: jax.Array, on_true: State, on_false: State) -> State:
+
+def where_tree(condition: jax.Array, on_true: State, on_false: State) -> State:
     """Per-lane ``where`` over a batched state pytree (lane axis first)."""
 
     def pick(a, b):
@@ -440,7 +490,7 @@ def _where_tree(condition: jax.Array, on_true: State, on_false: State) -> State:
     return jax.tree.map(pick, on_true, on_false)
 
 
-def _masked_categorical(key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
+def masked_categorical(key: jax.Array, logits: jax.Array, mask: jax.Array) -> jax.Array:
     return jax.random.categorical(key, jnp.where(mask, logits, -jnp.inf)).astype(jnp.int32)
 
 
@@ -480,7 +530,7 @@ def _select_wave(
             (jnp.asarray(tree_lib.ROOT, jnp.int32), jnp.zeros((tree.capacity,), bool)),
         )
         path = path.at[node].set(True) & active
-        action = _masked_categorical(
+        action = masked_categorical(
             jax.random.fold_in(wave_key, slot),
             jnp.zeros((tree.num_actions,), jnp.float32),
             tree_lib.untried_actions(tree, node),
@@ -503,7 +553,7 @@ def _select_wave(
     return tree, nodes, actions, active, paths
 
 
-def _rollouts(
+def truncated_rollouts(
     model: SearchModel,
     config: MCTSConfig,
     rollout_policy: RolloutPolicy,
@@ -531,12 +581,12 @@ def _rollouts(
         policy_keys, action_keys = keys[:, 0], keys[:, 1]
         mask = action_mask(states)
         logits = policy(policy_keys, states, mask)
-        actions = jax.vmap(_masked_categorical)(action_keys, logits, mask)
+        actions = jax.vmap(masked_categorical)(action_keys, logits, mask)
         can_act = alive & jnp.any(mask, axis=-1)
         transition = step(states, actions)
         ok = can_act & transition.valid
         g_max = jnp.where(ok, jnp.maximum(g_max, transition.reward), g_max)
-        states = _where_tree(ok, transition.state, states)
+        states = where_tree(ok, transition.state, states)
         return (states, g_max, ok), None
 
     (_, g_max, _), _ = jax.lax.scan(
@@ -566,13 +616,13 @@ def _run_wave(
     created = active & transition.valid
     # Lanes that create no node continue from their (valid) parent state and
     # are discarded, so no model function ever sees an invalid state.
-    start_states = _where_tree(created, transition.state, parent_states)
+    start_states = where_tree(created, transition.state, parent_states)
     new_masks = jax.vmap(model.action_mask)(start_states)
     assert_shape(new_masks, (config.num_leaves, model.num_actions))
     new_masks = jnp.asarray(new_masks, bool)
 
     reward = jnp.asarray(transition.reward, jnp.float32)
-    g_max = _rollouts(
+    g_max = truncated_rollouts(
         model,
         config,
         rollout_policy,

@@ -370,8 +370,10 @@ def make_world(layout: Layout | SceneSpec, physics: PhysicsConfig = PhysicsConfi
         layout = Layout.of(layout)
     xml = build_mjcf(layout, physics)
     mj_model = mujoco.MjModel.from_xml_string(xml)
-    mjx_model = mjx.put_model(mj_model)
-    mjx_data = mjx.make_data(mjx_model)
+    # The local device: under jax.distributed, jax.devices()[0] may belong to another process.
+    device = jax.local_devices()[0]
+    mjx_model = mjx.put_model(mj_model, device=device)
+    mjx_data = mjx.make_data(mjx_model, device=device)
     name = lambda t, n: mujoco.mj_name2id(mj_model, t, n)
     obstacle_geoms = np.array(
         [name(mujoco.mjtObj.mjOBJ_GEOM, f"obstacle{k}") for k in range(layout.num_obstacles)], dtype=np.int32

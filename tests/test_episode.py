@@ -20,7 +20,7 @@ from pushsort_jax import scene as S
 
 _, C_PUSH = engines.resolve_engine("mujoco")
 
-SMALL = E.PlannerConfig(mcts=M.MCTSConfig(max_iterations=24, num_leaves=4, rollout_depth=2), max_steps=6)
+SMALL = E.PlannerConfig(planner=M.MCTSConfig(max_iterations=24, num_leaves=4, rollout_depth=2), max_steps=6)
 
 
 def _problem(spec):
@@ -124,7 +124,7 @@ def test_same_seed_same_episode(problem, spec):
 def test_a_small_scene_gets_sorted_end_to_end():
     """6 cubes, 2 classes, the real physics and planner: sorted within the step cap."""
     spec = S.sample_scene(S.SceneDistribution(num_objects=6, num_classes=2), seed=0)
-    config = E.PlannerConfig(mcts=M.MCTSConfig(max_iterations=100, num_leaves=8, rollout_depth=3), max_steps=60)
+    config = E.PlannerConfig(planner=M.MCTSConfig(max_iterations=100, num_leaves=8, rollout_depth=3), max_steps=60)
     out = _run(_problem(spec), config, spec)
     steps = int(out.step)
     assert bool(out.success), (E.FailureReason(int(out.failure)).label, steps)

@@ -1,0 +1,202 @@
+"""Experiments of Sec. VI as frozen configs: tasks x methods x trials, with the paper's numbers.
+
+One `Experiment` per table or figure of the paper lives in ``configs/<name>.py`` (a module
+defining ``EXPERIMENT``); `load_experiment` finds it by name or path. `evaluate` runs one.
+
+The config hash (`Experiment.digest`) covers everything that changes a trial's result:
+tasks, methods, physics and the resolved engine; not the trial count, the batch size or the
+device count, so a run can be extended with more trials, resumed on another batch size, or
+sharded differently, and still append to the same results.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import importlib.util
+import json
+import math
+import pathlib
+import sys
+from typing import Any, Mapping
+
+from pushsort_jax import episode as episode_lib
+from pushsort_jax import world as world_lib
+from pushsort_jax.scene import SceneDistribution
+
+
+@dataclasses.dataclass(frozen=True)
+class PaperResult:
+    """One cell of the paper: success rate in [0, 1] and steps mean +- standard error."""
+
+    success_rate: float
+    steps_mean: float | None = None
+    steps_sem: float | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """A row of a table: which scenes, and how the executed world differs from the model.
+
+    Attributes:
+      name: e.g. ``"20 objs, 2 classes"``.
+      scene: the distribution trial i samples its scene from (``sample_scene(scene, seed)``).
+      friction_noise: p of Table III: the executed model multiplies each object's ground
+        friction by 1 + p z, z ~ N(0, 1) per object and trial, drawn again while the factor
+        is below 0.05 (friction must stay positive); the planner's model stays nominal.
+    """
+
+    name: str
+    scene: SceneDistribution
+    friction_noise: float = 0.0
+
+    def __post_init__(self):
+        if not self.name:
+            raise ValueError("task name: must not be empty")
+        if not isinstance(self.scene, SceneDistribution):
+            raise ValueError(f"task {self.name!r}: scene must be a SceneDistribution, got {type(self.scene).__name__}")
+        if not (math.isfinite(self.friction_noise) and self.friction_noise >= 0):
+            raise ValueError(f"task {self.name!r}: friction_noise must be >= 0, got {self.friction_noise}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+    """A column: a planner configuration, and optionally a learned rollout policy.
+
+    Attributes:
+      name: e.g. ``"Ours"``.
+      planner: the closed loop's configuration (planner, lambda, nu, step cap, ...).
+      policy: path of a learned-policy checkpoint (`policy.load_policy`), or None for the
+        uniform rollout policy.
+    """
+
+    name: str
+    planner: episode_lib.PlannerConfig
+    policy: str | None = None
+
+    def __post_init__(self):
+        if not self.name:
+            raise ValueError("method name: must not be empty")
+        if not isinstance(self.planner, episode_lib.PlannerConfig):
+            raise ValueError(f"method {self.name!r}: planner must be an episode.PlannerConfig")
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """A table or figure of Sec. VI.
+
+    Attributes:
+      name: the config's name (``configs/<name>.py``).
+      description: which part of the paper, and the setting.
+      tasks, methods: rows and columns; every method runs on every task.
+      trials: trials per cell (the paper: 100); ``pushsort eval --trials`` overrides it.
+      paper: the paper's numbers, ``{(task name, method name): PaperResult}``.
+      physics: the transition's settings.
+      engine: ``"auto"``, ``"mjx"`` or ``"mujoco"`` (see `engines`).
+      batch_size: trials per compiled program (rounded up to a multiple of the device count).
+    """
+
+    name: str
+    description: str
+    tasks: tuple[Task, ...]
+    methods: tuple[Method, ...]
+    trials: int = 100
+    paper: Mapping[tuple[str, str], PaperResult] = dataclasses.field(default_factory=dict)
+    physics: world_lib.PhysicsConfig = world_lib.PhysicsConfig()
+    engine: str = "auto"
+    batch_size: int = 16
+
+    def __post_init__(self):
+        object.__setattr__(self, "tasks", tuple(self.tasks))
+        object.__setattr__(self, "methods", tuple(self.methods))
+        if not self.tasks:
+            raise ValueError(f"{self.name}: tasks must not be empty")
+        if not self.methods:
+            raise ValueError(f"{self.name}: methods must not be empty")
+        for what, items in (("task", self.tasks), ("method", self.methods)):
+            names = [x.name for x in items]
+            dupes = sorted({n for n in names if names.count(n) > 1})
+            if dupes:
+                raise ValueError(f"{self.name}: duplicate {what} names {dupes}")
+        for field in ("trials", "batch_size"):
+            value = getattr(self, field)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{self.name}: {field} must be a positive int, got {value!r}")
+        task_names = {t.name for t in self.tasks}
+        method_names = {m.name for m in self.methods}
+        for task, method in self.paper:
+            if task not in task_names or method not in method_names:
+                raise ValueError(f"{self.name}: paper cell ({task!r}, {method!r}) names no task x method of the experiment")
+
+    def cells(self):
+        """(task, method) pairs in table order."""
+        return [(t, m) for t in self.tasks for m in self.methods]
+
+    def digest(self, engine: str) -> str:
+        """sha256 (16 hex digits) of what determines the results; see the module docstring."""
+        payload = dict(tasks=to_jsonable(self.tasks), methods=to_jsonable(self.methods),
+                       physics=to_jsonable(self.physics), engine=engine)
+        text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def to_jsonable(obj: Any):
+    """Dataclasses, tuples and callables as plain JSON (callables by qualified name, stable
+    across processes, unlike their repr)."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        out = {"__type__": type(obj).__name__}
+        out.update({f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)})
+        return out
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if callable(obj):
+        return f"{getattr(obj, '__module__', '?')}.{getattr(obj, '__qualname__', repr(obj))}"
+    if isinstance(obj, (int, float, str, bool, type(None))):
+        return obj
+    return repr(obj)
+
+
+# ----------------------------------------------------------------------------------------
+# Finding configs
+
+
+def config_dirs() -> list[pathlib.Path]:
+    """Where config names are looked up: ./configs, then the repository's configs/."""
+    here = pathlib.Path.cwd() / "configs"
+    repo = pathlib.Path(__file__).resolve().parents[1] / "configs"
+    return [d for d in dict.fromkeys([here, repo]) if d.is_dir()]
+
+
+def available_configs() -> list[str]:
+    return sorted({p.stem for d in config_dirs() for p in d.glob("*.py") if not p.stem.startswith("_")})
+
+
+def load_experiment(name_or_path: str) -> Experiment:
+    """The ``EXPERIMENT`` of ``configs/<name>.py``, or of a .py file given by path.
+
+    Raises ValueError naming the config if it does not exist or defines no valid Experiment.
+    """
+    path = pathlib.Path(name_or_path)
+    if path.suffix != ".py":
+        found = [d / f"{name_or_path}.py" for d in config_dirs() if (d / f"{name_or_path}.py").is_file()]
+        if not found:
+            raise ValueError(f"unknown config {name_or_path!r}; available: {', '.join(available_configs()) or 'none'}")
+        path = found[0]
+    elif not path.is_file():
+        raise ValueError(f"config file {name_or_path!r} does not exist")
+    spec = importlib.util.spec_from_file_location(f"pushsort_config_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    # Configs share helpers (configs/_common.py) imported by plain module name.
+    sys.path.insert(0, str(path.resolve().parent))
+    try:
+        spec.loader.exec_module(module)
+    except (ValueError, TypeError) as err:
+        raise ValueError(f"config {path}: {err}") from None
+    finally:
+        sys.path.remove(str(path.resolve().parent))
+    exp = getattr(module, "EXPERIMENT", None)
+    if not isinstance(exp, Experiment):
+        raise ValueError(f"config {path}: defines no EXPERIMENT = experiment.Experiment(...)")
+    return exp

@@ -1,0 +1,237 @@
+"""`pushsort eval`: configs, resumable results, summaries, sharding over devices and processes.
+
+The slow parts run real evaluations of the ``smoke`` config: one is killed with SIGKILL
+mid-run and resumed; the sharded (two fake CPU devices) and the multi-process
+(``jax.distributed``, two local processes) runs must reproduce the single-device trials.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from pushsort_jax import cli, evaluate, experiment
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SMOKE = experiment.load_experiment("smoke")
+ENV = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
+
+
+def lines(path):
+    with open(path) as f:
+        return [json.loads(line) for line in f]
+
+
+def key(row):
+    return (row["task"], row["method"], row["seed"])
+
+
+# -- configs -------------------------------------------------------------------------------
+
+
+def test_every_shipped_config_loads_with_the_papers_numbers():
+    names = experiment.available_configs()
+    assert {"smoke", "table1", "table2", "table3_noise", "fig5_ushapes", "fig6_obstacles", "fig7_workspace"} <= set(names)
+    table1 = experiment.load_experiment("table1")
+    assert len(table1.tasks) == 6 and len(table1.methods) == 7 and len(table1.paper) == 42
+    assert table1.paper[("20 objs, 2 classes", "Ours")] == experiment.PaperResult(1.0, 36.1, 1.3)
+    assert table1.paper[("30 objs, 4 classes", "ILS-6")].steps_mean == 726.5
+    table2 = experiment.load_experiment("table2")
+    assert table2.paper[("40 objs, 4 classes", "Ours")] == experiment.PaperResult(0.71, 234.2, 11.0)
+    assert table2.methods[0].planner.planner.min_iterations == 500
+    noise = experiment.load_experiment("table3_noise")
+    assert {t.friction_noise for t in noise.tasks} == {0.0, 0.5, 0.75}
+
+
+def test_unknown_and_malformed_configs_are_refused_by_name(tmp_path):
+    with pytest.raises(ValueError, match="unknown config 'tabel1'.*table1"):
+        experiment.load_experiment("tabel1")
+    bad = tmp_path / "bad.py"
+    bad.write_text(textwrap.dedent("""
+        from pushsort_jax import episode
+        from pushsort_jax.experiment import Experiment, Method, Task
+        from pushsort_jax.scene import SceneDistribution
+        EXPERIMENT = Experiment(name="bad", description="", trials=0,
+            tasks=(Task("t", SceneDistribution(num_objects=6, num_classes=2)),),
+            methods=(Method("m", episode.PlannerConfig()),))
+    """))
+    with pytest.raises(ValueError, match="trials must be a positive int, got 0"):
+        experiment.load_experiment(str(bad))
+    (tmp_path / "none.py").write_text("X = 1\n")
+    with pytest.raises(ValueError, match="defines no EXPERIMENT"):
+        experiment.load_experiment(str(tmp_path / "none.py"))
+    with pytest.raises(ValueError, match="friction_noise"):
+        experiment.Task("t", SceneDistribution_(), friction_noise=-1.0)
+
+
+def SceneDistribution_():
+    from pushsort_jax.scene import SceneDistribution
+
+    return SceneDistribution(num_objects=6, num_classes=2)
+
+
+def test_the_config_hash_ignores_trials_and_batch_size_but_not_the_setting():
+    import dataclasses
+
+    base = SMOKE.digest("mujoco")
+    assert dataclasses.replace(SMOKE, trials=50, batch_size=7).digest("mujoco") == base
+    assert SMOKE.digest("mjx") != base
+    other = dataclasses.replace(SMOKE, methods=SMOKE.methods[:1])
+    assert other.digest("mujoco") != base
+
+
+def test_cli_errors_name_the_flag_before_any_work(capsys):
+    for argv, message in ((["eval", "nope"], "unknown config 'nope'"), (["eval", "smoke", "--trials", "0"], "--trials"),
+                          (["eval", "smoke", "--tasks", "99 objs"], "unknown task '99 objs'")):
+        with pytest.raises(SystemExit) as err:
+            cli.main(argv + ["--out", "/nonexistent/never"])
+        assert err.value.code == 2
+        assert message in capsys.readouterr().err
+
+
+def test_a_directory_of_another_config_is_refused_before_any_work(tmp_path):
+    (tmp_path / "experiment.json").write_text(json.dumps(dict(name="table1", config_hash="0123", engine="mujoco")))
+    with pytest.raises(ValueError, match="holds results of config 'table1'"):
+        evaluate.run(SMOKE, str(tmp_path), engine="mujoco")
+    assert not (tmp_path / "results.jsonl").exists()
+
+
+def test_lines_of_another_config_are_never_mixed_in(tmp_path):
+    digest = SMOKE.digest("mujoco")
+    evaluate.prepare_out_dir(str(tmp_path), SMOKE, digest, "mujoco")
+    (tmp_path / "results.p1.jsonl").write_text(json.dumps(dict(task="a", method="b", seed=0, config_hash="ffff")) + "\n")
+    with pytest.raises(ValueError, match="results.p1.jsonl: holds results of config hash ffff"):
+        evaluate.run(SMOKE, str(tmp_path), engine="mujoco")
+
+
+# -- a real run, killed and resumed ------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def resumed(tmp_path_factory):
+    """Kill `pushsort eval smoke` after its first batch, tear its last line, resume in-process."""
+    out = str(tmp_path_factory.mktemp("smoke"))
+    results = os.path.join(out, "results.jsonl")
+    proc = subprocess.Popen([sys.executable, "-m", "pushsort_jax.cli", "eval", "smoke", "--out", out],
+                            cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if os.path.exists(results) and len(lines(results)) >= SMOKE.batch_size:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run ended before it could be killed: " + proc.stderr.read().decode()[-2000:]
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before = lines(results)
+    assert 0 < len(before) < 12
+    with open(results, "a") as f:
+        f.write('{"task": "6 objs, 2 classes", "method": "Ours", "se')  # a write cut off mid-line
+    assert cli.main(["eval", "smoke", "--out", out]) == 0
+    return out, before
+
+
+def test_a_killed_run_resumes_without_losing_or_repeating_a_trial(resumed):
+    out, before = resumed
+    after = lines(os.path.join(out, "results.jsonl"))
+    assert after[: len(before)] == before  # nothing rewritten
+    keys = [key(r) for r in after]
+    assert len(keys) == len(set(keys)) == 12  # 2 tasks x 2 methods x 3 trials, each once
+    assert {k for k in keys} == {(t.name, m.name, s) for t, m in SMOKE.cells() for s in range(3)}
+    for row in after:
+        assert {"task", "method", "seed", "success", "failure_reason", "steps", "planning_seconds_per_action",
+                "config_hash", "versions"} <= set(row)
+        assert row["config_hash"] == SMOKE.digest("mujoco")
+    # A second resume has nothing to do.
+    assert evaluate.run(SMOKE, out, progress=False) == []
+
+
+def test_the_summary_has_the_papers_columns_and_counts(resumed):
+    out, _ = resumed
+    with open(os.path.join(out, "summary.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0]) == evaluate.SUMMARY_COLUMNS
+    assert len(rows) == 4 and all(r["trials"] == "3" for r in rows)
+    results = lines(os.path.join(out, "results.jsonl"))
+    for r in rows:
+        cell = [x for x in results if x["task"] == r["task"] and x["method"] == r["method"]]
+        assert float(r["success_rate"]) == pytest.approx(np.mean([x["success"] for x in cell]))
+        ok = [x["steps"] for x in cell if x["success"]]
+        assert (r["steps_mean"] == "") == (not ok)
+        if ok:
+            assert float(r["steps_mean"]) == pytest.approx(np.mean(ok))
+        assert r["paper_success_rate"] == ""  # the smoke config has no paper numbers
+    md = open(os.path.join(out, "summary.md")).read()
+    assert "only 3 trials" in md
+    assert os.path.getsize(os.path.join(out, "summary.png")) > 1000
+
+
+def test_summary_puts_the_papers_number_beside_ours(tmp_path, resumed):
+    import dataclasses
+
+    out, _ = resumed
+    paper = {("8 objs, 2 classes", "Ours"): experiment.PaperResult(0.5, 12.0, 1.5)}
+    table = evaluate.summarize(dataclasses.replace(SMOKE, paper=paper), out)
+    cell = next(r for r in table if r["task"] == "8 objs, 2 classes" and r["method"] == "Ours")
+    assert (cell["paper_success_rate"], cell["paper_steps_mean"]) == (0.5, 12.0)
+
+
+# -- sharding over devices and processes -------------------------------------------------------
+
+SHARD_RUN = """
+import sys
+from pushsort_jax import evaluate, experiment
+exp = experiment.load_experiment("smoke")
+evaluate.run(exp, sys.argv[1], tasks=["6 objs, 2 classes"], methods=["Ours"], batch_size=3,
+             progress=False)
+"""
+
+
+def _compare(rows, reference):
+    ref = {key(r): r for r in reference}
+    assert rows and len({key(r) for r in rows}) == len(rows)
+    for r in rows:
+        want = ref[key(r)]
+        assert (r["success"], r["steps"], r["failure_reason"]) == (want["success"], want["steps"], want["failure_reason"])
+        assert r["final_reward"] == pytest.approx(want["final_reward"], rel=1e-5)
+
+
+def test_trials_sharded_over_two_devices_match_one_device(tmp_path, resumed):
+    out, _ = resumed
+    env = dict(ENV, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    subprocess.run([sys.executable, "-c", SHARD_RUN, str(tmp_path)], cwd=REPO, env=env, check=True, timeout=600)
+    rows = lines(tmp_path / "results.jsonl")
+    assert len(rows) == 3 and {r["num_devices"] for r in rows} == {2}
+    assert {r["batch_size"] for r in rows} == {4}  # 3 rounded up to a multiple of the device count
+    _compare(rows, lines(os.path.join(out, "results.jsonl")))
+
+
+def test_two_processes_with_jax_distributed_write_their_own_lines_and_merge(tmp_path, resumed):
+    out, _ = resumed
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+
+    # The README's multi-host command, with both "hosts" on this machine.
+    procs = [subprocess.Popen([sys.executable, "-m", "pushsort_jax.cli", "eval", "smoke", "--tasks", "6 objs, 2 classes",
+                               "--methods", "Ours", "--batch-size", "3", "--out", str(tmp_path),
+                               "--coordinator", f"localhost:{port}", "--num-processes", "2", "--process-id", str(i)],
+                              cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) for i in range(2)]
+    for proc in procs:
+        assert proc.wait(timeout=600) == 0, proc.stderr.read().decode()[-3000:]
+    own = [lines(tmp_path / f"results.p{i}.jsonl") for i in range(2)]
+    assert all(own) and {r["process"] for r in own[1]} == {1}
+    merged = evaluate.load_results(str(tmp_path))
+    assert len(merged) == 3 == len(own[0]) + len(own[1])
+    _compare(merged, lines(os.path.join(out, "results.jsonl")))
+    table = evaluate.summarize(SMOKE, str(tmp_path))
+    assert [r["trials"] for r in table if r["task"] == "6 objs, 2 classes"] == [3, 0]
