@@ -82,8 +82,8 @@ class GreedyOneStep:
 
     uses_trap_test = False
 
-    def init_memory(self, num_actions: int):
-        del num_actions
+    def init_memory(self, state, num_actions: int):
+        del state, num_actions
         return ()
 
     def plan(self, model: SearchModel, key, state, memory, rollout_policy):
@@ -120,8 +120,8 @@ class GreedyRollout:
         if self.num_leaves > self.num_rollouts:
             raise ValueError(f"num_leaves: {self.num_leaves} exceeds num_rollouts={self.num_rollouts}")
 
-    def init_memory(self, num_actions: int):
-        del num_actions
+    def init_memory(self, state, num_actions: int):
+        del state, num_actions
         return ()
 
     def plan(self, model: SearchModel, key, state, memory, rollout_policy):
@@ -188,9 +188,9 @@ class IteratedLocalSearch:
         if self.num_leaves > self.num_iterations:
             raise ValueError(f"num_leaves: {self.num_leaves} exceeds num_iterations={self.num_iterations}")
 
-    def init_memory(self, num_actions: int):
+    def init_memory(self, state, num_actions: int):
         """``(actions i32[depth], remaining i32[])``: the rest of the executed trajectory."""
-        del num_actions
+        del state, num_actions
         return (jnp.zeros(self.depth, jnp.int32), jnp.asarray(0, jnp.int32))
 
     # One lane: simulate ``depth`` steps from ``start``; step t < length uses ``actions[t]``
@@ -278,8 +278,8 @@ class GreedyPolicy:
 
     uses_trap_test = False
 
-    def init_memory(self, num_actions: int):
-        del num_actions
+    def init_memory(self, state, num_actions: int):
+        del state, num_actions
         return ()
 
     def plan(self, model: SearchModel, key, state, memory, rollout_policy):

@@ -117,11 +117,20 @@ def cmd_solve(args, parser) -> int:
     if args.engine not in ("auto", *engines.ENGINES):
         parser.error(f"--engine must be one of {['auto', *engines.ENGINES]}, got {args.engine!r}")
     engine, push_fn = engines.resolve_engine(args.engine)
+    rollout, policy_params = episode.uniform_rollout, None
+    if args.policy is not None:
+        from pushsort_jax import policy as policy_lib
+
+        try:
+            rollout, policy_params = policy_lib.load_policy(args.policy)
+        except (ValueError, OSError) as err:
+            parser.error(f"--policy: {err}")
     config = episode.PlannerConfig(
         planner=mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves, rollout_depth=args.depth,
                                  variant=args.variant),
         lam=args.lam,
         max_steps=args.max_steps,
+        rollout_policy=rollout,
     )
     try:
         spec = sample_scene(dist, seed=args.seed)
@@ -131,13 +140,15 @@ def cmd_solve(args, parser) -> int:
     print(f"engine: {engine}   device: {jax.devices()[0].platform}   scene: {spec.num_objects} objects, "
           f"{spec.num_classes} classes, {len(spec.obstacles)} obstacles, seed {args.seed}", flush=True)
     print(f"planner: n_max {args.iterations}, K {args.leaves}, d_max {args.depth}, variant {args.variant}, "
-          f"lambda {args.lam}  (the first step includes compilation)", flush=True)
+          f"lambda {args.lam}, rollout policy {args.policy or 'uniform'}  (the first step includes compilation)",
+          flush=True)
 
     def line(row):
         print(f"step {row['step']:3d}  g(x) {row['reward']:+9.4f}  g_hat {row['best_reward']:+9.4f}  "
               f"action {row['action']}  contact {int(row['contact'])}  {row['seconds']:6.2f}s", flush=True)
 
-    result, carry = episode.solve(spec, config, jax.random.key(args.seed), push_fn=push_fn, on_step=line)
+    result, carry = episode.solve(spec, config, jax.random.key(args.seed), push_fn=push_fn, on_step=line,
+                                  policy_params=policy_params)
     result.update(engine=engine, config=_config_dict(config), scene=_config_dict(dist), seed=args.seed,
                   versions=episode.versions())
     with open(os.path.join(args.out, "result.json"), "w") as f:
@@ -223,6 +234,8 @@ def main(argv=None) -> int:
     p.add_argument("--lam", type=float, default=100.0, help="lambda of the reward (default 100 = episode.DEFAULT_LAMBDA)")
     p.add_argument("--max-steps", type=int, default=150, help="step cap (default 150)")
     p.add_argument("--engine", default="auto", help="physics: mjx, mujoco or auto (default)")
+    p.add_argument("--policy", default=None, metavar="PATH",
+                   help="learned rollout policy checkpoint (pushsort train policy); default: uniform random")
     p.add_argument("--out", default="out", help="output directory (default out/)")
     p.set_defaults(func=cmd_solve, subparser=p)
     p = sub.add_parser("eval", help="run an experiment config (configs/NAME.py): batched, sharded, resumable")
@@ -242,6 +255,9 @@ def main(argv=None) -> int:
     p.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes")
     p.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
     p.set_defaults(func=cmd_eval, subparser=p)
+    from pushsort_jax import train_cli
+
+    train_cli.add_parsers(sub)
     args = parser.parse_args(argv)
     return args.func(args, args.subparser)
 

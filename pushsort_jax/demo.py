@@ -1,6 +1,6 @@
 """A few greedy one-step pushes (the Greedy-one-step rule of Sec. VI-B), for pictures.
 
-All ten actions of a state are simulated as one vmapped batch of MJX pushes; the one with
+All ten actions of a state are simulated as one vmapped batch of pushes; the one with
 the highest g(x) (Eq. 7) among the valid ones is executed.
 """
 
@@ -18,8 +18,12 @@ from pushsort_jax.episode import DEFAULT_LAMBDA, reward as state_reward, sorted_
 from pushsort_jax.scene import SceneSpec
 
 
-def greedy_pushes(spec: SceneSpec, num_pushes: int, lam: float = DEFAULT_LAMBDA, on_step=None) -> dict:
-    """Execute ``num_pushes`` greedy one-step pushes; returns the frames and per-step values."""
+def greedy_pushes(spec: SceneSpec, num_pushes: int, lam: float = DEFAULT_LAMBDA, on_step=None,
+                  push_fn=world_lib.push) -> dict:
+    """Execute ``num_pushes`` greedy one-step pushes; returns the frames and per-step values.
+
+    ``push_fn`` is the engine (`engines.resolve_engine`); MJX's `world.push` by default.
+    """
     world = world_lib.make_world(spec)
     arrays = world_lib.scene_arrays(spec)
     reward = functools.partial(state_reward, world, arrays, num_classes=spec.num_classes, lam=lam)
@@ -28,7 +32,7 @@ def greedy_pushes(spec: SceneSpec, num_pushes: int, lam: float = DEFAULT_LAMBDA,
     @jax.jit
     def step(state):
         actions = jnp.arange(world_lib.NUM_ACTIONS)
-        nexts, infos = jax.vmap(functools.partial(world_lib.push, world, arrays), in_axes=(None, 0))(state, actions)
+        nexts, infos = jax.vmap(functools.partial(push_fn, world, arrays), in_axes=(None, 0))(state, actions)
         rewards = jax.vmap(reward)(nexts)
         best = jnp.argmax(jnp.where(infos.valid, rewards, -jnp.inf))
         chosen = jax.tree.map(lambda x: x[best], nexts)

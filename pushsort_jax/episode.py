@@ -253,7 +253,7 @@ def init_episode(problem: Problem, config: PlannerConfig, arrays: SceneArrays, s
         contacts=jnp.zeros(t, bool),
         iterations=jnp.zeros(t, jnp.int32),
         q_values=jnp.zeros((t, world_lib.NUM_ACTIONS), jnp.float32),
-        memory=config.planner.init_memory(world_lib.NUM_ACTIONS),
+        memory=config.planner.init_memory(state, world_lib.NUM_ACTIONS),
     )
 
 

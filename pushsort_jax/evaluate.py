@@ -71,6 +71,17 @@ def batched_episodes(problem: episode_lib.Problem, config: episode_lib.PlannerCo
     return jax.jit(sharded)
 
 
+@functools.lru_cache(maxsize=8)
+def _world(layout: world_lib.Layout, physics: world_lib.PhysicsConfig) -> world_lib.World:
+    """One compiled world per layout, so repeated `run_batch` calls reuse their programs."""
+    return world_lib.make_world(layout, physics)
+
+
+@functools.lru_cache(maxsize=32)
+def _program(problem: episode_lib.Problem, config: episode_lib.PlannerConfig, mesh: Mesh):
+    return batched_episodes(problem, config, mesh)
+
+
 def _global(tree, mesh: Mesh, spec: PartitionSpec):
     """Host numpy leaves (identical on every process) as global arrays on ``mesh``."""
     sharding = NamedSharding(mesh, spec)
@@ -172,7 +183,7 @@ def run_batch(specs, config: episode_lib.PlannerConfig, *, seeds=None, engine: s
     if len(seeds) != len(specs):
         raise ValueError(f"seeds: {len(seeds)} seeds for {len(specs)} scenes")
     engine_name, push_fn = engines_lib.resolve_engine(engine)
-    world = world_lib.make_world(specs[0], physics)
+    world = _world(world_lib.Layout.of(specs[0]), physics)
     for i, spec in enumerate(specs):
         if world_lib.Layout.of(spec) != world.layout:
             raise ValueError(f"specs[{i}]: another layout than specs[0] (object shapes, obstacle count or workspace)")
@@ -183,7 +194,7 @@ def run_batch(specs, config: episode_lib.PlannerConfig, *, seeds=None, engine: s
     arrays, states, keys, execute = scenes.batch_arrays(batch, friction_noise)
     problem = episode_lib.Problem(world=world, num_classes=specs[0].num_classes, eps=specs[0].eps, plan_push=push_fn)
     spec = PartitionSpec(TRIAL_AXIS)
-    out = batched_episodes(problem, config, mesh)(
+    out = _program(problem, config, mesh)(
         _global(arrays, mesh, spec), _global(states, mesh, spec), _global(keys, mesh, spec),
         _global(execute, mesh, spec), _global(policy_params, mesh, PartitionSpec()))
     out = out.replace(key=jax.random.key_data(out.key))  # host numpy cannot hold typed keys
@@ -533,15 +544,13 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
 
 def plot_summary(exp: Experiment, table: list[dict], path: str) -> None:
     """Success and steps per cell, ours as bars, the paper's as black marks (Figs. 5-6 style)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from pushsort_jax.show import figure
 
     methods = [m.name for m in exp.methods]
     tasks = [t.name for t in exp.tasks]
     by = {(r["task"], r["method"]): r for r in table}
-    fig, axes = plt.subplots(1, 2, figsize=(max(8, 1.6 * len(tasks) * max(1, len(methods)) / 2), 4.2))
+    fig = figure(max(8, 1.6 * len(tasks) * max(1, len(methods)) / 2), 4.2)
+    axes = fig.subplots(1, 2)
     width = 0.8 / len(methods)
     x = np.arange(len(tasks))
     for j, m in enumerate(methods):
@@ -565,4 +574,3 @@ def plot_summary(exp: Experiment, table: list[dict], path: str) -> None:
     fig.suptitle(f"{exp.name}: ours (bars) and the paper (black marks)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -238,6 +238,11 @@ class MCTSConfig:
       improvement_threshold: nu_t of Sec. VI-C.
       variant: ``"max"`` (Eq. 10), ``"avg"`` (Ours-avg), any key of
         ``EXPLOITATION_TERMS``, or an ``ExploitationFn``.
+      reuse_tree: tree reuse (the paper's future work, Sec. VII): in the closed loop,
+        the executed action's subtree (up to ``max_iterations`` nodes) becomes the next
+        search's root if the observed state equals its state exactly (deterministic
+        execution); each search still runs its own ``max_iterations``. The tree then
+        holds ``2 max_iterations + 1`` nodes.
     """
 
     max_iterations: int = 500
@@ -247,6 +252,7 @@ class MCTSConfig:
     exploration: float = 1.0 / math.sqrt(2.0)
     improvement_threshold: float = 0.2
     variant: Union[str, ExploitationFn] = "max"
+    reuse_tree: bool = False
 
     def __post_init__(self):
         def check_int(name, minimum):
@@ -257,19 +263,20 @@ class MCTSConfig:
                 raise ValueError(f"{name} must be >= {minimum}, got {value}")
 
         check_int("max_iterations", 1)
-        if self.min_iterations is None:
-            object.__setattr__(self, "min_iterations", self.max_iterations)
-        check_int("min_iterations", 1)
-        if self.min_iterations > self.max_iterations:
+        # None stays None (so dataclasses.replace(config, max_iterations=n) keeps meaning
+        # "fixed budget"); `block_iterations` resolves it.
+        if self.min_iterations is not None:
+            check_int("min_iterations", 1)
+        if self.block_iterations > self.max_iterations:
             raise ValueError(
-                f"min_iterations ({self.min_iterations}) must not exceed "
+                f"min_iterations ({self.block_iterations}) must not exceed "
                 f"max_iterations ({self.max_iterations})"
             )
         check_int("num_leaves", 1)
-        if self.num_leaves > self.min_iterations:
+        if self.num_leaves > self.block_iterations:
             raise ValueError(
                 f"num_leaves ({self.num_leaves}) exceeds the iteration budget "
-                f"per block (min_iterations={self.min_iterations}); extra leaves "
+                f"per block (min_iterations={self.block_iterations}); extra leaves "
                 "could never be used"
             )
         check_int("rollout_depth", 0)
@@ -299,19 +306,37 @@ class MCTSConfig:
 
     uses_trap_test = True
 
-    def init_memory(self, num_actions: int):
-        """MCTS keeps nothing between steps (Algorithm 1 re-initialises the tree)."""
-        del num_actions
-        return ()
+    def init_memory(self, state: State, num_actions: int):
+        """Algorithm 1 re-initialises the tree every step: no memory, unless ``reuse_tree``,
+        where it is ``(subtree of the executed action, whether it exists)``."""
+        if not self.reuse_tree:
+            return ()
+        mask = jnp.zeros(num_actions, bool)
+        return (tree_lib.init_tree(state, jnp.float32(0), mask, self.capacity), jnp.asarray(False))
 
     def plan(self, model: "SearchModel", key: jax.Array, state: State, memory, rollout_policy: "RolloutPolicy"):
-        """``a*, g_hat <- MCTS(x)`` of Algorithm 1."""
-        return search(model, self, key, state, rollout_policy).plan(), memory
+        """``a*, g_hat <- MCTS(x)`` of Algorithm 1 (from the reused subtree if there is one)."""
+        if not self.reuse_tree:
+            return search(model, self, key, state, rollout_policy).plan(), memory
+        kept, has_tree = memory
+        # Reuse only if execution reproduced the prediction exactly (deterministic model).
+        same = has_tree & jnp.all(jnp.stack([jnp.all(a[tree_lib.ROOT] == b) for a, b in zip(
+            jax.tree.leaves(kept.states), jax.tree.leaves(state))]))
+        out = search(model, self, key, state, rollout_policy, tree=kept, use_tree=same)
+        child = out.tree.children[tree_lib.ROOT, jnp.maximum(out.action, 0)]
+        ok = (out.action >= 0) & (child >= 0)
+        nxt = tree_lib.reroot(out.tree, jnp.maximum(child, 0), self.max_iterations)
+        return out.plan(), (nxt, ok)
+
+    @property
+    def block_iterations(self) -> int:
+        """n_min: iterations per block of the dynamic budget (``max_iterations`` if unset)."""
+        return self.max_iterations if self.min_iterations is None else self.min_iterations
 
     @property
     def capacity(self) -> int:
-        """Number of tree nodes: root + one per iteration."""
-        return self.max_iterations + 1
+        """Number of tree nodes: root + one per iteration (+ a reused subtree)."""
+        return (2 if self.reuse_tree else 1) * self.max_iterations + 1
 
     @property
     def exploitation_fn(self) -> ExploitationFn:
@@ -411,7 +436,7 @@ class Plan:
     Every planner (MCTS here, the baselines of `baselines`) is a frozen dataclass with
 
     * ``uses_trap_test: bool``, whether IsTrapped's improvement test applies by default;
-    * ``init_memory(num_actions) -> memory``, a pytree carried between steps;
+    * ``init_memory(state, num_actions) -> memory``, a pytree carried between steps;
     * ``plan(model, key, state, memory, rollout_policy) -> (Plan, memory)``, for ONE state;
       the returned memory is what the next step sees if ``Plan.action`` gets executed (the
       episode ends otherwise).
@@ -673,6 +698,8 @@ def search(
     key: jax.Array,
     root_state: State,
     rollout_policy: RolloutPolicy = uniform_rollout_policy,
+    tree: Tree | None = None,
+    use_tree: jax.Array | bool = True,
 ) -> SearchOutput:
     """MCTS of Algorithm 1 for ONE root state; pure and jit/vmap-able.
 
@@ -689,6 +716,9 @@ def search(
       key: PRNG key, consumed by this call.
       root_state: the current state x0 (unbatched).
       rollout_policy: pi_roll; see :data:`RolloutPolicy`.
+      tree: optional tree to continue (tree reuse): its root must hold ``root_state``;
+        its capacity must be ``config.capacity``. The search adds its own iterations.
+      use_tree: ``bool[]`` whether to continue ``tree`` (else start afresh).
 
     Returns:
       A :class:`SearchOutput`.
@@ -697,9 +727,15 @@ def search(
     root_reward = jnp.asarray(model.reward(root_state), jnp.float32)
     root_mask = jnp.asarray(model.action_mask(root_state), bool)
     assert_shape(root_mask, (model.num_actions,))
-    tree = tree_lib.init_tree(root_state, root_reward, root_mask, config.capacity)
+    fresh = tree_lib.init_tree(root_state, root_reward, root_mask, config.capacity)
+    if tree is None:
+        tree = fresh
+    else:
+        if tree.capacity != config.capacity:
+            raise ValueError(f"tree: capacity {tree.capacity} differs from the config's {config.capacity}")
+        tree = jax.tree.map(lambda a, b: jnp.where(use_tree, a, b), tree, fresh)
 
-    n_min = jnp.asarray(config.min_iterations, jnp.int32)
+    n_min = jnp.asarray(config.block_iterations, jnp.int32)
     n_max = jnp.asarray(config.max_iterations, jnp.int32)
     zero = jnp.asarray(0, jnp.int32)
 
@@ -737,7 +773,9 @@ def search(
             iterations=zero,
             invalid=zero,
             wave=zero,
-            best=root_reward,
+            # A reused subtree's returns are real simulations from this state's future.
+            best=jnp.maximum(root_reward, jnp.where(tree.visit_count[tree_lib.ROOT] > 0,
+                                                    tree.value_upper[tree_lib.ROOT], -jnp.inf)),
             done=~tree.open_subtree[tree_lib.ROOT],
         ),
     )

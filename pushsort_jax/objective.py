@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pushsort_jax.geometry import _check_shape, convex_hull_distance
+from pushsort_jax.pytree import pytree_dataclass
 
 # Floor on the centre distances of Eqs. (4)-(6), in metres. It only matters when two
 # class means (or a class mean and an obstacle centroid) coincide to within a micron,
@@ -37,44 +38,32 @@ def _log_one_minus_gaussian(squared_distance: jax.Array, lam) -> jax.Array:
     return jnp.log(-jnp.expm1(-lam * squared_distance))
 
 
-def heuristic_reward(
-    centroids: jax.Array,
-    classes: jax.Array,
-    obstacle_centroids: jax.Array,
-    *,
-    num_classes: int,
-    lam,
-) -> jax.Array:
-    """Heuristic reward g(x) of Eq. (7), from the terms of Eqs. (3)-(6).
+@pytree_dataclass
+class RewardTerms:
+    """The terms of g(x) (Eqs. 3-6) for one state, so that research variants can recombine them.
 
-    With mu_i the mean centroid of class c_i and p_i(x) = exp(-lam |x - mu_i|^2):
+    Attributes:
+      e_self: ``[C]`` E_i^self (Eq. 3); 0 for a class without objects.
+      e_other: ``[C, C]`` E_ij^other (Eq. 4) at ``[i, j]`` for j < i; 0 elsewhere.
+      e_obst: ``[C]`` E_i^obst (Eq. 5), summed over the obstacles.
+      d_cent: ``[]`` d_cent (Eq. 6), floored at MIN_CENTER_DISTANCE.
+    """
 
-      Eq. (3)  E_i^self  = 1/|c_i| sum_{m in c_i} ln p_i(x_m)
-                         = -lam/|c_i| sum_{m in c_i} |x_m - mu_i|^2  (ln of exp, exactly)
-      Eq. (4)  E_ij^other = ln(1 - p_i(mu_j))
-      Eq. (5)  E_i^obst  = sum_{o in O} ln(1 - p_i(x_o))
-      Eq. (6)  d_cent    = min_{i != j} |mu_i - mu_j|
-      Eq. (7)  g         = sum_i (E_i^self + sum_{j < i} E_ij^other + E_i^obst) / d_cent
+    e_self: jax.Array
+    e_other: jax.Array
+    e_obst: jax.Array
+    d_cent: jax.Array
 
-    g < 0 for every state with two or more classes, and rises towards 0 as classes get
-    compact and their centres move apart from each other and from the obstacles.
+    def combine(self) -> jax.Array:
+        """g(x) of Eq. (7): (sum_i E_i^self + sum_{j<i} E_ij^other + E_i^obst) / d_cent."""
+        return (jnp.sum(self.e_self) + jnp.sum(self.e_other) + jnp.sum(self.e_obst)) / self.d_cent
 
-    The only deviation from the paper: the centre distances in Eqs. (4)-(6) are floored
-    at MIN_CENTER_DISTANCE (1 micron), so that coinciding class means (or a class mean
-    on an obstacle centroid) give a large negative but finite g instead of -inf or a
-    division by zero; ln(1 - p) is evaluated as log(-expm1(-lam d^2)). Classes with no
-    objects have no mean and are left out of every sum and of the minimum in Eq. (6);
-    with fewer than two non-empty classes d_cent is +inf and g is 0.
 
-    Args:
-      centroids: [N, 2] object centroids x_m.
-      classes: [N] int class index of each object, in [0, num_classes).
-      obstacle_centroids: [M, 2] obstacle centroids x_o; M may be 0.
-      num_classes: static number of classes |C| >= 2.
-      lam: [] the Gaussian's precision lambda (> 0), may be traced.
+def reward_terms(centroids: jax.Array, classes: jax.Array, obstacle_centroids: jax.Array, *, num_classes: int,
+                 lam) -> RewardTerms:
+    """The terms of Eqs. (3)-(6); ``heuristic_reward`` is ``reward_terms(...).combine()``.
 
-    Returns:
-      [] g(x).
+    Same arguments and conventions as `heuristic_reward`.
     """
     _check_shape("centroids", centroids, (None, 2))
     _check_classes(classes, np.shape(centroids)[0])
@@ -117,13 +106,54 @@ def heuristic_reward(
     d_cent = jnp.sqrt(jnp.min(jnp.where(off_diagonal, mean_sq_dist, jnp.inf)))
     d_cent = jnp.maximum(d_cent, MIN_CENTER_DISTANCE)
 
-    # Eq. (7).
-    numerator = (
-        jnp.sum(jnp.where(present, self_terms, 0.0))
-        + jnp.sum(other_terms)
-        + jnp.sum(obstacle_terms)
+    return RewardTerms(
+        e_self=jnp.where(present, self_terms, 0.0),
+        e_other=other_terms,
+        e_obst=jnp.sum(obstacle_terms, axis=-1),
+        d_cent=d_cent,
     )
-    return numerator / d_cent
+
+
+def heuristic_reward(
+    centroids: jax.Array,
+    classes: jax.Array,
+    obstacle_centroids: jax.Array,
+    *,
+    num_classes: int,
+    lam,
+) -> jax.Array:
+    """Heuristic reward g(x) of Eq. (7), from the terms of Eqs. (3)-(6).
+
+    With mu_i the mean centroid of class c_i and p_i(x) = exp(-lam |x - mu_i|^2):
+
+      Eq. (3)  E_i^self  = 1/|c_i| sum_{m in c_i} ln p_i(x_m)
+                         = -lam/|c_i| sum_{m in c_i} |x_m - mu_i|^2  (ln of exp, exactly)
+      Eq. (4)  E_ij^other = ln(1 - p_i(mu_j))
+      Eq. (5)  E_i^obst  = sum_{o in O} ln(1 - p_i(x_o))
+      Eq. (6)  d_cent    = min_{i != j} |mu_i - mu_j|
+      Eq. (7)  g         = sum_i (E_i^self + sum_{j < i} E_ij^other + E_i^obst) / d_cent
+
+    g < 0 for every state with two or more classes, and rises towards 0 as classes get
+    compact and their centres move apart from each other and from the obstacles.
+
+    The only deviation from the paper: the centre distances in Eqs. (4)-(6) are floored
+    at MIN_CENTER_DISTANCE (1 micron), so that coinciding class means (or a class mean
+    on an obstacle centroid) give a large negative but finite g instead of -inf or a
+    division by zero; ln(1 - p) is evaluated as log(-expm1(-lam d^2)). Classes with no
+    objects have no mean and are left out of every sum and of the minimum in Eq. (6);
+    with fewer than two non-empty classes d_cent is +inf and g is 0.
+
+    Args:
+      centroids: [N, 2] object centroids x_m.
+      classes: [N] int class index of each object, in [0, num_classes).
+      obstacle_centroids: [M, 2] obstacle centroids x_o; M may be 0.
+      num_classes: static number of classes |C| >= 2.
+      lam: [] the Gaussian's precision lambda (> 0), may be traced.
+
+    Returns:
+      [] g(x).
+    """
+    return reward_terms(centroids, classes, obstacle_centroids, num_classes=num_classes, lam=lam).combine()
 
 
 def is_sorted(

@@ -12,6 +12,7 @@ rectangle centred on the origin, ``x in [-w/2, w/2]``, ``y in [-h/2, h/2]``. A p
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Literal, Sequence
 
@@ -375,14 +376,21 @@ def sample_scene(dist: SceneDistribution, seed: int, max_tries: int = 50) -> Sce
     )
 
 
-def _is_sorted_host(footprints, classes, obstacle_footprints, num_classes, eps) -> bool:
-    """Eq. (2) on host arrays, through the exact JAX implementation."""
-    # Imported lazily so that building scenes does not import JAX.
+@functools.lru_cache(maxsize=None)
+def _jitted_is_sorted(num_classes: int):
+    # Imported lazily so that building scenes does not import JAX. Jitted once per class
+    # count (and shape): eager op-by-op dispatch cost ~1.5 s per scene.
+    import jax
+
     from pushsort_jax.objective import is_sorted
 
-    return bool(
-        is_sorted(footprints, classes, obstacle_footprints, num_classes=num_classes, eps=eps)
-    )
+    return jax.jit(functools.partial(is_sorted, num_classes=num_classes))
+
+
+def _is_sorted_host(footprints, classes, obstacle_footprints, num_classes, eps) -> bool:
+    """Eq. (2) on host arrays, through the exact JAX implementation."""
+    return bool(_jitted_is_sorted(num_classes)(np.asarray(footprints, np.float32), np.asarray(classes, np.int32),
+                                               np.asarray(obstacle_footprints, np.float32), eps=eps))
 
 
 def object_outline_world(shape: str, pose) -> np.ndarray:

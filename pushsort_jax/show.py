@@ -5,17 +5,20 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-import matplotlib
+import numpy as np
+from matplotlib import animation, patches
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")  # Files only: no display is assumed anywhere.
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib import animation, patches  # noqa: E402
-
-from pushsort_jax import scene as scene_lib  # noqa: E402
+from pushsort_jax import scene as scene_lib
 
 CLASS_COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 """Class colours, also used by the renderer of the learned policy."""
+
+
+def figure(width: float, height: float) -> Figure:
+    """A figure that is not registered with pyplot: drawing files never touches the
+    user's backend (inline plots in a notebook keep working) and needs no display."""
+    return Figure(figsize=(width, height))
 
 
 def _rect_patch(center, half, yaw, **kw) -> patches.Polygon:
@@ -33,7 +36,9 @@ def draw_state(ax, spec: scene_lib.SceneSpec, object_poses=None, pusher_pose=Non
     object_poses = spec.object_poses if object_poses is None else np.asarray(object_poses)
     pusher_pose = spec.pusher.pose if pusher_pose is None else np.asarray(pusher_pose)
     w, h = spec.workspace
-    ax.add_patch(patches.Rectangle((-w / 2, -h / 2), w, h, fill=False, lw=1.5, ec="k"))
+    # The workspace boundary is the axes frame itself (limits set to the workspace).
+    for side in ax.spines.values():
+        side.set_linewidth(1.5)
     for obstacle in spec.obstacles:
         ax.add_patch(_rect_patch(obstacle.center, obstacle.half_extents, obstacle.yaw, fc="0.45", ec="0.2"))
     for obj, pose in zip(spec.objects, object_poses):
@@ -44,8 +49,8 @@ def draw_state(ax, spec: scene_lib.SceneSpec, object_poses=None, pusher_pose=Non
     # A tick on the pusher's heading so robot-centric actions can be read off the picture.
     x, y, yaw = (float(v) for v in pusher_pose)
     ax.plot([x, x + 0.02 * math.cos(yaw)], [y, y + 0.02 * math.sin(yaw)], c="w", lw=1.2)
-    ax.set_xlim(-w / 2 - 0.01, w / 2 + 0.01)
-    ax.set_ylim(-h / 2 - 0.01, h / 2 + 0.01)
+    ax.set_xlim(-w / 2, w / 2)
+    ax.set_ylim(-h / 2, h / 2)
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])
@@ -56,11 +61,11 @@ def draw_state(ax, spec: scene_lib.SceneSpec, object_poses=None, pusher_pose=Non
 
 def save_png(path, spec, object_poses=None, pusher_pose=None, title=None, size: float = 5.0) -> None:
     """Write one state as a PNG."""
-    fig, ax = plt.subplots(figsize=(size, size * spec.workspace[1] / spec.workspace[0]))
+    fig = figure(size, size * spec.workspace[1] / spec.workspace[0])
+    ax = fig.add_subplot()
     draw_state(ax, spec, object_poses, pusher_pose, title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def save_gif(path, spec, object_poses: Sequence, pusher_poses: Sequence, titles: Sequence[str] | None = None,
@@ -72,7 +77,8 @@ def save_gif(path, spec, object_poses: Sequence, pusher_poses: Sequence, titles:
         raise ValueError(
             f"pusher_poses: {len(pusher_poses)} frames, but object_poses has {len(object_poses)}"
         )
-    fig, ax = plt.subplots(figsize=(size, size * spec.workspace[1] / spec.workspace[0]))
+    fig = figure(size, size * spec.workspace[1] / spec.workspace[0])
+    ax = fig.add_subplot()
 
     def frame(t):
         ax.clear()
@@ -80,4 +86,3 @@ def save_gif(path, spec, object_poses: Sequence, pusher_poses: Sequence, titles:
 
     anim = animation.FuncAnimation(fig, frame, frames=len(object_poses))
     anim.save(path, writer=animation.PillowWriter(fps=fps))
-    plt.close(fig)

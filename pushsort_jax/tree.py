@@ -314,3 +314,70 @@ def close_upwards(tree: Tree, node: jax.Array, enabled: jax.Array) -> Tree:
         (jnp.asarray(node, jnp.int32), tree.open_subtree, jnp.asarray(enabled)),
     )
     return tree.replace(open_subtree=is_open)
+
+
+def reroot(tree: Tree, node: jax.Array, max_nodes: int) -> Tree:
+    """The subtree of ``node`` as a tree of its own, rooted at index 0 (tree reuse, Sec. VII).
+
+    Nodes keep their creation order, so parents still precede children. At most the first
+    ``max_nodes`` nodes of the subtree are kept (the search then has room for its own
+    iterations); a dropped node's action becomes untried again in its parent, and the
+    ancestors keep the statistics its backups left (they were real simulations). Every
+    row outside the result is reset to the new root's state and neutral values, as in
+    `init_tree`. ``node`` must be an existing node.
+    """
+    capacity = tree.capacity
+    node = jnp.asarray(node, jnp.int32)
+    index = jnp.arange(capacity)
+    used = index < tree.num_nodes
+
+    # Children have larger indices than parents: one pass in index order finds the subtree.
+    def mark(i, inside):
+        here = (i == node) | ((i > node) & inside[jnp.maximum(tree.parent[i], 0)] & (tree.parent[i] >= 0))
+        return inside.at[i].set(here & used[i])
+
+    inside = jax.lax.fori_loop(0, capacity, mark, jnp.zeros(capacity, bool))
+    rank = jnp.cumsum(inside) - 1
+    keep = inside & (rank < max_nodes)
+    num = jnp.sum(keep, dtype=jnp.int32)
+    new_index = jnp.where(keep, rank, NO_NODE).astype(jnp.int32)
+    # order[k] = old index of new row k (rows >= num take the old node: the new root's state).
+    order = jnp.argsort(jnp.where(keep, rank, capacity + index))
+    order = jnp.where(index < num, order, node)
+    valid_row = index < num
+
+    def take(x, fill):
+        x = x[order]
+        shape = (capacity,) + (1,) * (x.ndim - 1)
+        return jnp.where(valid_row.reshape(shape), x, fill)
+
+    old_children = tree.children[order]
+    mapped = jnp.where(old_children >= 0, new_index[jnp.maximum(old_children, 0)], old_children)
+    children = jnp.where(valid_row[:, None], jnp.where(mapped == NO_NODE, UNEXPANDED, mapped), UNEXPANDED)
+    parent = jnp.where(valid_row & (index > 0), new_index[jnp.maximum(tree.parent[order], 0)], NO_NODE)
+    root_mask = tree.action_valid[node]
+    action_valid = jnp.where(valid_row[:, None], tree.action_valid[order], False).at[ROOT].set(root_mask)
+    out = Tree(
+        states=jax.tree.map(lambda x: x[order], tree.states),
+        reward=take(tree.reward, 0.0),
+        contact=take(tree.contact, False).at[ROOT].set(False),
+        parent=parent.astype(jnp.int32),
+        action=jnp.where(valid_row & (index > 0), tree.action[order], NO_NODE).astype(jnp.int32),
+        depth=jnp.where(valid_row, tree.depth[order] - tree.depth[node], 0).astype(jnp.int32),
+        created_in_wave=jnp.where(valid_row, tree.created_in_wave[order], -1).at[ROOT].set(-1),
+        visit_count=take(tree.visit_count, 0),
+        value_upper=take(tree.value_upper, -jnp.inf),
+        value_lower=take(tree.value_lower, jnp.inf),
+        return_sum=take(tree.return_sum, 0.0),
+        children=children.astype(jnp.int32),
+        action_valid=action_valid,
+        open_subtree=jnp.zeros(capacity, bool),
+        num_nodes=num,
+    )
+
+    # open_subtree bottom-up (children after parents, so a reverse pass suffices).
+    def reopen(k, is_open):
+        i = capacity - 1 - k
+        return is_open.at[i].set(valid_row[i] & node_is_open(out.replace(open_subtree=is_open), i))
+
+    return out.replace(open_subtree=jax.lax.fori_loop(0, capacity, reopen, jnp.zeros(capacity, bool)))

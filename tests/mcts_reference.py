@@ -105,7 +105,7 @@ def reference_search(model, config, key, root_state, rollout_policy) -> dict[str
     nodes = [root]
     best = root_reward
     iterations = invalid = wave = 0
-    budget = config.min_iterations
+    budget = config.block_iterations
 
     done = not root.is_open()
     while not done:
@@ -174,7 +174,7 @@ def reference_search(model, config, key, root_state, rollout_policy) -> dict[str
             or budget >= config.max_iterations
         )
         if block_done and not finished:
-            budget = min(budget + config.min_iterations, config.max_iterations)
+            budget = min(budget + config.block_iterations, config.max_iterations)
         done = finished or not root.is_open()
 
     # --- greedy root action: best exploitation term, then visits, then index

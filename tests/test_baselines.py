@@ -107,7 +107,7 @@ ILS_PLAN = plan_fn(ILS)
 def test_ils_finds_the_trajectory_with_the_best_final_state():
     finals = {a: REWARDS[c[-1]] for a, c, ok in paths(2) if ok}
     best_actions = max(finals, key=finals.get)  # (1, 0): code 5, -3
-    plan, (rest, remaining) = ILS_PLAN(KEYS, ILS.init_memory(2))
+    plan, (rest, remaining) = ILS_PLAN(KEYS, ILS.init_memory(ROOT, 2))
     assert np.all(np.asarray(plan.action) == best_actions[0])
     np.testing.assert_allclose(plan.best_reward, finals[best_actions])
     # The memory holds the rest of the kept trajectory.

@@ -20,7 +20,7 @@ import time
 import numpy as np
 import pytest
 
-from pushsort_jax import cli, evaluate, experiment
+from pushsort_jax import cli, episode, evaluate, experiment
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SMOKE = experiment.load_experiment("smoke")
@@ -235,3 +235,23 @@ def test_two_processes_with_jax_distributed_write_their_own_lines_and_merge(tmp_
     _compare(merged, lines(os.path.join(out, "results.jsonl")))
     table = evaluate.summarize(SMOKE, str(tmp_path))
     assert [r["trials"] for r in table if r["task"] == "6 objs, 2 classes"] == [3, 0]
+
+
+def test_run_batch_reproduces_the_evaluation_and_reuses_its_program(resumed):
+    out, _ = resumed
+    task = SMOKE.tasks[0]
+    method = next(m for m in SMOKE.methods if m.name == "Ours")
+    from pushsort_jax.scene import sample_scene
+
+    specs = [sample_scene(task.scene, seed=s) for s in range(3)]
+    first = evaluate.run_batch(specs, method.planner, engine="mujoco")
+    hits = evaluate._program.cache_info().hits
+    again = evaluate.run_batch(specs, method.planner, engine="mujoco")
+    assert evaluate._program.cache_info().hits == hits + 1  # same compiled program
+    np.testing.assert_array_equal(first.step, again.step)
+    rows = [dict(task=task.name, method="Ours", seed=s, success=bool(first.success[s]), steps=int(first.step[s]),
+                 failure_reason=episode.FailureReason(int(first.failure[s])).label,
+                 final_reward=float(first.rewards[s, first.step[s]])) for s in range(3)]
+    _compare(rows, lines(os.path.join(out, "results.jsonl")))
+    stats = evaluate.batch_stats(first)
+    assert stats["trials"] == 3 and stats["success_rate"] == pytest.approx(np.mean(first.success))

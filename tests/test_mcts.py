@@ -20,6 +20,7 @@ with the same shapes, so each compiles once.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import functools
 import math
 
@@ -804,7 +805,9 @@ def test_config_validation(kwargs, field):
 
 def test_config_defaults_and_pluggable_variant():
     cfg = MCTSConfig(max_iterations=50)
-    assert cfg.min_iterations == 50 and cfg.capacity == 51
+    assert cfg.block_iterations == 50 and cfg.capacity == 51
+    # A fixed budget stays fixed under dataclasses.replace (min_iterations stays unset).
+    assert dataclasses.replace(cfg, max_iterations=10).block_iterations == 10
     assert cfg.exploration == pytest.approx(1 / math.sqrt(2))
     hash(cfg)
 

@@ -17,7 +17,7 @@ import pytest
 from shapely.geometry import MultiPoint, Polygon
 
 from pushsort_jax.geometry import box_footprint, convex_hull_distance
-from pushsort_jax.objective import MIN_CENTER_DISTANCE, heuristic_reward, is_sorted
+from pushsort_jax.objective import MIN_CENTER_DISTANCE, heuristic_reward, is_sorted, reward_terms
 
 EPS = 0.05  # the paper's epsilon, metres
 CUBE_HALF = 0.0125  # 2.5 cm cubes
@@ -231,6 +231,13 @@ def test_reward_hand_computed():
     obstacles = np.array([[0.0, 4.0]], np.float32)
     got = float(_reward(centroids, classes, obstacles, num_classes=2, lam=0.1))
     np.testing.assert_allclose(got, -0.3443343132973194, rtol=1e-6)
+    # The same hand-computed terms, one by one (the research-variant API).
+    terms = reward_terms(centroids, classes, obstacles, num_classes=2, lam=0.1)
+    np.testing.assert_allclose(terms.e_self, [-0.1, -0.1], rtol=1e-6)
+    np.testing.assert_allclose(terms.e_other, [[0.0, 0.0], [-0.5218354, 0.0]], rtol=1e-6)
+    np.testing.assert_allclose(terms.e_obst, [-0.2255170, -0.0856505], rtol=1e-5)
+    np.testing.assert_allclose(terms.d_cent, 3.0, rtol=1e-6)
+    np.testing.assert_allclose(terms.combine(), got, rtol=1e-6)
 
 
 def test_reward_increases_when_a_class_gets_compact():

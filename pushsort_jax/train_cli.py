@@ -1,0 +1,167 @@
+"""``pushsort train autoencoder|collect|policy``: the CLI of `training` (Sec. V-D).
+
+`add_parsers(subparsers)` registers ``train`` with its three commands on the ``pushsort``
+parser of `cli.py`. Each command takes ``--preset tiny|full`` (`training.PRESETS`) and
+``--out DIR``; flags override single fields of the preset. Rerunning a command with the same
+``--out`` resumes it (training) or extends it (collection). Errors in flag values are one
+line naming the flag; a bad checkpoint or data set is one line naming the file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+
+def _number(name: str, kind=int, minimum=None, below=None):
+    def parse(text):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be {'an integer' if kind is int else 'a number'}, got {text!r}")
+        if minimum is not None and value < minimum:
+            raise argparse.ArgumentTypeError(f"{name} must be at least {minimum}, got {value}")
+        if below is not None and not value < below:
+            raise argparse.ArgumentTypeError(f"{name} must be below {below}, got {value}")
+        return value
+
+    return parse
+
+
+def _positive_float(name: str):
+    def parse(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}")
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"{name} must be positive, got {value}")
+        return value
+
+    return parse
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--preset", choices=("tiny", "full"), default="tiny",
+                   help="tiny: seconds on a CPU (what CI runs); full: the paper's scale, for a GPU (default tiny)")
+    p.add_argument("--out", required=True, help="run directory; rerunning with the same one resumes")
+    p.add_argument("--time-budget", type=_positive_float("--time-budget"), default=None, metavar="SECONDS",
+                   help="stop (resumably) before the next epoch or batch would exceed this wall time")
+
+
+def _override(config, **fields):
+    return dataclasses.replace(config, **{k: v for k, v in fields.items() if v is not None})
+
+
+def _fail(parser: argparse.ArgumentParser, err: Exception) -> int:
+    print(f"{parser.prog}: error: {err}", file=sys.stderr)
+    return 2
+
+
+def cmd_autoencoder(args, parser) -> int:
+    """Train the autoencoder f of Fig. 3."""
+    from pushsort_jax import policy, training
+
+    preset = training.PRESETS[args.preset].autoencoder
+    config = _override(preset, num_images=args.images, batch_size=args.batch_size, learning_rate=args.lr,
+                       epochs=args.epochs, seed=args.seed)
+    try:
+        result = training.train_autoencoder(config, args.out, time_budget=args.time_budget)
+    except (policy.CheckpointError, ValueError) as err:
+        return _fail(parser, err)
+    print(f"wrote {args.out} (epochs {result['epochs_done']}; config.json, checkpoints/, history.json, loss.png)")
+    return 0
+
+
+def cmd_collect(args, parser) -> int:
+    """Record planning experience of the uniform rollout policy."""
+    from pushsort_jax import engines, policy, training
+
+    preset = training.PRESETS[args.preset].collect
+    if args.engine is not None and args.engine not in ("auto", *engines.ENGINES):
+        parser.error(f"--engine must be one of {['auto', *engines.ENGINES]}, got {args.engine!r}")
+    if args.objects is not None and any(n < 2 for n in args.objects):
+        parser.error(f"--objects must be at least 2, got {args.objects}")
+    planner = preset.planner
+    try:
+        planner = _override(planner, max_iterations=args.iterations, rollout_depth=args.depth, num_leaves=args.leaves)
+    except ValueError as err:
+        parser.error(f"--iterations/--leaves/--depth: {err}")
+    config = _override(preset, trials=args.trials, batch_trials=args.batch_trials, engine=args.engine,
+                       object_counts=tuple(args.objects) if args.objects else None, planner=planner,
+                       max_steps=args.max_steps, scene_workers=args.scene_workers)
+    try:
+        result = training.collect(config, args.out, time_budget=args.time_budget)
+    except (policy.CheckpointError, ValueError) as err:
+        return _fail(parser, err)
+    print(f"wrote {len(result['shards'])} shard(s) to {args.out}: {result['episodes']} episodes, "
+          f"{result['solved']} solved, {result['transitions']} transitions")
+    return 0
+
+
+def cmd_policy(args, parser) -> int:
+    """Train the ResNet-18 rollout policy with the encoder frozen."""
+    from pushsort_jax import policy, training
+
+    preset = training.PRESETS[args.preset].policy
+    config = _override(preset, batch_size=args.batch_size, learning_rate=args.lr, epochs=args.epochs, seed=args.seed)
+    try:
+        result = training.train_policy(config, args.data, args.encoder, args.out, time_budget=args.time_budget)
+    except (policy.CheckpointError, ValueError) as err:
+        return _fail(parser, err)
+    print(f"wrote {args.out} (epochs {result['epochs_done']}, {result['transitions']} transitions); "
+          f"plan with it: policy.load_policy({args.out!r})")
+    return 0
+
+
+def add_parsers(subparsers) -> None:
+    """Register ``train autoencoder|collect|policy`` on the ``pushsort`` sub-command set."""
+    train = subparsers.add_parser("train", help="train the learned rollout policy (Sec. V-D)")
+    stages = train.add_subparsers(dest="stage", required=True)
+
+    p = stages.add_parser("autoencoder", help="train the state encoder f: I(x) -> x~ (Fig. 3)")
+    _common(p)
+    p.add_argument("--epochs", type=_number("--epochs", minimum=1), help="epochs in total (more than before continues)")
+    p.add_argument("--images", type=_number("--images", minimum=1), help="training images per epoch (full: 120000)")
+    p.add_argument("--batch-size", type=_number("--batch-size", minimum=1))
+    p.add_argument("--lr", type=_positive_float("--lr"), help="learning rate")
+    p.add_argument("--seed", type=_number("--seed", minimum=0))
+    p.set_defaults(func=cmd_autoencoder, subparser=p)
+
+    p = stages.add_parser("collect", help="record (x, x_R, Q(A)) of solved episodes with the uniform rollout policy")
+    _common(p)
+    p.add_argument("--trials", type=_number("--trials", minimum=1), help="trials per cube count in total (more extends)")
+    p.add_argument("--objects", type=_number("--objects", minimum=2), nargs="+", help="cube counts (full: 16 20 24)")
+    p.add_argument("--batch-trials", type=_number("--batch-trials", minimum=1), help="trials per vmapped batch")
+    p.add_argument("--iterations", type=_number("--iterations", minimum=1), help="n_max of the planner")
+    p.add_argument("--leaves", type=_number("--leaves", minimum=1), help="K, leaves per wave")
+    p.add_argument("--depth", type=_number("--depth", minimum=0), help="d_max, rollout depth")
+    p.add_argument("--max-steps", type=_number("--max-steps", minimum=1), help="step cap of an episode")
+    p.add_argument("--engine", help="physics: mujoco (default), mjx or auto")
+    p.add_argument("--scene-workers", type=_number("--scene-workers", minimum=-1),
+                   help="processes sampling scenes (0: none, -1: one per CPU)")
+    p.set_defaults(func=cmd_collect, subparser=p)
+
+    p = stages.add_parser("policy", help="train the ResNet-18 rollout policy on collected data (Fig. 4)")
+    _common(p)
+    p.add_argument("--data", required=True, help="directory written by `pushsort train collect`")
+    p.add_argument("--encoder", required=True, help="directory written by `pushsort train autoencoder`")
+    p.add_argument("--epochs", type=_number("--epochs", minimum=1), help="epochs in total (more than before continues)")
+    p.add_argument("--batch-size", type=_number("--batch-size", minimum=1))
+    p.add_argument("--lr", type=_positive_float("--lr"), help="learning rate")
+    p.add_argument("--seed", type=_number("--seed", minimum=0))
+    p.set_defaults(func=cmd_policy, subparser=p)
+
+
+def main(argv=None) -> int:
+    """Stand-alone entry (``python -m pushsort_jax.train_cli train ...``) until cli.py wires it in."""
+    parser = argparse.ArgumentParser(prog="pushsort")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_parsers(sub)
+    args = parser.parse_args(argv)
+    return args.func(args, args.subparser)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

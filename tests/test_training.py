@@ -1,0 +1,249 @@
+"""The tiny preset of the training pipeline end to end (Sec. V-D): autoencoder, data, policy.
+
+One module-scoped run of each stage (and of its resumption or extension) feeds every test;
+the jitted programs are cached per config, so a resumed run compiles nothing new.
+"""
+
+import dataclasses
+import functools
+import glob
+import json
+import os
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pushsort_jax as P
+from pushsort_jax import engines, episode as E, mcts as M
+from pushsort_jax import policy as Pl
+from pushsort_jax import train_cli
+from pushsort_jax import training as T
+
+TINY = T.PRESETS["tiny"]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("train")
+    out = types.SimpleNamespace(ae=str(root / "ae"), data=str(root / "data"), policy=str(root / "policy"))
+    ae = dataclasses.replace(TINY.autoencoder, epochs=2)
+    out.ae_first = T.train_autoencoder(ae, out.ae)
+    out.ae_second = T.train_autoencoder(dataclasses.replace(ae, epochs=3), out.ae)
+    collect = dataclasses.replace(TINY.collect, trials=2, batch_trials=2)
+    out.collect_first = T.collect(collect, out.data)
+    out.collect_second = T.collect(dataclasses.replace(collect, trials=4), out.data)
+    out.collect_third = T.collect(dataclasses.replace(collect, trials=4), out.data)
+    policy = dataclasses.replace(TINY.policy, epochs=2)
+    out.policy_first = T.train_policy(policy, out.data, out.ae, out.policy)
+    out.policy_second = T.train_policy(dataclasses.replace(policy, epochs=4), out.data, out.ae, out.policy)
+    return out
+
+
+def test_image_scenes_are_valid():
+    """The autoencoder's scenes keep their gaps (oracle: `scene.rects_overlap`)."""
+    from pushsort_jax import scene as S
+
+    dist = TINY.autoencoder.images
+    arrays, states = jax.jit(jax.vmap(lambda k: T.sample_image_scene(dist, k)))(
+        jax.random.split(jax.random.key(0, impl=T.KEY_IMPL), 12))
+    counts = []
+    for b in range(12):
+        classes, poses = np.asarray(arrays.classes[b]), np.asarray(states.object_poses[b])
+        cubes = [S.object_rects("cube", poses[i]) for i in np.nonzero(classes >= 0)[0]]
+        counts.append(len(cubes))
+        half = np.asarray(arrays.obstacle_half_extents[b])
+        obstacles = [[S.rect_corners(np.asarray(arrays.obstacle_poses[b, k, :2]), half[k], float(arrays.obstacle_poses[b, k, 2]))]
+                     for k in range(len(half)) if half[k, 0] > 0]
+        pusher = [S.rect_corners(np.asarray(states.pusher_pose[b, :2]), S.PUSHER_HALF_EXTENTS, float(states.pusher_pose[b, 2]))]
+        for i in range(len(cubes)):
+            assert S.inside_workspace(cubes[i], dist.workspace)
+            assert not S.rects_overlap(pusher, cubes[i], 0.009)
+            for j in range(i + 1, len(cubes)):
+                assert not S.rects_overlap(cubes[i], cubes[j], 0.0009)
+        for o in obstacles:
+            assert not any(S.rects_overlap(o, c, 0.029) for c in cubes) and not S.rects_overlap(o, pusher, 0.009)
+    assert min(counts) >= dist.objects[0] - 1 and max(counts) <= dist.objects[1]
+    assert len(set(counts)) > 1
+
+
+def test_autoencoder_learns_and_resumes(runs):
+    first, second = runs.ae_first, runs.ae_second
+    assert (first["start_epoch"], first["epochs_done"]) == (1, 2)
+    assert (second["start_epoch"], second["epochs_done"]) == (3, 3)
+    history = second["history"]
+    assert [row["epoch"] for row in history] == [1, 2, 3]
+    assert history[-1]["train_loss"] < 0.5 * history[0]["train_loss"]
+    assert history[-1]["val_loss"] < history[0]["val_loss"]
+    for name in ("config.json", "history.json", "loss.png"):
+        assert os.path.exists(os.path.join(runs.ae, name))
+    config, encoder = T.load_encoder(runs.ae, expect=TINY.autoencoder.model)
+    assert config == TINY.autoencoder.model
+    for a, b in zip(jax.tree.leaves(encoder), jax.tree.leaves(second["state"]["params"]["encoder"])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_autoencoder_rerun_with_other_settings_names_the_field(runs):
+    other = dataclasses.replace(TINY.autoencoder, learning_rate=1e-4, epochs=5)
+    with pytest.raises(Pl.CheckpointError, match=r"config.json: mismatched checkpoint: train.learning_rate: "
+                                                 r"checkpoint has 0.003, expected 0.0001"):
+        T.train_autoencoder(other, runs.ae)
+
+
+def _shards(directory):
+    out = []
+    for path in sorted(glob.glob(os.path.join(directory, "n*_s*.npz"))):
+        with np.load(path) as f:
+            out.append({k: f[k] for k in f.files})
+    return out
+
+
+def test_collect_extends_without_repeating_seeds(runs):
+    offset = TINY.collect.seed_offset
+    assert len(runs.collect_first["shards"]) == 1 and len(runs.collect_second["shards"]) == 1
+    assert runs.collect_third["shards"] == []  # nothing left to collect
+    seeds = [list(s["seeds"]) for s in _shards(runs.data)]
+    assert sorted(sum(seeds, [])) == list(range(offset, offset + 4))
+    assert T.shard_seeds(runs.data, 6) == set(range(offset, offset + 4))
+    assert not glob.glob(os.path.join(runs.data, "*.tmp*"))
+
+
+def test_collect_into_a_data_set_of_other_settings_names_the_field(runs):
+    other = dataclasses.replace(TINY.collect, planner=M.MCTSConfig(max_iterations=32, num_leaves=8, rollout_depth=2))
+    with pytest.raises(Pl.CheckpointError, match=r"collect.json: mismatched data set: planner.max_iterations: "
+                                                 r"checkpoint has 64, expected 32"):
+        T.collect(other, runs.data)
+
+
+def test_recorded_transitions_chain_through_the_physics(runs):
+    """Every record is a state the planner acted in: the executed action is a* (the highest
+    Q of Eq. 10), a-priori valid, and pushing it in MuJoCo gives the next record."""
+    shards = _shards(runs.data)
+    assert sum(int(s["success"].sum()) for s in shards) >= 1
+    meta = json.loads(str(shards[0]["meta"]))
+    layout = P.world.Layout(tuple(meta["shapes"]), 1, tuple(meta["workspace"]), (0.01, 0.025))
+    world = T._world(layout)
+    _, push_fn = engines.resolve_engine("mujoco")
+    push = jax.jit(jax.vmap(functools.partial(push_fn, world)))
+    for s in shards:
+        count = len(s["t"])
+        assert count == int(s["steps"][s["success"]].sum())
+        if count == 0:
+            continue
+        rows = np.arange(count)
+        q, action = s["q_values"], s["action"]
+        np.testing.assert_allclose(q[rows, action], q.max(1))
+        assert s["valid_mask"][rows, action].all()
+        assert ((q >= 0) & (q <= 1)).all()
+        e = s["episode"]
+        arrays = P.SceneArrays(classes=jnp.asarray(s["classes"][e]), obstacle_poses=jnp.asarray(s["obstacle_poses"][e]),
+                               obstacle_half_extents=jnp.asarray(s["obstacle_half_extents"][e]),
+                               friction_scale=jnp.ones(s["classes"][e].shape))
+        states = P.WorldState(object_poses=jnp.asarray(s["object_poses"]), pusher_pose=jnp.asarray(s["pusher_pose"]))
+        nxt, info = push(arrays, states, jnp.asarray(action))
+        assert np.asarray(info.valid).all()
+        follows = (e[1:] == e[:-1]) & (s["t"][1:] == s["t"][:-1] + 1)
+        assert follows.any()
+        np.testing.assert_allclose(np.asarray(nxt.object_poses)[:-1][follows], s["object_poses"][1:][follows], atol=1e-5)
+        np.testing.assert_allclose(np.asarray(nxt.pusher_pose)[:-1][follows], s["pusher_pose"][1:][follows], atol=1e-5)
+
+
+def test_targets_normalise_q(runs):
+    data = T.load_transitions(runs.data)
+    p = data.targets()
+    np.testing.assert_allclose(p.sum(1), 1.0, rtol=1e-6)
+    np.testing.assert_allclose(p * data.q_values.sum(1, keepdims=True), data.q_values, rtol=1e-5, atol=1e-7)
+    assert (data.classes >= 0).all()  # a single cube count: no padding
+
+
+def test_policy_learns_resumes_and_round_trips(runs):
+    first, second = runs.policy_first, runs.policy_second
+    assert (first["start_epoch"], first["epochs_done"]) == (1, 2)
+    assert (second["start_epoch"], second["epochs_done"]) == (3, 4)
+    history = second["history"]
+    assert [row["epoch"] for row in history] == [1, 2, 3, 4]
+    assert history[-1]["train_loss"] < history[0]["train_loss"]
+    assert os.path.exists(os.path.join(runs.policy, "loss.png"))
+    rollout, params = Pl.load_policy(runs.policy, expect=TINY.policy.model)
+    assert rollout == Pl.LearnedRollout(TINY.policy.model)
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(second["params"])):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # The encoder in the policy checkpoint is the frozen autoencoder's.
+    _, encoder = T.load_encoder(runs.ae)
+    for a, b in zip(jax.tree.leaves(params.encoder), jax.tree.leaves(encoder)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_policy_on_an_encoder_of_another_image_size_names_the_field(runs, tmp_path):
+    model = dataclasses.replace(TINY.policy.model, autoencoder=Pl.AutoencoderConfig(image_size=32, latent_size=16, widths=(8,)))
+    with pytest.raises(Pl.CheckpointError, match=r"ae/config.json: mismatched checkpoint: image_size: checkpoint has 64, "
+                                                 r"expected 32"):
+        T.train_policy(dataclasses.replace(TINY.policy, model=model), runs.data, runs.ae, str(tmp_path / "p"))
+
+
+def test_learned_policy_plans_in_the_closed_loop(runs):
+    """`load_policy` output drives the rollouts of a vmapped batch of episodes."""
+    rollout, params = Pl.load_policy(runs.policy)
+    shards = _shards(runs.data)
+    meta = json.loads(str(shards[0]["meta"]))
+    world = T._world(P.world.Layout(tuple(meta["shapes"]), 1, tuple(meta["workspace"]), (0.01, 0.025)))
+    _, push_fn = engines.resolve_engine("mujoco")
+    problem = E.Problem(world=world, num_classes=2, eps=0.05, plan_push=push_fn)
+    config = E.PlannerConfig(planner=M.MCTSConfig(max_iterations=8, num_leaves=4, rollout_depth=2), max_steps=2,
+                             rollout_policy=rollout)
+    # The initial states of two recorded episodes.
+    starts = [(s, np.nonzero(s["t"] == 0)[0]) for s in shards]
+    rows = [(s, i) for s, idx in starts for i in idx][:2]
+    stack = lambda xs: jnp.asarray(np.stack(xs))
+    arrays = P.SceneArrays(classes=stack([s["classes"][s["episode"][i]] for s, i in rows]),
+                           obstacle_poses=stack([s["obstacle_poses"][s["episode"][i]] for s, i in rows]),
+                           obstacle_half_extents=stack([s["obstacle_half_extents"][s["episode"][i]] for s, i in rows]),
+                           friction_scale=jnp.ones((len(rows), world.num_objects)))
+    states = P.WorldState(object_poses=stack([s["object_poses"][i] for s, i in rows]),
+                          pusher_pose=stack([s["pusher_pose"][i] for s, i in rows]))
+    keys = jax.random.split(jax.random.key(0), len(rows))
+    run = jax.jit(jax.vmap(functools.partial(E.run_episode, problem, config), in_axes=(0, 0, 0, None, None)))
+    out = run(arrays, states, keys, None, params)
+    steps = np.asarray(out.step)
+    assert (steps >= 1).any()
+    q = np.asarray(out.q_values)
+    assert ((q >= 0) & (q <= 1)).all() and np.isfinite(q).all()
+    for b in range(len(steps)):
+        assert (np.asarray(out.actions)[b, :steps[b]] >= 0).all()
+
+
+# ----------------------------------------------------------------------------------------
+# The CLI
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["autoencoder", "--epochs", "0"], "--epochs"),
+    (["autoencoder", "--lr", "-1"], "--lr"),
+    (["collect", "--trials", "x"], "--trials"),
+    (["collect", "--engine", "warp"], "--engine"),
+    (["policy", "--batch-size", "0", "--data", "d", "--encoder", "e"], "--batch-size"),
+    (["autoencoder", "--preset", "huge"], "--preset"),
+    (["autoencoder", "--time-budget", "0"], "--time-budget"),
+])
+def test_bad_flags_get_one_line_errors_naming_the_flag(argv, flag, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        train_cli.main(["train", *argv, "--out", str(tmp_path)])
+    assert exit_info.value.code == 2
+    error = [line for line in capsys.readouterr().err.splitlines() if "error" in line]
+    assert len(error) == 1 and flag in error[0]
+
+
+def test_cli_reports_a_missing_encoder_in_one_line(runs, tmp_path, capsys):
+    missing = str(tmp_path / "no_encoder")
+    code = train_cli.main(["train", "policy", "--preset", "tiny", "--data", runs.data, "--encoder", missing,
+                           "--out", str(tmp_path / "p")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and missing in err[0] and "no such checkpoint directory" in err[0]
+
+
+def test_cli_resume_of_a_finished_run_does_nothing(runs, capsys):
+    code = train_cli.main(["train", "autoencoder", "--preset", "tiny", "--epochs", "3", "--out", runs.ae])
+    out = capsys.readouterr().out
+    assert code == 0 and "already holds 3 epochs" in out
