@@ -470,8 +470,14 @@ def summarize(exp: Experiment, out_dir: str) -> list[dict]:
             failures={k: sum(1 for r in cell if not r["success"] and r["failure_reason"] == k)
                       for k in sorted({r["failure_reason"] for r in cell if not r["success"]})},
             planning_seconds_per_action=float(np.mean([r["planning_seconds_per_action"] for r in cell])) if cell else None,
+            devices=sorted({_device_label(r) for r in cell}),
         ))
     return table
+
+
+def _device_label(row: dict) -> str:
+    cpus = row.get("host_cpus")
+    return f"{row['device']} x{row['num_devices']}" + (f", {cpus} host CPU cores" if cpus else "")
 
 
 def _pct(x):
@@ -502,7 +508,7 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
         with open(os.path.join(out_dir, "experiment.json")) as f:
             meta = json.load(f)
     rows = load_results(out_dir)
-    devices = sorted({f"{r['device']} x{r['num_devices']}" for r in rows})
+    devices = sorted({_device_label(r) for r in rows})
     lines = [f"# {exp.name}: {exp.description}", "",
              f"Config hash {meta.get('config_hash', '?')}, engine {meta.get('engine', '?')}, devices: "
              f"{', '.join(devices) or 'none'}.",
@@ -531,8 +537,8 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
                 for r in table if r["failures"]]
     if failures:
         lines += ["", "Failure reasons (count):", *failures]
-    timing = [f"- {r['task']} | {r['method']}: {r['planning_seconds_per_action']:.2f} s per action of a batch"
-              for r in table if r["planning_seconds_per_action"] is not None]
+    timing = [f"- {r['task']} | {r['method']}: {r['planning_seconds_per_action']:.2f} s per action of a batch "
+              f"({'; '.join(r['devices'])})" for r in table if r["planning_seconds_per_action"] is not None]
     if timing:
         lines += ["", "Planning time (a batch of trials plans and executes each action in lock step):", *timing]
     with open(paths["md"] + ".tmp", "w") as f:

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
+import time
 
 
 def _number(name: str, kind=int, minimum=None, below=None):
@@ -115,6 +117,31 @@ def cmd_policy(args, parser) -> int:
     return 0
 
 
+def cmd_all(args, parser) -> int:
+    """The three stages in order, into OUT/ae, OUT/data and OUT/policy (each resumable)."""
+    from pushsort_jax import policy, training
+
+    presets = training.PRESETS[args.preset]
+    ae, data, pol = (os.path.join(args.out, d) for d in ("ae", "data", "policy"))
+    started = time.perf_counter()
+
+    def left():
+        return None if args.time_budget is None else max(1.0, args.time_budget - (time.perf_counter() - started))
+
+    try:
+        for stage, run in (("autoencoder", lambda: training.train_autoencoder(presets.autoencoder, ae, time_budget=left())),
+                           ("collect", lambda: training.collect(presets.collect, data, time_budget=left()))):
+            if run()["stopped_early"]:
+                print(f"the time budget ran out in the {stage} stage; rerun the same command to go on")
+                return 0
+        result = training.train_policy(presets.policy, data, ae, pol, time_budget=left())
+    except (policy.CheckpointError, ValueError) as err:
+        return _fail(parser, err)
+    print(f"wrote {ae}, {data} and {pol} (policy epochs {result['epochs_done']}); "
+          f"plan with it: pushsort solve --policy {pol}")
+    return 0
+
+
 def add_parsers(subparsers) -> None:
     """Register ``train autoencoder|collect|policy`` on the ``pushsort`` sub-command set."""
     train = subparsers.add_parser("train", help="train the learned rollout policy (Sec. V-D)")
@@ -152,6 +179,10 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--lr", type=_positive_float("--lr"), help="learning rate")
     p.add_argument("--seed", type=_number("--seed", minimum=0))
     p.set_defaults(func=cmd_policy, subparser=p)
+
+    p = stages.add_parser("all", help="autoencoder, collect and policy in one command (into OUT/ae, OUT/data, OUT/policy)")
+    _common(p)
+    p.set_defaults(func=cmd_all, subparser=p)
 
 
 def main(argv=None) -> int:

@@ -247,3 +247,26 @@ def test_cli_resume_of_a_finished_run_does_nothing(runs, capsys):
     code = train_cli.main(["train", "autoencoder", "--preset", "tiny", "--epochs", "3", "--out", runs.ae])
     out = capsys.readouterr().out
     assert code == 0 and "already holds 3 epochs" in out
+
+
+def test_train_all_chains_the_three_stages_and_stops_when_the_budget_runs_out(tmp_path, monkeypatch, capsys):
+    """`pushsort train all` is wiring only (the stages are tested for real above): order, dirs, early stop."""
+    from pushsort_jax import cli
+
+    calls = []
+    stop = {"collect": False}
+    monkeypatch.setattr(T, "train_autoencoder", lambda c, out, time_budget=None: calls.append(("ae", out)) or
+                        dict(stopped_early=False, epochs_done=c.epochs))
+    monkeypatch.setattr(T, "collect", lambda c, out, time_budget=None: calls.append(("collect", out)) or
+                        dict(stopped_early=stop["collect"]))
+    monkeypatch.setattr(T, "train_policy", lambda c, data, enc, out, time_budget=None: calls.append(("policy", data, enc, out))
+                        or dict(epochs_done=c.epochs))
+    root = str(tmp_path)
+    assert cli.main(["train", "all", "--preset", "tiny", "--out", root]) == 0
+    assert calls == [("ae", f"{root}/ae"), ("collect", f"{root}/data"), ("policy", f"{root}/data", f"{root}/ae", f"{root}/policy")]
+    assert f"pushsort solve --policy {root}/policy" in capsys.readouterr().out
+    calls.clear()
+    stop["collect"] = True
+    assert cli.main(["train", "all", "--preset", "tiny", "--out", root, "--time-budget", "5"]) == 0
+    assert [c[0] for c in calls] == ["ae", "collect"]
+    assert "ran out in the collect stage" in capsys.readouterr().out
