@@ -82,16 +82,6 @@ def cmd_show(args, parser) -> int:
     return 0
 
 
-def _config_dict(obj):
-    import dataclasses
-
-    if dataclasses.is_dataclass(obj):
-        return {f.name: _config_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, (list, tuple)):
-        return [_config_dict(v) for v in obj]
-    return obj if isinstance(obj, (int, float, str, bool, type(None))) else repr(obj)
-
-
 def cmd_solve(args, parser) -> int:
     """Sort one random scene with MCTS (Algorithm 1) and write result.json and episode.gif."""
     dist = _distribution(args, parser)
@@ -112,6 +102,7 @@ def cmd_solve(args, parser) -> int:
     import jax
 
     from pushsort_jax import engines, episode, show
+    from pushsort_jax.experiment import to_jsonable
     from pushsort_jax.scene import sample_scene
 
     if args.engine not in ("auto", *engines.ENGINES):
@@ -149,7 +140,7 @@ def cmd_solve(args, parser) -> int:
 
     result, carry = episode.solve(spec, config, jax.random.key(args.seed), push_fn=push_fn, on_step=line,
                                   policy_params=policy_params)
-    result.update(engine=engine, config=_config_dict(config), scene=_config_dict(dist), seed=args.seed,
+    result.update(engine=engine, config=to_jsonable(config), scene=to_jsonable(dist), seed=args.seed,
                   versions=episode.versions())
     with open(os.path.join(args.out, "result.json"), "w") as f:
         json.dump(result, f, indent=1)

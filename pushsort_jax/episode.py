@@ -57,6 +57,21 @@ def uniform_rollout(params, world: World, arrays: SceneArrays) -> mcts_lib.Rollo
     return mcts_lib.uniform_rollout_policy
 
 
+def reward(world: World, arrays: SceneArrays, state: WorldState, *, num_classes: int, lam: float) -> jax.Array:
+    """g(x) of Eq. (7) for a world state."""
+    return objective.heuristic_reward(
+        state.object_poses[:, :2], arrays.classes, arrays.obstacle_poses[:, :2], num_classes=num_classes, lam=lam
+    )
+
+
+def sorted_state(world: World, arrays: SceneArrays, state: WorldState, *, num_classes: int, eps: float) -> jax.Array:
+    """Sorted(x) of Eq. (2) for a world state."""
+    return objective.is_sorted(
+        world_lib.object_footprints(world, state), arrays.classes, world_lib.obstacle_footprints(arrays),
+        num_classes=num_classes, eps=eps,
+    )
+
+
 class FailureReason(enum.IntEnum):
     """Why an episode ended (0 = it did not fail)."""
 
@@ -101,7 +116,7 @@ class PlannerConfig:
     max_no_contact: int = 15
     max_steps: int = 300
     rollout_policy: RolloutPolicyFn = uniform_rollout
-    reward_fn: Callable[..., jax.Array] = None  # `reward`; set in __post_init__ (defined below)
+    reward_fn: Callable[..., jax.Array] = reward
 
     @property
     def trap_test(self) -> bool:
@@ -114,8 +129,6 @@ class PlannerConfig:
         for name in ("init_memory", "plan"):
             if not callable(getattr(self.planner, name, None)):
                 raise ValueError(f"planner: {type(self.planner).__name__} has no {name}() (see mcts.Planner)")
-        if self.reward_fn is None:
-            object.__setattr__(self, "reward_fn", reward)
         if not callable(self.reward_fn):
             raise ValueError(f"reward_fn: must be callable, got {self.reward_fn!r}")
         if not callable(self.rollout_policy):
@@ -132,21 +145,6 @@ class PlannerConfig:
 
 # ----------------------------------------------------------------------------------------
 # The sorting problem as seen by the search
-
-
-def reward(world: World, arrays: SceneArrays, state: WorldState, *, num_classes: int, lam: float) -> jax.Array:
-    """g(x) of Eq. (7) for a world state."""
-    return objective.heuristic_reward(
-        state.object_poses[:, :2], arrays.classes, arrays.obstacle_poses[:, :2], num_classes=num_classes, lam=lam
-    )
-
-
-def sorted_state(world: World, arrays: SceneArrays, state: WorldState, *, num_classes: int, eps: float) -> jax.Array:
-    """Sorted(x) of Eq. (2) for a world state."""
-    return objective.is_sorted(
-        world_lib.object_footprints(world, state), arrays.classes, world_lib.obstacle_footprints(arrays),
-        num_classes=num_classes, eps=eps,
-    )
 
 
 def search_model(world: World, arrays: SceneArrays, push_fn: PushFn, *, num_classes: int, lam: float,

@@ -37,6 +37,7 @@ from pushsort_jax import engines as engines_lib
 from pushsort_jax import episode as episode_lib
 from pushsort_jax import world as world_lib
 from pushsort_jax.experiment import Experiment, Method, Task, to_jsonable
+from pushsort_jax.pytree import stack
 from pushsort_jax.scene import sample_scene
 
 TRIAL_AXIS = "trials"
@@ -69,12 +70,6 @@ def batched_episodes(problem: episode_lib.Problem, config: episode_lib.PlannerCo
     sharded = jax.shard_map(local, mesh=mesh, in_specs=(trials, trials, trials, trials, PartitionSpec()),
                             out_specs=trials, check_vma=False)
     return jax.jit(sharded)
-
-
-@functools.lru_cache(maxsize=8)
-def _world(layout: world_lib.Layout, physics: world_lib.PhysicsConfig) -> world_lib.World:
-    """One compiled world per layout, so repeated `run_batch` calls reuse their programs."""
-    return world_lib.make_world(layout, physics)
 
 
 @functools.lru_cache(maxsize=32)
@@ -138,7 +133,7 @@ class _TaskScenes:
             except ValueError as err:
                 raise ValueError(f"task {task.name!r}, seed {seed}: {err}") from None
         first = next(iter(specs.values()))
-        world = world_lib.make_world(first, physics)
+        world = world_lib.cached_world(world_lib.Layout.of(first), physics)
         for seed, spec in specs.items():
             if world_lib.Layout.of(spec) != world.layout:
                 raise ValueError(f"task {task.name!r}: scene of seed {seed} has another layout than seed "
@@ -151,10 +146,9 @@ class _TaskScenes:
         arrays = [world_lib.scene_arrays(s) for s in specs]
         execute = [world_lib.scene_arrays(s, friction_scale(seed, s.num_objects, friction_noise))
                    for s, seed in zip(specs, seeds)]
-        stack = lambda items: jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *items)  # noqa: E731
         states = [world_lib.initial_state(s) for s in specs]
         keys = np.stack([np.asarray(jax.random.key_data(jax.random.key(seed))) for seed in seeds])
-        return stack(arrays), stack(states), keys, stack(execute)
+        return stack(arrays, np), stack(states, np), keys, stack(execute, np)
 
 
 def load_policy(method: Method):
@@ -183,7 +177,7 @@ def run_batch(specs, config: episode_lib.PlannerConfig, *, seeds=None, engine: s
     if len(seeds) != len(specs):
         raise ValueError(f"seeds: {len(seeds)} seeds for {len(specs)} scenes")
     engine_name, push_fn = engines_lib.resolve_engine(engine)
-    world = _world(world_lib.Layout.of(specs[0]), physics)
+    world = world_lib.cached_world(world_lib.Layout.of(specs[0]), physics)
     for i, spec in enumerate(specs):
         if world_lib.Layout.of(spec) != world.layout:
             raise ValueError(f"specs[{i}]: another layout than specs[0] (object shapes, obstacle count or workspace)")
@@ -252,8 +246,10 @@ def _repair_tail(path: str) -> None:
             f.truncate(data.rfind(b"\n") + 1)
 
 
-def prepare_out_dir(out_dir: str, exp: Experiment, digest: str, engine: str) -> None:
-    """Create ``out_dir`` or check that it belongs to this config; raises ValueError if not."""
+def prepare_out_dir(out_dir: str, exp: Experiment, digest: str, engine: str) -> list[dict]:
+    """Create ``out_dir`` or check that it belongs to this config; raises ValueError if not.
+
+    Returns the trial lines already there (`load_results`)."""
     os.makedirs(out_dir, exist_ok=True)
     meta_path = os.path.join(out_dir, "experiment.json")
     if os.path.exists(meta_path):
@@ -270,21 +266,21 @@ def prepare_out_dir(out_dir: str, exp: Experiment, digest: str, engine: str) -> 
         with open(tmp, "w") as f:
             json.dump(meta, f, indent=1)
         os.replace(tmp, meta_path)
-    load_results(out_dir, digest)
+    return load_results(out_dir, digest)
 
 
 class _Progress:
     """One status line: cell, trials done / total, success so far, ETA."""
 
     def __init__(self, total: int, stream=sys.stderr):
-        self.total, self.done, self.successes, self.stream = total, 0, 0, stream
+        self.total, self.done, self.seen, self.successes, self.stream = total, 0, 0, 0, stream
         self.t0 = time.perf_counter()
         self.tty = stream.isatty()
 
     def update(self, label: str, done: int, seen: int, successes: int) -> None:
         """``done`` trials finished in all; of the ``seen`` this process reads, ``successes`` succeeded."""
         self.done += done
-        self.seen = getattr(self, "seen", 0) + seen
+        self.seen += seen
         self.successes += successes
         elapsed = time.perf_counter() - self.t0
         rate = 100.0 * self.successes / max(self.seen, 1)
@@ -352,7 +348,7 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     engine_name, push_fn = engines_lib.resolve_engine(engine or exp.engine)
     digest = exp.digest(engine_name)
     subset = select(exp, tasks, methods)
-    prepare_out_dir(out_dir, exp, digest, engine_name)
+    existing = prepare_out_dir(out_dir, exp, digest, engine_name)
     exp = subset
     for method in exp.methods:
         if method.policy is not None and not os.path.exists(method.policy):
@@ -362,7 +358,7 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     num_devices = mesh.devices.size
     batch_size = -(-batch_size // num_devices) * num_devices  # every device gets the same share
     seeds = list(range(seed_offset, seed_offset + trials))
-    done = {(r["task"], r["method"], r["seed"]) for r in load_results(out_dir, digest)}
+    done = {(r["task"], r["method"], r["seed"]) for r in existing}
     todo = {(t.name, m.name): [s for s in seeds if (t.name, m.name, s) not in done] for t, m in exp.cells()}
     bar = _Progress(sum(len(v) for v in todo.values())) if progress and jax.process_index() == 0 else None
     if jax.process_count() > 1:
@@ -389,7 +385,7 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
             if not remaining:
                 continue
             config, params = load_policy(method)
-            program, compile_seconds = batched_episodes(problem, config, mesh), None
+            program, compile_seconds = _program(problem, config, mesh), None
             label = f"{task.name} | {method.name}"
             for start in range(0, len(remaining), batch_size):
                 chunk = remaining[start:start + batch_size]
@@ -530,8 +526,8 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
             ours = f"**{_pct(r['success_rate'])}** {_steps(r['steps_mean'], r['steps_sem'])}"
             paper = (f" (paper **{_pct(r['paper_success_rate'])}** {_steps(r['paper_steps_mean'], r['paper_steps_sem'])})"
                      if r["paper_success_rate"] is not None else "")
-            few = f", only {r['trials']} trials" if r["trials"] < 100 else ", 100 trials" if r["trials"] == 100 else f", {r['trials']} trials"
-            cells.append(ours + paper + few)
+            count = f", {'only ' if r['trials'] < 100 else ''}{r['trials']} trials"
+            cells.append(ours + paper + count)
         lines.append(f"| {task.name} | " + " | ".join(cells) + " |")
     failures = [f"- {r['task']} | {r['method']}: " + ", ".join(f"{k} {v}" for k, v in r["failures"].items())
                 for r in table if r["failures"]]

@@ -138,12 +138,12 @@ def config_to_dict(config) -> dict:
 
 
 def policy_config_from_dict(data: dict) -> PolicyConfig:
-    ae = AutoencoderConfig(**{**data["autoencoder"], "widths": tuple(data["autoencoder"]["widths"])})
-    return PolicyConfig(**{**data, "autoencoder": ae, "stage_sizes": tuple(data["stage_sizes"])})
+    # __post_init__ turns JSON lists back into tuples and the nested dict into an AutoencoderConfig.
+    return PolicyConfig(**data)
 
 
 def autoencoder_config_from_dict(data: dict) -> AutoencoderConfig:
-    return AutoencoderConfig(**{**data, "widths": tuple(data["widths"])})
+    return AutoencoderConfig(**data)
 
 
 # ----------------------------------------------------------------------------------------

@@ -22,6 +22,9 @@ def assert_shape(x, shape: tuple, name: str = "array") -> None:
         raise ValueError(f"{name}: expected shape {tuple(shape)}, got {tuple(x.shape)}")
 
 
-def stack(trees):
-    """Stack a list of same-structure pytrees along a new leading axis (a batch of trials)."""
-    return jax.tree.map(lambda *leaves: jax.numpy.stack(leaves), *trees)
+def stack(trees, xp=jax.numpy):
+    """Stack a list of same-structure pytrees along a new leading axis (a batch of trials).
+
+    ``xp=numpy`` keeps the batch on the host (for `jax.make_array_from_callback`).
+    """
+    return jax.tree.map(lambda *leaves: xp.stack([xp.asarray(x) for x in leaves]), *trees)

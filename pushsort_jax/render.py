@@ -33,6 +33,7 @@ import numpy as np
 
 from pushsort_jax import scene as scene_lib
 from pushsort_jax import show
+from pushsort_jax import world as world_lib
 from pushsort_jax.geometry import box_footprint
 from pushsort_jax.world import Layout, SceneArrays, World, WorldState
 
@@ -154,8 +155,7 @@ def render_layout(layout: Layout, arrays: SceneArrays, state: WorldState, size: 
 
     def draw_object(image, obj):
         pose, class_id, part_centres, part_halves = obj
-        c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
-        world_centres = part_centres @ jnp.array([[c, s], [-s, c]]) + pose[:2]
+        world_centres = world_lib.transform(part_centres, pose)
         part_alpha = jax.vmap(lambda centre, half: coverage(box_footprint(centre, pose[2], half)) * jnp.all(half > 0))(
             world_centres, part_halves)
         # Parts of one object are disjoint, so their coverages add up.

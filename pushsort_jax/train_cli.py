@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import os
 import sys
 import time
@@ -61,24 +62,37 @@ def _fail(parser: argparse.ArgumentParser, err: Exception) -> int:
     return 2
 
 
+def _one_line_errors(command):
+    """A bad checkpoint, data set or setting ends the command with one line naming it (exit 2);
+    `policy.CheckpointError` is a ValueError."""
+
+    @functools.wraps(command)
+    def run(args, parser):
+        try:
+            return command(args, parser)
+        except ValueError as err:
+            return _fail(parser, err)
+
+    return run
+
+
+@_one_line_errors
 def cmd_autoencoder(args, parser) -> int:
     """Train the autoencoder f of Fig. 3."""
-    from pushsort_jax import policy, training
+    from pushsort_jax import training
 
     preset = training.PRESETS[args.preset].autoencoder
     config = _override(preset, num_images=args.images, batch_size=args.batch_size, learning_rate=args.lr,
                        epochs=args.epochs, seed=args.seed)
-    try:
-        result = training.train_autoencoder(config, args.out, time_budget=args.time_budget)
-    except (policy.CheckpointError, ValueError) as err:
-        return _fail(parser, err)
+    result = training.train_autoencoder(config, args.out, time_budget=args.time_budget)
     print(f"wrote {args.out} (epochs {result['epochs_done']}; config.json, checkpoints/, history.json, loss.png)")
     return 0
 
 
+@_one_line_errors
 def cmd_collect(args, parser) -> int:
     """Record planning experience of the uniform rollout policy."""
-    from pushsort_jax import engines, policy, training
+    from pushsort_jax import engines, training
 
     preset = training.PRESETS[args.preset].collect
     if args.engine is not None and args.engine not in ("auto", *engines.ENGINES):
@@ -93,33 +107,29 @@ def cmd_collect(args, parser) -> int:
     config = _override(preset, trials=args.trials, batch_trials=args.batch_trials, engine=args.engine,
                        object_counts=tuple(args.objects) if args.objects else None, planner=planner,
                        max_steps=args.max_steps, scene_workers=args.scene_workers)
-    try:
-        result = training.collect(config, args.out, time_budget=args.time_budget)
-    except (policy.CheckpointError, ValueError) as err:
-        return _fail(parser, err)
+    result = training.collect(config, args.out, time_budget=args.time_budget)
     print(f"wrote {len(result['shards'])} shard(s) to {args.out}: {result['episodes']} episodes, "
           f"{result['solved']} solved, {result['transitions']} transitions")
     return 0
 
 
+@_one_line_errors
 def cmd_policy(args, parser) -> int:
     """Train the ResNet-18 rollout policy with the encoder frozen."""
-    from pushsort_jax import policy, training
+    from pushsort_jax import training
 
     preset = training.PRESETS[args.preset].policy
     config = _override(preset, batch_size=args.batch_size, learning_rate=args.lr, epochs=args.epochs, seed=args.seed)
-    try:
-        result = training.train_policy(config, args.data, args.encoder, args.out, time_budget=args.time_budget)
-    except (policy.CheckpointError, ValueError) as err:
-        return _fail(parser, err)
+    result = training.train_policy(config, args.data, args.encoder, args.out, time_budget=args.time_budget)
     print(f"wrote {args.out} (epochs {result['epochs_done']}, {result['transitions']} transitions); "
           f"plan with it: policy.load_policy({args.out!r})")
     return 0
 
 
+@_one_line_errors
 def cmd_all(args, parser) -> int:
     """The three stages in order, into OUT/ae, OUT/data and OUT/policy (each resumable)."""
-    from pushsort_jax import policy, training
+    from pushsort_jax import training
 
     presets = training.PRESETS[args.preset]
     ae, data, pol = (os.path.join(args.out, d) for d in ("ae", "data", "policy"))
@@ -128,15 +138,12 @@ def cmd_all(args, parser) -> int:
     def left():
         return None if args.time_budget is None else max(1.0, args.time_budget - (time.perf_counter() - started))
 
-    try:
-        for stage, run in (("autoencoder", lambda: training.train_autoencoder(presets.autoencoder, ae, time_budget=left())),
-                           ("collect", lambda: training.collect(presets.collect, data, time_budget=left()))):
-            if run()["stopped_early"]:
-                print(f"the time budget ran out in the {stage} stage; rerun the same command to go on")
-                return 0
-        result = training.train_policy(presets.policy, data, ae, pol, time_budget=left())
-    except (policy.CheckpointError, ValueError) as err:
-        return _fail(parser, err)
+    for stage, run in (("autoencoder", lambda: training.train_autoencoder(presets.autoencoder, ae, time_budget=left())),
+                       ("collect", lambda: training.collect(presets.collect, data, time_budget=left()))):
+        if run()["stopped_early"]:
+            print(f"the time budget ran out in the {stage} stage; rerun the same command to go on")
+            return 0
+    result = training.train_policy(presets.policy, data, ae, pol, time_budget=left())
     print(f"wrote {ae}, {data} and {pol} (policy epochs {result['epochs_done']}); "
           f"plan with it: pushsort solve --policy {pol}")
     return 0

@@ -57,6 +57,7 @@ from pushsort_jax import render as render_lib
 from pushsort_jax import scene as scene_lib
 from pushsort_jax import world as world_lib
 from pushsort_jax.policy import AutoencoderConfig, CheckpointError, Checkpointer, PolicyConfig
+from pushsort_jax.pytree import stack
 from pushsort_jax.world import SceneArrays, WorldState
 
 SEED_OFFSET = 1_000_000
@@ -565,12 +566,6 @@ def load_encoder(path: str, expect: AutoencoderConfig | None = None) -> tuple[Au
 
 
 @functools.lru_cache(maxsize=8)
-def _world(layout: world_lib.Layout) -> world_lib.World:
-    # One World per layout and process, so jitted runners keyed by it are compiled once.
-    return world_lib.make_world(layout)
-
-
-@functools.lru_cache(maxsize=8)
 def _runner(problem: episode_lib.Problem, config: episode_lib.PlannerConfig):
     return jax.jit(jax.vmap(functools.partial(episode_lib.run_episode, problem, config)))
 
@@ -677,10 +672,10 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
             specs = _sample_scenes(dist, seeds, config.scene_workers)
             # Pad the batch to a fixed width (one compiled program); padded rows are dropped.
             padded = specs + [specs[-1]] * (config.batch_trials - len(specs))
-            world = _world(world_lib.Layout.of(specs[0]))
+            world = world_lib.cached_world(world_lib.Layout.of(specs[0]))
             problem = episode_lib.Problem(world=world, num_classes=config.num_classes, eps=specs[0].eps, plan_push=push_fn)
-            arrays = jax.tree.map(lambda *x: jnp.stack(x), *[world_lib.scene_arrays(s) for s in padded])
-            states = jax.tree.map(lambda *x: jnp.stack(x), *[world_lib.initial_state(s) for s in padded])
+            arrays = stack([world_lib.scene_arrays(s) for s in padded])
+            states = stack([world_lib.initial_state(s) for s in padded])
             keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.key(s), num_objects))(
                 jnp.asarray([s for s in seeds] + [seeds[-1]] * (len(padded) - len(seeds))))
             result = jax.device_get(_runner(problem, planner)(arrays, states, keys))

@@ -402,6 +402,13 @@ def make_world(layout: Layout | SceneSpec, physics: PhysicsConfig = PhysicsConfi
     )
 
 
+@functools.lru_cache(maxsize=16)
+def cached_world(layout: Layout, physics: PhysicsConfig = PhysicsConfig()) -> World:
+    """`make_world` once per (layout, physics) and process: programs keyed by the World
+    (which hashes by identity) then compile once however often a layout comes back."""
+    return make_world(layout, physics)
+
+
 def initial_state(spec: SceneSpec) -> WorldState:
     """The compact state of a scene's initial configuration."""
     return WorldState(

@@ -124,7 +124,7 @@ def test_recorded_transitions_chain_through_the_physics(runs):
     assert sum(int(s["success"].sum()) for s in shards) >= 1
     meta = json.loads(str(shards[0]["meta"]))
     layout = P.world.Layout(tuple(meta["shapes"]), 1, tuple(meta["workspace"]), (0.01, 0.025))
-    world = T._world(layout)
+    world = P.world.cached_world(layout)
     _, push_fn = engines.resolve_engine("mujoco")
     push = jax.jit(jax.vmap(functools.partial(push_fn, world)))
     for s in shards:
@@ -188,7 +188,7 @@ def test_learned_policy_plans_in_the_closed_loop(runs):
     rollout, params = Pl.load_policy(runs.policy)
     shards = _shards(runs.data)
     meta = json.loads(str(shards[0]["meta"]))
-    world = T._world(P.world.Layout(tuple(meta["shapes"]), 1, tuple(meta["workspace"]), (0.01, 0.025)))
+    world = P.world.cached_world(P.world.Layout(tuple(meta["shapes"]), 1, tuple(meta["workspace"]), (0.01, 0.025)))
     _, push_fn = engines.resolve_engine("mujoco")
     problem = E.Problem(world=world, num_classes=2, eps=0.05, plan_push=push_fn)
     config = E.PlannerConfig(planner=M.MCTSConfig(max_iterations=8, num_leaves=4, rollout_depth=2), max_steps=2,
