@@ -164,6 +164,10 @@ def cmd_eval(args, parser) -> int:
         parser.error(f"--seed-offset must be non-negative, got {args.seed_offset}")
     if args.batch_size is not None and args.batch_size < 1:
         parser.error(f"--batch-size must be at least 1, got {args.batch_size}")
+    if args.segment_actions < 1:
+        parser.error(f"--segment-actions must be at least 1, got {args.segment_actions}")
+    if args.time_budget is not None and not args.time_budget >= 0:
+        parser.error(f"--time-budget must be non-negative seconds, got {args.time_budget}")
     try:
         exp = experiment.load_experiment(args.config)
     except ValueError as err:
@@ -195,7 +199,8 @@ def cmd_eval(args, parser) -> int:
                   f"{len(devices)} device(s) ({devices[0].device_kind}) in {jax.process_count()} process(es); "
                   f"results in {out}/", flush=True)
             evaluate.run(exp, out, trials=args.trials, seed_offset=args.seed_offset, engine=engine,
-                         batch_size=args.batch_size, tasks=args.tasks, methods=args.methods)
+                         batch_size=args.batch_size, tasks=args.tasks, methods=args.methods,
+                         segment_actions=args.segment_actions, time_budget=args.time_budget)
         else:
             evaluate.prepare_out_dir(out, exp, exp.digest(engine_name), engine_name)
     except ValueError as err:
@@ -204,7 +209,7 @@ def cmd_eval(args, parser) -> int:
         paths = evaluate.write_summary(exp, out)
         with open(paths["md"]) as f:
             print(f.read())
-        print(f"wrote {paths['md']}, {paths['csv']} and {paths['png']}")
+        print(f"wrote {', '.join(paths.values())}")
     return 0
 
 
@@ -235,7 +240,12 @@ def main(argv=None) -> int:
     p.add_argument("--seed-offset", type=int, default=0, help="first trial seed (default 0)")
     p.add_argument("--out", default=None, help="output directory (default runs/CONFIG)")
     p.add_argument("--engine", default=None, help="physics engine: mjx, mujoco or auto (default: the config's)")
-    p.add_argument("--batch-size", type=int, default=None, help="trials per compiled batch (default: the config's)")
+    p.add_argument("--batch-size", type=int, default=None,
+                   help="lanes: trials that run at once; a finished trial's lane takes the next one (default: the config's)")
+    p.add_argument("--segment-actions", type=int, default=8,
+                   help="actions between checkpoints of the trials in flight (default 8; results do not depend on it)")
+    p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
+                   help="stop after the first segment past SECONDS, trials in flight saved; the same command continues")
     p.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                    help='only these tasks, in this order (quote each: --tasks "20 objs, 2 classes")')
     p.add_argument("--methods", nargs="+", default=None, metavar="METHOD", help="only these methods, in this order")

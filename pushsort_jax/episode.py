@@ -183,6 +183,9 @@ class EpisodeState:
       pusher_poses: ``[T + 1, 3]``.
       rewards: ``[T + 1]`` g(x) after t actions.
       best_rewards: ``[T]`` g_hat of the search before action t.
+      improvements: ``[T]`` (g_hat - g(x)) / |g(x)| of that search, the quantity IsTrapped
+        compares with nu (Sec. V-B); kept also when the test is off, so that its effect can be
+        read off a trap-off run afterwards (`evaluate.with_trap_test`).
       actions: ``[T]`` i32 executed actions (-1 = none).
       contacts: ``[T]`` bool.
       iterations: ``[T]`` i32 MCTS iterations spent on action t.
@@ -202,6 +205,7 @@ class EpisodeState:
     pusher_poses: jax.Array
     rewards: jax.Array
     best_rewards: jax.Array
+    improvements: jax.Array
     actions: jax.Array
     contacts: jax.Array
     iterations: jax.Array
@@ -247,6 +251,7 @@ def init_episode(problem: Problem, config: PlannerConfig, arrays: SceneArrays, s
         pusher_poses=jnp.zeros((t + 1, 3), jnp.float32).at[0].set(state.pusher_pose),
         rewards=jnp.zeros(t + 1, jnp.float32).at[0].set(g0),
         best_rewards=jnp.zeros(t, jnp.float32),
+        improvements=jnp.zeros(t, jnp.float32),
         actions=jnp.full(t, -1, jnp.int32),
         contacts=jnp.zeros(t, bool),
         iterations=jnp.zeros(t, jnp.int32),
@@ -301,6 +306,7 @@ def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, e
         pusher_poses=carry.pusher_poses.at[i + 1].set(jnp.where(go, nxt.pusher_pose, carry.state.pusher_pose)),
         rewards=carry.rewards.at[i + 1].set(jnp.where(go, g_next, g)),
         best_rewards=carry.best_rewards.at[i].set(out.best_reward),
+        improvements=carry.improvements.at[i].set(out.improvement),
         actions=carry.actions.at[i].set(jnp.where(go, action, -1)),
         contacts=carry.contacts.at[i].set(go & info.contact),
         iterations=carry.iterations.at[i].set(out.num_iterations),
@@ -321,6 +327,23 @@ def run_episode(problem: Problem, config: PlannerConfig, arrays: SceneArrays, st
     carry = init_episode(problem, config, arrays, state, key)
     body = functools.partial(episode_step, problem, config, arrays, execute_arrays, policy_params=policy_params)
     return jax.lax.while_loop(lambda c: ~c.done, body, carry)
+
+
+def continue_episode(problem: Problem, config: PlannerConfig, arrays: SceneArrays, execute_arrays: SceneArrays,
+                     carry: EpisodeState, max_actions: int, policy_params=None) -> EpisodeState:
+    """At most ``max_actions`` more passes of Algorithm 1's loop from ``carry`` (fewer if it ends).
+
+    Cutting an episode into such segments changes nothing: `episode_step` is a pure function of
+    the carry (which holds the PRNG key), so ``continue_episode`` repeated until ``done`` gives
+    exactly `run_episode`'s result. `evaluate.run` uses it to checkpoint trials in flight and to
+    refill the lanes of finished trials with new ones.
+    """
+    body = functools.partial(episode_step, problem, config, arrays, execute_arrays, policy_params=policy_params)
+
+    def cond(c):
+        return ~c[0].done & (c[1] < max_actions)
+
+    return jax.lax.while_loop(cond, lambda c: (body(c[0]), c[1] + 1), (carry, jnp.asarray(0, jnp.int32)))[0]
 
 
 # ----------------------------------------------------------------------------------------

@@ -6,15 +6,25 @@ sees (`trial_mesh`, a ``NamedSharding`` on the ``"trials"`` axis). Each device r
 slice of the batch; on several processes (``jax.distributed``) the mesh spans all of them
 and each process feeds and reads only its addressable shards.
 
-Results are one JSON line per finished trial in ``OUT/results.jsonl`` (``results.p<k>.jsonl``
-for process k of several), appended and fsynced after every batch. A killed run resumes:
-trials already on file are skipped, a torn last line is cut off, and nothing is written
-twice. ``OUT/experiment.json`` pins the config hash; a directory holding another config's
-results is refused before any work starts. `summarize` merges every process's lines.
+Lanes, not batches: a cell keeps ``batch_size`` lanes busy. The trials of the lanes advance by
+segments of at most ``segment_actions`` actions (`episode.continue_episode`, vmapped and sharded
+like the whole episode); after each segment the finished trials are written and their lanes are
+refilled with the next seeds, so a batch never waits for its slowest trial (a lock-stepped batch
+of 16 trials with one at the 300-step cap would run 300 actions for all 16). Cutting episodes
+into segments changes no result: `run_batch` (whole episodes) gives the same trials.
 
-Timing: the trials of a batch run in lock step (a vmapped while loop runs until its last
-trial ends), so ``planning_seconds_per_action`` of a trial is the batch's wall time divided
-by its loop iterations: the time to plan and execute one action *for the whole batch*.
+Results are one JSON line per finished trial in ``OUT/results.jsonl`` (``results.p<k>.jsonl``
+for process k of several), appended and fsynced as trials finish. After every segment the
+trials in flight are saved to ``OUT/inflight.npz`` (``inflight.p<k>.npz``), atomically. A killed
+or time-budgeted run resumes: trials on file are skipped, trials in flight continue from
+their last segment, a torn last line is cut off, and nothing is written twice.
+``OUT/experiment.json`` pins the config hash; a directory holding another config's results
+is refused before any work starts. `summarize` merges every process's lines.
+
+Timing: the lanes run in lock step (one vmapped loop), so ``planning_seconds_per_action`` of a
+trial is the mean, over its actions, of its segment's wall time divided by the segment's loop
+iterations: the time to plan and execute one action *for all lanes at once*.
+``trial_seconds`` is the wall time of the segments it lived through.
 """
 
 from __future__ import annotations
@@ -77,6 +87,81 @@ def _program(problem: episode_lib.Problem, config: episode_lib.PlannerConfig, me
     return batched_episodes(problem, config, mesh)
 
 
+def batched_init(problem: episode_lib.Problem, config: episode_lib.PlannerConfig, mesh: Mesh):
+    """``(arrays, states, key_data u32[B, 2]) -> EpisodeState[B]`` at the initial states.
+
+    The carry's ``key`` leaves as key data (u32[B, 2]), so that it can be saved and restored.
+    """
+
+    def local(arrays, states, key_data):
+        init = functools.partial(episode_lib.init_episode, problem, config)
+        out = jax.vmap(init)(arrays, states, jax.random.wrap_key_data(key_data))
+        return out.replace(key=jax.random.key_data(out.key))
+
+    trials = PartitionSpec(TRIAL_AXIS)
+    return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(trials, trials, trials), out_specs=trials,
+                                 check_vma=False))
+
+
+def batched_segments(problem: episode_lib.Problem, config: episode_lib.PlannerConfig, mesh: Mesh,
+                     max_actions: int):
+    """``(arrays, execute_arrays, carry, policy_params) -> carry``: every lane's trial advanced by at
+    most ``max_actions`` actions (`episode.continue_episode`), vmapped and sharded like
+    `batched_episodes`; keys in the carry are key data both ways."""
+
+    def local(arrays, execute_arrays, carry, params):
+        advance = functools.partial(episode_lib.continue_episode, problem, config, max_actions=max_actions,
+                                    policy_params=params)
+        carry = carry.replace(key=jax.random.wrap_key_data(carry.key))
+        out = jax.vmap(advance)(arrays, execute_arrays, carry)
+        return out.replace(key=jax.random.key_data(out.key))
+
+    trials = PartitionSpec(TRIAL_AXIS)
+    return jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(trials, trials, trials, PartitionSpec()),
+                                 out_specs=trials, check_vma=False))
+
+
+@functools.lru_cache(maxsize=8)
+def _refill(mesh: Mesh):
+    """``(fresh, carry, take bool[B], idle bool[B]) -> carry``: lanes in ``take`` start their new
+    trial (``fresh``); ``idle`` lanes are marked done, so they plan nothing new."""
+
+    def refill(fresh, carry, take, idle):
+        def pick(new, old):
+            return jnp.where(take.reshape(take.shape + (1,) * (new.ndim - 1)), new, old)
+
+        out = jax.tree.map(pick, fresh, carry)
+        return out.replace(done=out.done | idle)
+
+    return jax.jit(refill, out_shardings=NamedSharding(mesh, PartitionSpec(TRIAL_AXIS)))
+
+
+# Compiled programs of a cell, by (problem, config, mesh, segment_actions, batch_size, params'
+# shapes): a resumed or repeated run in the same process compiles nothing again.
+_COMPILED: dict = {}
+
+
+def _signature(tree) -> tuple:
+    return jax.tree.structure(tree), tuple((x.shape, str(x.dtype)) for x in jax.tree.leaves(tree))
+
+
+def _compiled(problem, config, mesh, segment_actions, inputs_init, inputs_segment):
+    """(init executable, segment executable, compile seconds) of a cell; cached."""
+    params = inputs_segment[3]
+    key = (problem, config, mesh, segment_actions, _signature(inputs_init), _signature(params))
+    if key not in _COMPILED:
+        t0 = time.perf_counter()
+        init_fn = batched_init(problem, config, mesh)
+        init = init_fn.lower(*inputs_init).compile()
+        carry = jax.eval_shape(init_fn, *inputs_init)
+        carry = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=NamedSharding(
+            mesh, PartitionSpec(TRIAL_AXIS))), carry)
+        segment = batched_segments(problem, config, mesh, segment_actions).lower(
+            inputs_segment[0], inputs_segment[1], carry, params).compile()
+        _COMPILED[key] = (init, segment, time.perf_counter() - t0)
+    return _COMPILED[key]
+
+
 def _global(tree, mesh: Mesh, spec: PartitionSpec):
     """Host numpy leaves (identical on every process) as global arrays on ``mesh``."""
     sharding = NamedSharding(mesh, spec)
@@ -88,9 +173,88 @@ def _global(tree, mesh: Mesh, spec: PartitionSpec):
     return jax.tree.map(put, tree)
 
 
+def _local_lanes(x: jax.Array) -> tuple[np.ndarray, np.ndarray]:
+    """(global lane indices, data) of the lanes of ``x`` this process holds, in lane order."""
+    parts = {}
+    for shard in x.addressable_shards:
+        start = shard.index[0].start or 0
+        parts.setdefault(start, np.asarray(shard.data))
+    starts = sorted(parts)
+    index = np.concatenate([np.arange(s, s + parts[s].shape[0]) for s in starts])
+    return index, np.concatenate([parts[s] for s in starts])
+
+
+def _from_local(index: np.ndarray, data: np.ndarray, global_lanes: int, sharding: NamedSharding) -> jax.Array:
+    """The inverse of `_local_lanes`: a global array from this process's lanes."""
+    position = {int(i): j for j, i in enumerate(index)}
+
+    def shard(idx):
+        lanes = range(global_lanes)[idx[0]]
+        return data[[position[i] for i in lanes]]
+
+    return jax.make_array_from_callback((global_lanes,) + data.shape[1:], sharding, shard)
+
+
+def _gather(x) -> np.ndarray:
+    """A (small) global array or host value, in full, on every process."""
+    if jax.process_count() == 1:
+        return np.asarray(x)
+    from jax.experimental import multihost_utils
+
+    return np.asarray(multihost_utils.process_allgather(x, tiled=True))
+
+
+def _inflight_path(out_dir: str) -> str:
+    name = "inflight.npz" if jax.process_count() == 1 else f"inflight.p{jax.process_index()}.npz"
+    return os.path.join(out_dir, name)
+
+
+def _save_inflight(path: str, meta: dict, carry: episode_lib.EpisodeState) -> None:
+    """This process's lanes of ``carry`` and the lanes' bookkeeping, written atomically."""
+    leaves = jax.tree.leaves(carry)
+    arrays = {}
+    for i, leaf in enumerate(leaves):
+        index, arrays[f"leaf{i}"] = _local_lanes(leaf)
+    tmp = path + ".tmp"
+    with open(tmp, "wb") as f:
+        np.savez(f, meta=np.asarray(json.dumps(meta)), index=index, **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _load_inflight(path: str, meta: dict, template: episode_lib.EpisodeState, mesh: Mesh):
+    """``(carry, saved meta)`` saved by `_save_inflight` for the same cell and lanes, else None.
+
+    ``meta`` holds the keys that must match (cell, config hash, lanes, devices, processes);
+    ``template`` is a carry of the right structure (its leaves give shapes and dtypes).
+    """
+    if not os.path.exists(path):
+        return None
+    try:
+        with np.load(path) as z:
+            saved = json.loads(str(z["meta"]))
+            index = z["index"]
+            data = [z[f"leaf{i}"] for i in range(len(jax.tree.leaves(template)))]
+    except (OSError, ValueError, KeyError) as err:
+        print(f"ignoring {path}: unreadable ({err}); its trials start again", file=sys.stderr)
+        return None
+    if any(saved.get(k) != v for k, v in meta.items()):
+        return None
+    leaves, treedef = jax.tree.flatten(template)
+    for x, leaf in zip(data, leaves):
+        if x.shape[1:] != leaf.shape[1:] or x.dtype != leaf.dtype:
+            print(f"ignoring {path}: saved with another state layout; its trials start again", file=sys.stderr)
+            return None
+    sharding = NamedSharding(mesh, PartitionSpec(TRIAL_AXIS))
+    batch = leaves[0].shape[0]
+    return jax.tree.unflatten(treedef, [_from_local(index, x, batch, sharding) for x in data]), saved
+
+
 def _local_rows(out: episode_lib.EpisodeState) -> dict[int, dict]:
     """The trial rows this process can address: {batch index: fields}."""
-    fields = dict(success=out.success, failure=out.failure, step=out.step, rewards=out.rewards, iterations=out.iterations)
+    fields = dict(success=out.success, failure=out.failure, step=out.step, rewards=out.rewards, iterations=out.iterations,
+                  improvements=out.improvements)
     rows: dict[int, dict] = {}
     for name, array in fields.items():
         for shard in array.addressable_shards:
@@ -331,11 +495,14 @@ def select(exp: Experiment, tasks=None, methods=None) -> Experiment:
 
 def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset: int = 0,
         engine: str | None = None, batch_size: int | None = None, devices=None, progress: bool = True,
-        tasks=None, methods=None) -> list[dict]:
+        tasks=None, methods=None, segment_actions: int = 8, time_budget: float | None = None) -> list[dict]:
     """Run every cell's missing trials (seeds ``seed_offset .. seed_offset + trials - 1``).
 
-    ``tasks`` / ``methods`` restrict the run to those cells (see `select`). Returns the rows
-    this process wrote. Validates everything before compiling anything.
+    ``tasks`` / ``methods`` restrict the run to those cells (see `select`). ``batch_size`` lanes
+    run at once, each advancing by segments of ``segment_actions`` actions (see the module
+    docstring). With ``time_budget`` (seconds), the run stops after the first segment that
+    ends past it, trials in flight saved; the same call continues it. Returns the rows this
+    process wrote. Validates everything before compiling anything.
     """
     trials = exp.trials if trials is None else trials
     if not isinstance(trials, int) or trials < 1:
@@ -345,6 +512,10 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     batch_size = exp.batch_size if batch_size is None else batch_size
     if not isinstance(batch_size, int) or batch_size < 1:
         raise ValueError(f"batch_size: must be a positive int, got {batch_size!r}")
+    if not isinstance(segment_actions, int) or segment_actions < 1:
+        raise ValueError(f"segment_actions: must be a positive int, got {segment_actions!r}")
+    if time_budget is not None and not time_budget >= 0:
+        raise ValueError(f"time_budget: must be non-negative seconds, got {time_budget!r}")
     engine_name, push_fn = engines_lib.resolve_engine(engine or exp.engine)
     digest = exp.digest(engine_name)
     subset = select(exp, tasks, methods)
@@ -360,19 +531,22 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     seeds = list(range(seed_offset, seed_offset + trials))
     done = {(r["task"], r["method"], r["seed"]) for r in existing}
     todo = {(t.name, m.name): [s for s in seeds if (t.name, m.name, s) not in done] for t, m in exp.cells()}
-    bar = _Progress(sum(len(v) for v in todo.values())) if progress and jax.process_index() == 0 else None
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
 
         # Every process has read the same results before anyone appends (same todo lists).
         multihost_utils.sync_global_devices("pushsort_eval_start")
     name = "results.jsonl" if jax.process_count() == 1 else f"results.p{jax.process_index()}.jsonl"
-    path = os.path.join(out_dir, name)
-    _repair_tail(path)
-    versions = episode_lib.versions()
-    device = mesh.devices.flat[0]
-    device_name = getattr(device, "device_kind", device.platform)
-    written = []
+    cell_run = _CellRun(
+        results_path=os.path.join(out_dir, name), inflight_path=_inflight_path(out_dir), mesh=mesh,
+        batch_size=batch_size, segment_actions=segment_actions, digest=digest,
+        common=dict(config_hash=digest, engine=engine_name, device=getattr(mesh.devices.flat[0], "device_kind",
+                                                                          mesh.devices.flat[0].platform),
+                    num_devices=num_devices, host_cpus=os.cpu_count(), process=jax.process_index(),
+                    versions=episode_lib.versions()),
+        deadline=None if time_budget is None else time.perf_counter() + time_budget,
+        bar=_Progress(sum(len(v) for v in todo.values())) if progress and jax.process_index() == 0 else None)
+    _repair_tail(cell_run.results_path)
     for task in exp.tasks:
         needed = sorted({s for m in exp.methods for s in todo[(task.name, m.name)]})
         if not needed:
@@ -381,57 +555,133 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
         problem = episode_lib.Problem(world=scenes.world, num_classes=task.scene.num_classes, eps=task.scene.eps,
                                       plan_push=push_fn)
         for method in exp.methods:
-            remaining = todo[(task.name, method.name)]
-            if not remaining:
+            if todo[(task.name, method.name)] and not cell_run.cell(task, method, scenes, problem,
+                                                                   todo[(task.name, method.name)], done):
+                print(f"time budget of {time_budget:g} s reached: trials in flight saved to "
+                      f"{cell_run.inflight_path}; the same command continues", file=sys.stderr, flush=True)
+                break
+        else:
+            continue
+        break
+    if cell_run.bar is not None:
+        cell_run.bar.close()
+    return cell_run.written
+
+
+@dataclasses.dataclass
+class _CellRun:
+    """The lane loop of `run`, one (task, method) cell at a time (state shared across cells)."""
+
+    results_path: str
+    inflight_path: str
+    mesh: Mesh
+    batch_size: int
+    segment_actions: int
+    digest: str
+    common: dict
+    deadline: float | None
+    bar: _Progress | None
+    written: list = dataclasses.field(default_factory=list)
+
+    def cell(self, task: Task, method: Method, scenes: _TaskScenes, problem: episode_lib.Problem,
+             remaining: list[int], done: set) -> bool:
+        """Run the cell's ``remaining`` seeds; False if the time budget stopped it."""
+        config, params = load_policy(method)
+        mesh, batch = self.mesh, self.batch_size
+        spec = PartitionSpec(TRIAL_AXIS)
+        lanes: list[int | None] = [None] * batch  # the seed each lane runs (None: idle)
+        array_seeds = [remaining[0]] * batch  # whose scene arrays each lane holds
+        clock = np.zeros((batch, 2))  # per lane: wall seconds lived, sum of per-action seconds x actions
+
+        def host_inputs():
+            arrays, states, keys, execute = scenes.batch_arrays(array_seeds, task.friction_noise)
+            return _global(arrays, mesh, spec), _global(states, mesh, spec), _global(keys, mesh, spec), \
+                _global(execute, mesh, spec)
+
+        arrays, states, keys, execute = host_inputs()
+        params_g = _global(params, mesh, PartitionSpec())
+        init, segment, compile_seconds = _compiled(problem, config, mesh, self.segment_actions,
+                                                   (arrays, states, keys), (arrays, execute, None, params_g))
+        meta = dict(task=task.name, method=method.name, config_hash=self.digest, batch_size=batch,
+                    num_devices=mesh.devices.size, processes=jax.process_count())
+        carry = None
+        restored = _load_inflight(self.inflight_path, meta, init(arrays, states, keys), mesh)
+        if bool(np.all(_gather(np.asarray([restored is not None])))):
+            carry, saved = restored
+            # Trials written (or outside this run's seeds) since the save: their lanes go idle.
+            lanes = [s if s in remaining else None for s in saved["lanes"]]
+            array_seeds = [s if s in scenes.specs else remaining[0] for s in saved["array_seeds"]]
+            clock = np.asarray(saved["clock"], float)
+            arrays, states, keys, execute = host_inputs()
+            idle = _global(np.asarray([s is None for s in lanes]), mesh, spec)
+            carry = _refill(mesh)(carry, carry, _global(np.zeros(batch, bool), mesh, spec), idle)
+        queue = [s for s in remaining if s not in lanes]
+        label = f"{task.name} | {method.name}"
+        while True:
+            take = np.zeros(batch, bool) if carry is not None else np.ones(batch, bool)
+            for i in range(batch):
+                if lanes[i] is None and queue:
+                    lanes[i] = array_seeds[i] = queue.pop(0)
+                    take[i], clock[i] = True, 0.0
+            if all(s is None for s in lanes):
+                if os.path.exists(self.inflight_path):
+                    os.remove(self.inflight_path)
+                return True
+            if take.any():
+                arrays, states, keys, execute = host_inputs()
+                fresh = init(arrays, states, keys)
+                idle = np.asarray([s is None for s in lanes])
+                carry = _refill(mesh)(fresh, fresh if carry is None else carry, _global(take, mesh, spec),
+                                      _global(idle, mesh, spec))
+            before = _gather(carry.step)
+            t0 = time.perf_counter()
+            carry = jax.block_until_ready(segment(arrays, execute, carry, params_g))
+            seconds = time.perf_counter() - t0
+            step, ended = _gather(carry.step), _gather(carry.done)
+            active = np.asarray([s is not None for s in lanes])
+            actions = np.where(active, step - before, 0)
+            clock[active, 0] += seconds
+            clock[:, 1] += seconds / max(1, int(actions.max())) * actions
+            finished = {i: lanes[i] for i in range(batch) if lanes[i] is not None and ended[i]}
+            lines = self._write(task, method, carry, finished, clock, compile_seconds)
+            for i in finished:
+                lanes[i] = None
+            if self.bar is not None and finished:
+                self.bar.update(label, len(finished), len(lines), sum(r["success"] for r in lines))
+            _save_inflight(self.inflight_path, dict(meta, lanes=lanes, array_seeds=array_seeds,
+                                                    clock=clock.tolist()), carry)
+            if self.deadline is not None and bool(np.any(_gather(np.asarray([time.perf_counter() > self.deadline])))):
+                return False
+
+    def _write(self, task, method, carry, finished: dict[int, int], clock, compile_seconds) -> list[dict]:
+        """Append the finished lanes this process holds, one fsynced JSON line each; returns them."""
+        rows = _local_rows(carry) if finished else {}
+        lines = []
+        for index, r in sorted(rows.items()):
+            if index not in finished:
                 continue
-            config, params = load_policy(method)
-            program, compile_seconds = _program(problem, config, mesh), None
-            label = f"{task.name} | {method.name}"
-            for start in range(0, len(remaining), batch_size):
-                chunk = remaining[start:start + batch_size]
-                # Pad the last batch with copies of its first trial: one shape, one compile.
-                padded = chunk + [chunk[0]] * (batch_size - len(chunk))
-                arrays, states, keys, execute = scenes.batch_arrays(padded, task.friction_noise)
-                spec = PartitionSpec(TRIAL_AXIS)
-                inputs = (_global(arrays, mesh, spec), _global(states, mesh, spec), _global(keys, mesh, spec),
-                          _global(execute, mesh, spec), _global(params, mesh, PartitionSpec()))
-                if compile_seconds is None:
-                    # Compile ahead of time, so that no trial's planning time includes it.
-                    t0 = time.perf_counter()
-                    program = program.lower(*inputs).compile()
-                    compile_seconds = time.perf_counter() - t0
-                t0 = time.perf_counter()
-                out = jax.block_until_ready(program(*inputs))
-                seconds = time.perf_counter() - t0
-                rows = _local_rows(out)
-                loop_steps = max(1, int(max(int(r["step"]) for r in rows.values())))
-                lines = []
-                for index, r in sorted(rows.items()):
-                    if index >= len(chunk):
-                        continue
-                    steps = int(r["step"])
-                    lines.append(dict(
-                        task=task.name, method=method.name, seed=chunk[index], success=bool(r["success"]),
-                        failure_reason=episode_lib.FailureReason(int(r["failure"])).label, steps=steps,
-                        planning_seconds_per_action=seconds / loop_steps, batch_seconds=seconds,
-                        batch_size=batch_size, compile_seconds=compile_seconds, initial_reward=float(r["rewards"][0]),
-                        final_reward=float(r["rewards"][steps]),
-                        mean_iterations=float(np.mean(r["iterations"][:steps])) if steps else 0.0,
-                        config_hash=digest, engine=engine_name, device=device_name, num_devices=num_devices,
-                        host_cpus=os.cpu_count(),
-                        process=jax.process_index(), versions=versions,
-                        time=time.strftime("%Y-%m-%dT%H:%M:%S%z")))
-                with open(path, "a") as f:
-                    f.write("".join(json.dumps(line) + "\n" for line in lines))
-                    f.flush()
-                    os.fsync(f.fileno())
-                written.extend(lines)
-                if bar is not None:
-                    # Process 0 counts the whole batch; the success so far is over its own trials.
-                    bar.update(label, len(chunk), len(lines), sum(line["success"] for line in lines))
-    if bar is not None:
-        bar.close()
-    return written
+            steps = int(r["step"])
+            failure = episode_lib.FailureReason(int(r["failure"]))
+            # Searches run: one per executed action, plus the one that found no action or no gain.
+            plans = steps + (failure in (episode_lib.FailureReason.NO_IMPROVEMENT, episode_lib.FailureReason.NO_VALID_ACTION))
+            lines.append(dict(
+                task=task.name, method=method.name, seed=finished[index], success=bool(r["success"]),
+                failure_reason=failure.label, steps=steps,
+                planning_seconds_per_action=clock[index, 1] / steps if steps else clock[index, 0],
+                trial_seconds=clock[index, 0],
+                batch_size=self.batch_size, segment_actions=self.segment_actions, compile_seconds=compile_seconds,
+                initial_reward=float(r["rewards"][0]), final_reward=float(r["rewards"][steps]),
+                mean_iterations=float(np.mean(r["iterations"][:steps])) if steps else 0.0,
+                rewards=[float(x) for x in r["rewards"][:steps + 1]],
+                improvements=[float(x) for x in r["improvements"][:plans]],
+                **self.common, time=time.strftime("%Y-%m-%dT%H:%M:%S%z")))
+        if lines:
+            with open(self.results_path, "a") as f:
+                f.write("".join(json.dumps(line) + "\n" for line in lines))
+                f.flush()
+                os.fsync(f.fileno())
+        self.written.extend(lines)
+        return lines
 
 
 # ----------------------------------------------------------------------------------------
@@ -453,22 +703,65 @@ def summarize(exp: Experiment, out_dir: str) -> list[dict]:
     table = []
     for task, method in exp.cells():
         cell = [r for r in rows if r["task"] == task.name and r["method"] == method.name]
-        steps = np.array([r["steps"] for r in cell if r["success"]], float)
         paper = exp.paper.get((task.name, method.name))
         table.append(dict(
-            task=task.name, method=method.name, trials=len(cell),
-            success_rate=float(np.mean([r["success"] for r in cell])) if cell else None,
-            steps_mean=float(steps.mean()) if steps.size else None,
-            steps_sem=float(steps.std(ddof=1) / math.sqrt(steps.size)) if steps.size > 1 else None,
+            task=task.name, method=method.name, **_cell_stats(cell),
             paper_success_rate=paper.success_rate if paper else None,
             paper_steps_mean=paper.steps_mean if paper else None,
             paper_steps_sem=paper.steps_sem if paper else None,
-            failures={k: sum(1 for r in cell if not r["success"] and r["failure_reason"] == k)
-                      for k in sorted({r["failure_reason"] for r in cell if not r["success"]})},
             planning_seconds_per_action=float(np.mean([r["planning_seconds_per_action"] for r in cell])) if cell else None,
             devices=sorted({_device_label(r) for r in cell}),
         ))
     return table
+
+
+def with_trap_test(row: dict, nu: float) -> dict:
+    """A trial line of a run with IsTrapped's improvement test OFF, as it ends with the test ON
+    at threshold ``nu`` (Sec. V-B: stop when (g_hat - g(x)) / |g(x)| < nu).
+
+    Exact, not an estimate: the test only decides whether to stop, so up to the first search
+    whose improvement is below ``nu`` the trap-on episode has the same searches, PRNG keys and
+    pushes as the trap-off one, and there it fails with ``no_improvement`` after as many steps.
+    """
+    for t, improvement in enumerate(row["improvements"][:row["steps"]]):
+        if improvement < nu:
+            return dict(row, success=False, failure_reason=episode_lib.FailureReason.NO_IMPROVEMENT.label, steps=t,
+                        final_reward=row["rewards"][t], improvements=row["improvements"][:t + 1],
+                        rewards=row["rewards"][:t + 1])
+    return row
+
+
+TRAP_THRESHOLDS = (0.0, 0.01, 0.02, 0.03, 0.05)
+
+
+def trap_study(exp: Experiment, out_dir: str, thresholds=TRAP_THRESHOLDS) -> list[dict]:
+    """`with_trap_test` over every trap-off cell: per cell and nu, success and steps.
+
+    Rows: task, method, nu (None = the test off, as run), trials, success_rate, steps_mean,
+    steps_sem, failures. Cells whose method has the test on, or whose lines predate the
+    ``improvements`` field, are left out.
+    """
+    rows = load_results(out_dir)
+    out = []
+    for task, method in exp.cells():
+        if method.planner.trap_test:
+            continue
+        cell = [r for r in rows if r["task"] == task.name and r["method"] == method.name and "improvements" in r]
+        if not cell:
+            continue
+        for nu in (None, *thresholds):
+            trials = cell if nu is None else [with_trap_test(r, nu) for r in cell]
+            out.append(dict(task=task.name, method=method.name, nu=nu, **_cell_stats(trials)))
+    return out
+
+
+def _cell_stats(cell: list[dict]) -> dict:
+    steps = np.array([r["steps"] for r in cell if r["success"]], float)
+    return dict(trials=len(cell), success_rate=float(np.mean([r["success"] for r in cell])) if cell else None,
+                steps_mean=float(steps.mean()) if steps.size else None,
+                steps_sem=float(steps.std(ddof=1) / math.sqrt(steps.size)) if steps.size > 1 else None,
+                failures={k: sum(1 for r in cell if not r["success"] and r["failure_reason"] == k)
+                          for k in sorted({r["failure_reason"] for r in cell if not r["success"]})})
 
 
 def _device_label(row: dict) -> str:
@@ -487,7 +780,9 @@ def _steps(mean, sem):
 
 
 def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None) -> dict[str, str]:
-    """summary.md (the paper's layout, ours beside the paper's), summary.csv and summary.png."""
+    """summary.md (the paper's layout, ours beside the paper's), summary.csv and summary.png.
+
+    Returns the paths written; without matplotlib there is no png (said on stderr)."""
     import csv
 
     table = summarize(exp, out_dir) if table is None else table
@@ -536,11 +831,25 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
     timing = [f"- {r['task']} | {r['method']}: {r['planning_seconds_per_action']:.2f} s per action of a batch "
               f"({'; '.join(r['devices'])})" for r in table if r["planning_seconds_per_action"] is not None]
     if timing:
-        lines += ["", "Planning time (a batch of trials plans and executes each action in lock step):", *timing]
+        lines += ["", "Planning time (the lanes plan and execute each action in lock step):", *timing]
+    study = trap_study(exp, out_dir)
+    if study:
+        lines += ["", "IsTrapped's improvement test applied afterwards to the trap-off cells (`evaluate.with_trap_test`; "
+                  "exact: a trial is the same until the test fires). nu = 0.05 is the paper's.", "",
+                  "| task | method | nu | success | steps | failures |", "|---|---|---|---|---|---|"]
+        for r in study:
+            nu = "off (as run)" if r["nu"] is None else f"{r['nu']:g}"
+            fails = ", ".join(f"{k} {v}" for k, v in r["failures"].items())
+            lines.append(f"| {r['task']} | {r['method']} | {nu} | {_pct(r['success_rate'])} of {r['trials']} | "
+                         f"{_steps(r['steps_mean'], r['steps_sem'])} | {fails} |")
     with open(paths["md"] + ".tmp", "w") as f:
         f.write("\n".join(lines) + "\n")
     os.replace(paths["md"] + ".tmp", paths["md"])
-    plot_summary(exp, table, paths["png"])
+    try:
+        plot_summary(exp, table, paths["png"])
+    except ImportError as err:  # e.g. a GPU host with only the wheels the run needs
+        print(f"summary.png not written: {err}", file=sys.stderr)
+        del paths["png"]
     return paths
 
 

@@ -185,6 +185,58 @@ def test_summary_puts_the_papers_number_beside_ours(tmp_path, resumed):
     assert (cell["paper_success_rate"], cell["paper_steps_mean"]) == (0.5, 12.0)
 
 
+def test_lanes_refill_and_a_time_budgeted_run_continues_its_trials_exactly(tmp_path, resumed):
+    """2 lanes for 3 trials (the third takes a finished trial's lane), segments of 3 actions,
+    stopped by the time budget after the first segment and continued from inflight.npz: the
+    trials equal the uninterrupted 3-lane run's."""
+    out, _ = resumed
+    kw = dict(tasks=["8 objs, 2 classes"], methods=["Ours"], batch_size=2, segment_actions=3, progress=False)
+    first = evaluate.run(SMOKE, str(tmp_path), time_budget=0, **kw)
+    assert (tmp_path / "inflight.npz").exists() and len(first) < 2
+    rest = evaluate.run(SMOKE, str(tmp_path), **kw)
+    assert not (tmp_path / "inflight.npz").exists()
+    rows = lines(tmp_path / "results.jsonl")
+    assert rows == first + rest and sorted(r["seed"] for r in rows) == [0, 1, 2]
+    assert {r["batch_size"] for r in rows} == {2} and all(r["trial_seconds"] > 0 for r in rows)
+    _compare(rows, lines(os.path.join(out, "results.jsonl")))
+
+
+def test_a_damaged_or_foreign_inflight_file_restarts_its_trials(tmp_path, resumed, capsys):
+    out, _ = resumed
+    kw = dict(tasks=["8 objs, 2 classes"], methods=["Ours"], batch_size=2, segment_actions=3, progress=False)
+    (tmp_path / "inflight.npz").write_bytes(b"not an npz")
+    evaluate.run(SMOKE, str(tmp_path), **kw)
+    assert "ignoring" in capsys.readouterr().err
+    _compare(lines(tmp_path / "results.jsonl"), lines(os.path.join(out, "results.jsonl")))
+
+
+def test_the_trap_test_applied_afterwards_equals_a_run_with_it_on(tmp_path, resumed):
+    import dataclasses
+
+    out, _ = resumed
+    ours = next(m for m in SMOKE.methods if m.name == "Ours")
+    off = experiment.Method("Ours, trap off", dataclasses.replace(ours.planner, use_trap_test=False))
+    exp = dataclasses.replace(SMOKE, name="smoke_trap_off", tasks=SMOKE.tasks[1:], methods=(off,))
+    evaluate.run(exp, str(tmp_path), progress=False)
+    task = SMOKE.tasks[1].name
+    on = {r["seed"]: r for r in lines(os.path.join(out, "results.jsonl")) if (r["task"], r["method"]) == (task, "Ours")}
+    assert sum(r["failure_reason"] == "no_improvement" for r in on.values()) >= 1  # the test fires in this sample
+    rows = lines(tmp_path / "results.jsonl")
+    assert len(rows) == 3 and all(len(r["rewards"]) == r["steps"] + 1 for r in rows)
+    for r in rows:
+        cut, want = evaluate.with_trap_test(r, ours.planner.trap_threshold), on[r["seed"]]
+        assert (cut["success"], cut["steps"], cut["failure_reason"]) == (want["success"], want["steps"],
+                                                                        want["failure_reason"])
+        assert cut["final_reward"] == pytest.approx(want["final_reward"], rel=1e-5)
+        np.testing.assert_allclose(cut["improvements"], want["improvements"], rtol=1e-5, atol=1e-7)
+    study = evaluate.trap_study(exp, str(tmp_path), thresholds=(ours.planner.trap_threshold,))
+    as_run, at_nu = study
+    assert as_run["nu"] is None and at_nu["success_rate"] == pytest.approx(np.mean([r["success"] for r in on.values()]))
+    assert at_nu["failures"].get("no_improvement", 0) == sum(r["failure_reason"] == "no_improvement" for r in on.values())
+    evaluate.write_summary(exp, str(tmp_path))
+    assert "applied afterwards" in (tmp_path / "summary.md").read_text()
+
+
 # -- sharding over devices and processes -------------------------------------------------------
 
 SHARD_RUN = """
