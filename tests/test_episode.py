@@ -121,6 +121,27 @@ def test_same_seed_same_episode(problem, spec):
     np.testing.assert_array_equal(np.asarray(a.object_poses), np.asarray(b.object_poses))
 
 
+def test_an_episode_cut_into_segments_is_the_whole_episode(problem, spec):
+    """`continue_episode` in segments of 2 actions until done == `run_episode` (all fields)."""
+    config = dataclasses.replace(SMALL, use_trap_test=False)  # SMALL's 24 iterations trap at once
+    whole = _run(problem, config, spec, seed=7)
+    arrays = P.scene_arrays(spec)
+    carry = E.init_episode(problem, config, arrays, P.initial_state(spec), jax.random.key(7))
+    advance = jax.jit(functools.partial(E.continue_episode, problem, config, max_actions=2))
+    segments = 0
+    while not bool(carry.done):
+        before = int(carry.step)
+        carry = advance(arrays, arrays, carry)
+        assert int(carry.step) - before <= 2
+        segments += 1
+    assert segments >= 2  # the test cuts the episode at least once
+    for name in ("step", "success", "failure", "actions", "contacts", "iterations"):
+        np.testing.assert_array_equal(np.asarray(getattr(carry, name)), np.asarray(getattr(whole, name)), err_msg=name)
+    for name in ("object_poses", "rewards", "best_rewards", "improvements", "q_values"):
+        np.testing.assert_allclose(np.asarray(getattr(carry, name)), np.asarray(getattr(whole, name)), atol=1e-6,
+                                   err_msg=name)
+
+
 def test_a_small_scene_gets_sorted_end_to_end():
     """6 cubes, 2 classes, the real physics and planner: sorted within the step cap."""
     spec = S.sample_scene(S.SceneDistribution(num_objects=6, num_classes=2), seed=0)
