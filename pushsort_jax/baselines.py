@@ -74,13 +74,11 @@ class GreedyOneStep:
     """Greedy-one-step: execute argmax_a g(Gamma(x, a)) by one-step look-ahead (Sec. VI-B).
 
     Ties (typically: several actions touch nothing, so g stays put) are broken at random.
-    g_hat is the best one-step reward. The improvement test of IsTrapped is off by default
-    (``uses_trap_test = False``): a single 5 cm push rarely raises g by nu = 5 %, so with it
-    the baseline would stop on its first step, while the paper reports 154-step successes
+    g_hat is the best one-step reward. Keep IsTrapped's improvement test off for it (the
+    default of `episode.PlannerConfig`): a single 5 cm push rarely raises g by nu = 5 %, so with
+    it the baseline would stop on its first step, while the paper reports 154-step successes
     (Table I). The no-contact rule and the step cap still end it.
     """
-
-    uses_trap_test = False
 
     def init_memory(self, state, num_actions: int):
         del state, num_actions
@@ -112,8 +110,6 @@ class GreedyRollout:
     num_rollouts: int = 500
     rollout_depth: int = 3
     num_leaves: int = 8
-
-    uses_trap_test = True
 
     def __post_init__(self):
         _check_positive(self, "num_rollouts", "rollout_depth", "num_leaves")
@@ -180,8 +176,6 @@ class IteratedLocalSearch:
     num_iterations: int = 500
     depth: int = 3
     num_leaves: int = 8
-
-    uses_trap_test = True
 
     def __post_init__(self):
         _check_positive(self, "num_iterations", "depth", "num_leaves")
@@ -273,10 +267,8 @@ class IteratedLocalSearch:
 class GreedyPolicy:
     """Greedy-policy: execute the action of highest probability under the rollout policy
     (Sec. VI-B), ties broken at random. It needs a learned policy to mean anything; with the
-    uniform one it is a random walk. No look-ahead, so no g_hat: the improvement test is off.
+    uniform one it is a random walk. No look-ahead, so no g_hat: keep the improvement test off.
     """
-
-    uses_trap_test = False
 
     def init_memory(self, state, num_actions: int):
         del state, num_actions

@@ -120,6 +120,7 @@ def cmd_solve(args, parser) -> int:
         planner=mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves, rollout_depth=args.depth,
                                  variant=args.variant),
         lam=args.lam,
+        use_trap_test=args.trap_test,
         max_steps=args.max_steps,
         rollout_policy=rollout,
     )
@@ -228,6 +229,8 @@ def main(argv=None) -> int:
     p.add_argument("--depth", type=int, default=3, help="rollout depth d_max (default 3)")
     p.add_argument("--variant", default="max", help="tree policy: max (Ours) or avg (Ours-avg)")
     p.add_argument("--lam", type=float, default=100.0, help="lambda of the reward (default 100 = episode.DEFAULT_LAMBDA)")
+    p.add_argument("--trap-test", action="store_true",
+                   help="stop when a search improves g by less than nu = 5%% (IsTrapped as in Algorithm 1; off by default)")
     p.add_argument("--max-steps", type=int, default=150, help="step cap (default 150)")
     p.add_argument("--engine", default="auto", help="physics: mjx, mujoco or auto (default)")
     p.add_argument("--policy", default=None, metavar="PATH",

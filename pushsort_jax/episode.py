@@ -97,10 +97,15 @@ class PlannerConfig:
         "Ours-avg", "MCTS-no-rollout") or a baseline of `baselines` (Sec. VI-B). Anything
         with the `mcts.Planner` methods works.
       lam: lambda of the reward (Eq. 3-5).
-      trap_threshold: nu of IsTrapped (Sec. V-B); default 0.05.
-      use_trap_test: whether the (g_hat - g(x)) / |g(x)| < nu test ends an episode; ``None``
-        (default) takes the planner's ``uses_trap_test`` (on for every planner that looks
-        further than one push; see `baselines.GreedyOneStep`).
+      trap_threshold: nu of IsTrapped (Sec. V-B); default 0.05, the paper's.
+      use_trap_test: whether IsTrapped's (g_hat - g(x)) / |g(x)| < nu test ends an episode.
+        Off by default, our one departure from Algorithm 1, chosen on evidence (issue 3,
+        benchmarks/results/eval_study_search/): on Table I's 20 cubes of 2 classes (K 8,
+        n_max 500) Ours sorted 24 of 24 trials with it off (the paper's 100 %) and 17 of 24 with
+        nu = 0.05 on the very same trials; lambda 30 or 400 did no better. The look-ahead
+        baselines gain the same way (configs/study_trap.py). ``True`` runs Algorithm 1 as
+        written; a trap-off run also gives every nu afterwards (`evaluate.with_trap_test`).
+        The no-contact rule and the step cap end hopeless episodes either way.
       max_no_contact: consecutive actions without contact allowed (Sec. VI-A: 15).
       max_steps: the step cap of an episode.
       rollout_policy: builds pi_roll for a trial (`RolloutPolicyFn`); uniform by default.
@@ -112,7 +117,7 @@ class PlannerConfig:
     planner: Any = mcts_lib.MCTSConfig()
     lam: float = DEFAULT_LAMBDA
     trap_threshold: float = 0.05
-    use_trap_test: bool | None = None
+    use_trap_test: bool = False
     max_no_contact: int = 15
     max_steps: int = 300
     rollout_policy: RolloutPolicyFn = uniform_rollout
@@ -120,12 +125,12 @@ class PlannerConfig:
 
     @property
     def trap_test(self) -> bool:
-        """Whether IsTrapped's improvement test is on (`use_trap_test`, else the planner's default)."""
-        if self.use_trap_test is None:
-            return bool(getattr(self.planner, "uses_trap_test", True))
-        return bool(self.use_trap_test)
+        """Whether IsTrapped's improvement test is on (`use_trap_test`)."""
+        return self.use_trap_test
 
     def __post_init__(self):
+        if not isinstance(self.use_trap_test, bool):
+            raise ValueError(f"use_trap_test: must be True or False, got {self.use_trap_test!r}")
         for name in ("init_memory", "plan"):
             if not callable(getattr(self.planner, name, None)):
                 raise ValueError(f"planner: {type(self.planner).__name__} has no {name}() (see mcts.Planner)")

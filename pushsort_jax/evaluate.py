@@ -15,7 +15,8 @@ into segments changes no result: `run_batch` (whole episodes) gives the same tri
 
 Results are one JSON line per finished trial in ``OUT/results.jsonl`` (``results.p<k>.jsonl``
 for process k of several), appended and fsynced as trials finish. After every segment the
-trials in flight are saved to ``OUT/inflight.npz`` (``inflight.p<k>.npz``), atomically. A killed
+trials in flight are saved to ``OUT/inflight-<cell>.npz`` (``inflight-<cell>.p<k>.npz``; one file
+per (task, method) cell, so a run of other cells leaves them be), atomically. A killed
 or time-budgeted run resumes: trials on file are skipped, trials in flight continue from
 their last segment, a torn last line is cut off, and nothing is written twice.
 ``OUT/experiment.json`` pins the config hash; a directory holding another config's results
@@ -32,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import glob
+import hashlib
 import json
 import math
 import os
@@ -204,9 +206,11 @@ def _gather(x) -> np.ndarray:
     return np.asarray(multihost_utils.process_allgather(x, tiled=True))
 
 
-def _inflight_path(out_dir: str) -> str:
-    name = "inflight.npz" if jax.process_count() == 1 else f"inflight.p{jax.process_index()}.npz"
-    return os.path.join(out_dir, name)
+def inflight_path(out_dir: str, task: str, method: str) -> str:
+    """Where the trials in flight of one (task, method) cell are saved (this process's lanes)."""
+    cell = hashlib.sha1(f"{task}\0{method}".encode()).hexdigest()[:12]
+    process = "" if jax.process_count() == 1 else f".p{jax.process_index()}"
+    return os.path.join(out_dir, f"inflight-{cell}{process}.npz")
 
 
 def _save_inflight(path: str, meta: dict, carry: episode_lib.EpisodeState) -> None:
@@ -239,7 +243,10 @@ def _load_inflight(path: str, meta: dict, template: episode_lib.EpisodeState, me
     except (OSError, ValueError, KeyError) as err:
         print(f"ignoring {path}: unreadable ({err}); its trials start again", file=sys.stderr)
         return None
-    if any(saved.get(k) != v for k, v in meta.items()):
+    differ = {k: (saved.get(k), v) for k, v in meta.items() if saved.get(k) != v}
+    if differ:
+        print(f"ignoring {path}: saved with " + ", ".join(f"{k} {a!r}, not {b!r}" for k, (a, b) in differ.items())
+              + "; its trials start again", file=sys.stderr)
         return None
     leaves, treedef = jax.tree.flatten(template)
     for x, leaf in zip(data, leaves):
@@ -538,7 +545,7 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
         multihost_utils.sync_global_devices("pushsort_eval_start")
     name = "results.jsonl" if jax.process_count() == 1 else f"results.p{jax.process_index()}.jsonl"
     cell_run = _CellRun(
-        results_path=os.path.join(out_dir, name), inflight_path=_inflight_path(out_dir), mesh=mesh,
+        results_path=os.path.join(out_dir, name), out_dir=out_dir, mesh=mesh,
         batch_size=batch_size, segment_actions=segment_actions, digest=digest,
         common=dict(config_hash=digest, engine=engine_name, device=getattr(mesh.devices.flat[0], "device_kind",
                                                                           mesh.devices.flat[0].platform),
@@ -558,7 +565,8 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
             if todo[(task.name, method.name)] and not cell_run.cell(task, method, scenes, problem,
                                                                    todo[(task.name, method.name)], done):
                 print(f"time budget of {time_budget:g} s reached: trials in flight saved to "
-                      f"{cell_run.inflight_path}; the same command continues", file=sys.stderr, flush=True)
+                      f"{inflight_path(out_dir, task.name, method.name)}; the same command continues",
+                      file=sys.stderr, flush=True)
                 break
         else:
             continue
@@ -573,7 +581,7 @@ class _CellRun:
     """The lane loop of `run`, one (task, method) cell at a time (state shared across cells)."""
 
     results_path: str
-    inflight_path: str
+    out_dir: str
     mesh: Mesh
     batch_size: int
     segment_actions: int
@@ -605,7 +613,8 @@ class _CellRun:
         meta = dict(task=task.name, method=method.name, config_hash=self.digest, batch_size=batch,
                     num_devices=mesh.devices.size, processes=jax.process_count())
         carry = None
-        restored = _load_inflight(self.inflight_path, meta, init(arrays, states, keys), mesh)
+        path = inflight_path(self.out_dir, task.name, method.name)
+        restored = _load_inflight(path, meta, init(arrays, states, keys), mesh)
         if bool(np.all(_gather(np.asarray([restored is not None])))):
             carry, saved = restored
             # Trials written (or outside this run's seeds) since the save: their lanes go idle.
@@ -624,8 +633,8 @@ class _CellRun:
                     lanes[i] = array_seeds[i] = queue.pop(0)
                     take[i], clock[i] = True, 0.0
             if all(s is None for s in lanes):
-                if os.path.exists(self.inflight_path):
-                    os.remove(self.inflight_path)
+                if os.path.exists(path):
+                    os.remove(path)
                 return True
             if take.any():
                 arrays, states, keys, execute = host_inputs()
@@ -648,7 +657,7 @@ class _CellRun:
                 lanes[i] = None
             if self.bar is not None and finished:
                 self.bar.update(label, len(finished), len(lines), sum(r["success"] for r in lines))
-            _save_inflight(self.inflight_path, dict(meta, lanes=lanes, array_seeds=array_seeds,
+            _save_inflight(path, dict(meta, lanes=lanes, array_seeds=array_seeds,
                                                     clock=clock.tolist()), carry)
             if self.deadline is not None and bool(np.any(_gather(np.asarray([time.perf_counter() > self.deadline])))):
                 return False

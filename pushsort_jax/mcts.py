@@ -304,8 +304,6 @@ class MCTSConfig:
 
     # -- the Planner protocol (see `Plan`): how the closed loop calls MCTS ------------------
 
-    uses_trap_test = True
-
     def init_memory(self, state: State, num_actions: int):
         """Algorithm 1 re-initialises the tree every step: no memory, unless ``reuse_tree``,
         where it is ``(subtree of the executed action, whether it exists)``."""
@@ -435,7 +433,6 @@ class Plan:
 
     Every planner (MCTS here, the baselines of `baselines`) is a frozen dataclass with
 
-    * ``uses_trap_test: bool``, whether IsTrapped's improvement test applies by default;
     * ``init_memory(state, num_actions) -> memory``, a pytree carried between steps;
     * ``plan(model, key, state, memory, rollout_policy) -> (Plan, memory)``, for ONE state;
       the returned memory is what the next step sees if ``Plan.action`` gets executed (the

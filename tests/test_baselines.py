@@ -151,11 +151,12 @@ def test_greedy_policy_takes_the_policy_argmax_without_look_ahead():
 # -- The closed loop on the real physics ---------------------------------------------------
 
 
-def test_trap_test_defaults_follow_the_planner_and_can_be_overridden():
-    assert not E.PlannerConfig(planner=B.GreedyOneStep()).trap_test
-    assert E.PlannerConfig(planner=B.GreedyOneStep(), use_trap_test=True).trap_test
-    assert E.PlannerConfig(planner=B.IteratedLocalSearch()).trap_test
-    assert E.PlannerConfig().trap_test
+def test_the_trap_test_is_off_by_default_for_every_planner_and_on_when_asked():
+    for planner in (B.GreedyOneStep(), B.IteratedLocalSearch(), B.GreedyRollout(), mcts.MCTSConfig()):
+        assert not E.PlannerConfig(planner=planner).trap_test
+        assert E.PlannerConfig(planner=planner, use_trap_test=True).trap_test
+    with pytest.raises(ValueError, match="use_trap_test"):
+        E.PlannerConfig(use_trap_test=None)
     with pytest.raises(ValueError, match="planner"):
         E.PlannerConfig(planner="Ours")
 

@@ -20,7 +20,8 @@ from pushsort_jax import scene as S
 
 _, C_PUSH = engines.resolve_engine("mujoco")
 
-SMALL = E.PlannerConfig(planner=M.MCTSConfig(max_iterations=24, num_leaves=4, rollout_depth=2), max_steps=6)
+SMALL = E.PlannerConfig(planner=M.MCTSConfig(max_iterations=24, num_leaves=4, rollout_depth=2), max_steps=6,
+                        use_trap_test=True)  # Algorithm 1 as written, so that every rule can fire
 
 
 def _problem(spec):

@@ -189,15 +189,20 @@ def test_summary_puts_the_papers_number_beside_ours(tmp_path, resumed):
 
 def test_lanes_refill_and_a_time_budgeted_run_continues_its_trials_exactly(tmp_path, resumed):
     """2 lanes for 3 trials (the third takes a finished trial's lane), segments of 3 actions,
-    stopped by the time budget after the first segment and continued from inflight.npz: the
+    stopped by the time budget after the first segment and continued from its inflight file: the
     trials equal the uninterrupted 3-lane run's."""
     out, _ = resumed
     kw = dict(tasks=["8 objs, 2 classes"], methods=["Ours"], batch_size=2, segment_actions=3, progress=False)
     first = evaluate.run(SMOKE, str(tmp_path), time_budget=0, **kw)
-    assert (tmp_path / "inflight.npz").exists() and len(first) < 2
+    saved = evaluate.inflight_path(str(tmp_path), "8 objs, 2 classes", "Ours")
+    assert os.path.exists(saved) and len(first) < 2
+    # A run of another cell leaves this cell's trials in flight alone.
+    evaluate.run(SMOKE, str(tmp_path), **dict(kw, methods=["Greedy-one-step"]))
+    assert os.path.exists(saved)
     rest = evaluate.run(SMOKE, str(tmp_path), **kw)
-    assert not (tmp_path / "inflight.npz").exists()
-    rows = lines(tmp_path / "results.jsonl")
+    assert not os.path.exists(saved)
+    rest = [r for r in rest if r["method"] == "Ours"]
+    rows = [r for r in lines(tmp_path / "results.jsonl") if r["method"] == "Ours"]
     assert rows == first + rest and sorted(r["seed"] for r in rows) == [0, 1, 2]
     assert {r["batch_size"] for r in rows} == {2} and all(r["trial_seconds"] > 0 for r in rows)
     _compare(rows, lines(os.path.join(out, "results.jsonl")))
@@ -206,7 +211,8 @@ def test_lanes_refill_and_a_time_budgeted_run_continues_its_trials_exactly(tmp_p
 def test_a_damaged_or_foreign_inflight_file_restarts_its_trials(tmp_path, resumed, capsys):
     out, _ = resumed
     kw = dict(tasks=["8 objs, 2 classes"], methods=["Ours"], batch_size=2, segment_actions=3, progress=False)
-    (tmp_path / "inflight.npz").write_bytes(b"not an npz")
+    with open(evaluate.inflight_path(str(tmp_path), "8 objs, 2 classes", "Ours"), "wb") as f:
+        f.write(b"not an npz")
     evaluate.run(SMOKE, str(tmp_path), **kw)
     assert "ignoring" in capsys.readouterr().err
     _compare(lines(tmp_path / "results.jsonl"), lines(os.path.join(out, "results.jsonl")))
