@@ -46,6 +46,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from pushsort_jax import engines as engines_lib
+from pushsort_jax import files
 from pushsort_jax import episode as episode_lib
 from pushsort_jax import world as world_lib
 from pushsort_jax.experiment import Experiment, Method, Task, to_jsonable
@@ -219,12 +220,7 @@ def _save_inflight(path: str, meta: dict, carry: episode_lib.EpisodeState) -> No
     arrays = {}
     for i, leaf in enumerate(leaves):
         index, arrays[f"leaf{i}"] = _local_lanes(leaf)
-    tmp = path + ".tmp"
-    with open(tmp, "wb") as f:
-        np.savez(f, meta=np.asarray(json.dumps(meta)), index=index, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    files.write_npz(path, meta=np.asarray(json.dumps(meta)), index=index, **arrays)
 
 
 def _load_inflight(path: str, meta: dict, template: episode_lib.EpisodeState, mesh: Mesh):
@@ -433,10 +429,7 @@ def prepare_out_dir(out_dir: str, exp: Experiment, digest: str, engine: str) -> 
     elif jax.process_index() == 0:
         meta = dict(name=exp.name, config_hash=digest, engine=engine, description=exp.description,
                     config=to_jsonable(dataclasses.replace(exp, paper={})))
-        tmp = meta_path + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(meta, f, indent=1)
-        os.replace(tmp, meta_path)
+        files.write_json(meta_path, meta)
     return load_results(out_dir, digest)
 
 
@@ -796,12 +789,11 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
 
     table = summarize(exp, out_dir) if table is None else table
     paths = {k: os.path.join(out_dir, f"summary.{k}") for k in ("md", "csv", "png")}
-    with open(paths["csv"] + ".tmp", "w", newline="") as f:
+    with files.atomic_open(paths["csv"], "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(SUMMARY_COLUMNS)
         for r in table:
             w.writerow(["" if r[c] is None else r[c] for c in SUMMARY_COLUMNS])
-    os.replace(paths["csv"] + ".tmp", paths["csv"])
 
     meta = {}
     if os.path.exists(os.path.join(out_dir, "experiment.json")):
@@ -851,9 +843,8 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
             fails = ", ".join(f"{k} {v}" for k, v in r["failures"].items())
             lines.append(f"| {r['task']} | {r['method']} | {nu} | {_pct(r['success_rate'])} of {r['trials']} | "
                          f"{_steps(r['steps_mean'], r['steps_sem'])} | {fails} |")
-    with open(paths["md"] + ".tmp", "w") as f:
+    with files.atomic_open(paths["md"]) as f:
         f.write("\n".join(lines) + "\n")
-    os.replace(paths["md"] + ".tmp", paths["md"])
     try:
         plot_summary(exp, table, paths["png"])
     except ImportError as err:  # e.g. a GPU host with only the wheels the run needs

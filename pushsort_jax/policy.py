@@ -46,6 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pushsort_jax import files
 from pushsort_jax import mcts as mcts_lib
 from pushsort_jax import render as render_lib
 from pushsort_jax import world as world_lib
@@ -377,16 +378,6 @@ class CheckpointError(ValueError):
     """A checkpoint is missing, truncated or does not match what the caller expects."""
 
 
-def write_json_atomic(path: str, data) -> None:
-    """Write JSON through a temporary file and `os.replace`, so a reader never sees half a file."""
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def _flat(tree) -> dict:
     """``{"a/b/c": leaf}`` of a pytree's flax state dict, empty containers kept as markers."""
     return flax.traverse_util.flatten_dict(flax.serialization.to_state_dict(tree), keep_empty_nodes=True, sep="/")
@@ -482,7 +473,7 @@ class Checkpointer:
 
         os.makedirs(self.directory, exist_ok=True)
         if not self.exists():
-            write_json_atomic(self.config_path, dict(kind=self.kind, format=CHECKPOINT_FORMAT, config=self.config))
+            files.write_json(self.config_path, dict(kind=self.kind, format=CHECKPOINT_FORMAT, config=self.config))
         arrays = {tuple(k.split("/")): np.asarray(v) for k, v in _flat(state).items() if not _is_empty(v)}
         nested = flax.traverse_util.unflatten_dict(arrays)
         self.manager().save(epoch, args=ocp.args.Composite(state=ocp.args.StandardSave(nested),

@@ -51,6 +51,7 @@ import numpy as np
 import optax
 
 from pushsort_jax import episode as episode_lib
+from pushsort_jax import files
 from pushsort_jax import mcts as mcts_lib
 from pushsort_jax import policy as policy_lib
 from pushsort_jax import render as render_lib
@@ -400,9 +401,8 @@ def plot_history(path: str, history: list[dict], title: str, keys=("train_loss",
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    tmp = f"{path}.tmp-{os.getpid()}.png"
-    fig.savefig(tmp, dpi=100)
-    os.replace(tmp, path)
+    with files.atomic_open(path, "wb") as f:
+        fig.savefig(f, format="png", dpi=100)
 
 
 def _epoch_loop(store: Checkpointer, state: dict, epochs: int, run_epoch: Callable, title: str,
@@ -432,7 +432,7 @@ def _epoch_loop(store: Checkpointer, state: dict, epochs: int, run_epoch: Callab
         row = dict(epoch=epoch, seconds=round(time.perf_counter() - t0, 3), **row)
         history.append(row)
         store.save(epoch, state, dict(epoch=epoch, history=history, **(extra or {})))
-        policy_lib.write_json_atomic(os.path.join(store.directory, "history.json"), history)
+        files.write_json(os.path.join(store.directory, "history.json"), history)
         plot_history(os.path.join(store.directory, "loss.png"), history, title)
         metrics = "  ".join(f"{k.replace('_', ' ')} {v:.5f}" for k, v in row.items()
                             if k not in ("epoch", "seconds") and isinstance(v, float))
@@ -610,15 +610,6 @@ def shard_seeds(directory: str, num_objects: int) -> set[int]:
     return seeds
 
 
-def _write_npz_atomic(path: str, **arrays) -> None:
-    tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def collect(config: CollectConfig, out: str, time_budget: float | None = None) -> dict:
     """Run Algorithm 1 with pi_roll^0 and record its transitions as shards (see module docstring).
 
@@ -648,7 +639,7 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
             raise CheckpointError(f"{manifest}: mismatched data set: " + "; ".join(mismatches)
                                   + " (collect into another --out)")
     else:
-        policy_lib.write_json_atomic(manifest, dict(kind="collect", config=identity))
+        files.write_json(manifest, dict(kind="collect", config=identity))
     planner = episode_lib.PlannerConfig(planner=config.planner, lam=config.lam, max_steps=config.max_steps)
     written, totals = [], dict(transitions=0, episodes=0, solved=0)
     t_start, last_batch = time.perf_counter(), 0.0
@@ -685,7 +676,7 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
                 config=policy_lib.config_to_dict(config), num_objects=num_objects, shapes=list(world.layout.shapes),
                 workspace=list(world.layout.workspace), engine=engine, versions=episode_lib.versions())))
             path = os.path.join(out, f"n{num_objects:02d}_s{seeds[0]:07d}-{seeds[-1]:07d}.npz")
-            _write_npz_atomic(path, **shard)
+            files.write_npz(path, **shard)
             written.append(path)
             last_batch = time.perf_counter() - t0
             solved = int(shard["success"].sum())

@@ -27,7 +27,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from pushsort_jax.pytree import assert_shape, pytree_dataclass
+from pushsort_jax.pytree import pytree_dataclass
 
 #: ``children`` entry of an action that has not been expanded (yet).
 UNEXPANDED = -1

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import pushsort_jax as P
+from pushsort_jax import files
 from pushsort_jax import policy as Pl
 from pushsort_jax import scene as S
 
@@ -190,7 +191,7 @@ def test_missing_checkpoint_names_the_path(tmp_path):
 
 def test_checkpoint_without_steps_is_reported(tmp_path):
     os.makedirs(tmp_path / "checkpoints")
-    Pl.write_json_atomic(str(tmp_path / "config.json"),
+    files.write_json(str(tmp_path / "config.json"),
                          dict(kind="policy", format=Pl.CHECKPOINT_FORMAT, config=dict(model=Pl.config_to_dict(TINY))))
     with pytest.raises(Pl.CheckpointError, match="holds no complete checkpoint"):
         Pl.load_policy(str(tmp_path))
@@ -232,7 +233,7 @@ def test_mismatched_action_count_is_named(tmp_path, params):
     with open(path) as f:
         stored = json.load(f)
     stored["config"]["model"]["num_actions"] = 8
-    Pl.write_json_atomic(path, stored)
+    files.write_json(path, stored)
     with pytest.raises(Pl.CheckpointError, match="config.json: mismatched checkpoint: num_actions is 8, the world has 10"):
         Pl.load_policy(run)
 
@@ -244,7 +245,7 @@ def test_mismatched_architecture_is_named(tmp_path, params):
     with open(path) as f:
         stored = json.load(f)
     stored["config"]["model"]["width"] = 16
-    Pl.write_json_atomic(path, stored)
+    files.write_json(path, stored)
     with pytest.raises(Pl.CheckpointError, match=r"checkpoints/1: mismatched checkpoint: array network/\S+ has shape"):
         Pl.load_policy(run)
 

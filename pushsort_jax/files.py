@@ -1,0 +1,40 @@
+"""Files a reader never sees half-written: a temporary file, fsync, then `os.replace`.
+
+Results, summaries, in-flight trials, checkpoints' metadata and training data all go through
+here, so an interrupted job leaves either the old file or the new one, never a torn one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+
+import numpy as np
+
+
+@contextlib.contextmanager
+def atomic_open(path: str, mode: str = "w", **kwargs):
+    """``open(path, mode)`` whose content appears at ``path`` only when the block completes."""
+    tmp = f"{path}.tmp-{os.getpid()}"
+    try:
+        with open(tmp, mode, **kwargs) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def write_json(path: str, data) -> None:
+    """``data`` as indented JSON, atomically."""
+    with atomic_open(path) as f:
+        json.dump(data, f, indent=1)
+
+
+def write_npz(path: str, **arrays) -> None:
+    """``np.savez(path, **arrays)``, atomically."""
+    with atomic_open(path, "wb") as f:
+        np.savez(f, **arrays)
