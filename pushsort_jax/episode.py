@@ -330,8 +330,9 @@ def run_episode(problem: Problem, config: PlannerConfig, arrays: SceneArrays, st
     """
     execute_arrays = arrays if execute_arrays is None else execute_arrays
     carry = init_episode(problem, config, arrays, state, key)
-    body = functools.partial(episode_step, problem, config, arrays, execute_arrays, policy_params=policy_params)
-    return jax.lax.while_loop(lambda c: ~c.done, body, carry)
+    # Every pass either executes an action or ends the episode, and the step cap ends it after
+    # max_steps actions: max_steps passes run any episode to its end.
+    return continue_episode(problem, config, arrays, execute_arrays, carry, config.max_steps, policy_params)
 
 
 def continue_episode(problem: Problem, config: PlannerConfig, arrays: SceneArrays, execute_arrays: SceneArrays,

@@ -139,8 +139,8 @@ def _refill(mesh: Mesh):
     return jax.jit(refill, out_shardings=NamedSharding(mesh, PartitionSpec(TRIAL_AXIS)))
 
 
-# Compiled programs of a cell, by (problem, config, mesh, segment_actions, batch_size, params'
-# shapes): a resumed or repeated run in the same process compiles nothing again.
+# Compiled programs of a cell, by (problem, config, mesh, segment_actions and the inputs' shapes):
+# a resumed or repeated run in the same process compiles nothing again.
 _COMPILED: dict = {}
 
 
@@ -148,20 +148,18 @@ def _signature(tree) -> tuple:
     return jax.tree.structure(tree), tuple((x.shape, str(x.dtype)) for x in jax.tree.leaves(tree))
 
 
-def _compiled(problem, config, mesh, segment_actions, inputs_init, inputs_segment):
-    """(init executable, segment executable, compile seconds) of a cell; cached."""
-    params = inputs_segment[3]
-    key = (problem, config, mesh, segment_actions, _signature(inputs_init), _signature(params))
+def _compiled(problem, config, mesh, segment_actions, arrays, states, keys, execute, params):
+    """(init executable, segment executable, the carry's shapes, compile seconds) of a cell; cached."""
+    key = (problem, config, mesh, segment_actions, _signature((arrays, states, keys, execute)), _signature(params))
     if key not in _COMPILED:
         t0 = time.perf_counter()
         init_fn = batched_init(problem, config, mesh)
-        init = init_fn.lower(*inputs_init).compile()
-        carry = jax.eval_shape(init_fn, *inputs_init)
-        carry = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=NamedSharding(
-            mesh, PartitionSpec(TRIAL_AXIS))), carry)
-        segment = batched_segments(problem, config, mesh, segment_actions).lower(
-            inputs_segment[0], inputs_segment[1], carry, params).compile()
-        _COMPILED[key] = (init, segment, time.perf_counter() - t0)
+        init = init_fn.lower(arrays, states, keys).compile()
+        lanes = NamedSharding(mesh, PartitionSpec(TRIAL_AXIS))
+        carry = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=lanes),
+                             jax.eval_shape(init_fn, arrays, states, keys))
+        segment = batched_segments(problem, config, mesh, segment_actions).lower(arrays, execute, carry, params).compile()
+        _COMPILED[key] = (init, segment, carry, time.perf_counter() - t0)
     return _COMPILED[key]
 
 
@@ -176,19 +174,21 @@ def _global(tree, mesh: Mesh, spec: PartitionSpec):
     return jax.tree.map(put, tree)
 
 
-def _local_lanes(x: jax.Array) -> tuple[np.ndarray, np.ndarray]:
-    """(global lane indices, data) of the lanes of ``x`` this process holds, in lane order."""
-    parts = {}
-    for shard in x.addressable_shards:
-        start = shard.index[0].start or 0
-        parts.setdefault(start, np.asarray(shard.data))
-    starts = sorted(parts)
-    index = np.concatenate([np.arange(s, s + parts[s].shape[0]) for s in starts])
-    return index, np.concatenate([parts[s] for s in starts])
+def _local_lanes(tree):
+    """``(global lane indices, tree)``: the lanes of ``tree`` this process holds, as numpy, in
+    lane order (one device-to-host copy per leaf and shard)."""
+    leaves, treedef = jax.tree.flatten(tree)
+    index, host = None, []
+    for x in leaves:
+        parts = {shard.index[0].start or 0: shard.data for shard in x.addressable_shards}
+        starts = sorted(parts)
+        index = np.concatenate([np.arange(s, s + parts[s].shape[0]) for s in starts])
+        host.append(np.concatenate([np.asarray(parts[s]) for s in starts]))
+    return index, jax.tree.unflatten(treedef, host)
 
 
 def _from_local(index: np.ndarray, data: np.ndarray, global_lanes: int, sharding: NamedSharding) -> jax.Array:
-    """The inverse of `_local_lanes`: a global array from this process's lanes."""
+    """The inverse of `_local_lanes` for one leaf: a global array from this process's lanes."""
     position = {int(i): j for j, i in enumerate(index)}
 
     def shard(idx):
@@ -214,12 +214,9 @@ def inflight_path(out_dir: str, task: str, method: str) -> str:
     return os.path.join(out_dir, f"inflight-{cell}{process}.npz")
 
 
-def _save_inflight(path: str, meta: dict, carry: episode_lib.EpisodeState) -> None:
-    """This process's lanes of ``carry`` and the lanes' bookkeeping, written atomically."""
-    leaves = jax.tree.leaves(carry)
-    arrays = {}
-    for i, leaf in enumerate(leaves):
-        index, arrays[f"leaf{i}"] = _local_lanes(leaf)
+def _save_inflight(path: str, meta: dict, index: np.ndarray, host: episode_lib.EpisodeState) -> None:
+    """This process's lanes (`_local_lanes`) and the lanes' bookkeeping, written atomically."""
+    arrays = {f"leaf{i}": x for i, x in enumerate(jax.tree.leaves(host))}
     files.write_npz(path, meta=np.asarray(json.dumps(meta)), index=index, **arrays)
 
 
@@ -227,7 +224,7 @@ def _load_inflight(path: str, meta: dict, template: episode_lib.EpisodeState, me
     """``(carry, saved meta)`` saved by `_save_inflight` for the same cell and lanes, else None.
 
     ``meta`` holds the keys that must match (cell, config hash, lanes, devices, processes);
-    ``template`` is a carry of the right structure (its leaves give shapes and dtypes).
+    ``template`` is the carry's structure (`jax.ShapeDtypeStruct` leaves).
     """
     if not os.path.exists(path):
         return None
@@ -252,20 +249,6 @@ def _load_inflight(path: str, meta: dict, template: episode_lib.EpisodeState, me
     sharding = NamedSharding(mesh, PartitionSpec(TRIAL_AXIS))
     batch = leaves[0].shape[0]
     return jax.tree.unflatten(treedef, [_from_local(index, x, batch, sharding) for x in data]), saved
-
-
-def _local_rows(out: episode_lib.EpisodeState) -> dict[int, dict]:
-    """The trial rows this process can address: {batch index: fields}."""
-    fields = dict(success=out.success, failure=out.failure, step=out.step, rewards=out.rewards, iterations=out.iterations,
-                  improvements=out.improvements)
-    rows: dict[int, dict] = {}
-    for name, array in fields.items():
-        for shard in array.addressable_shards:
-            start = shard.index[0].start or 0
-            data = np.asarray(shard.data)
-            for j in range(data.shape[0]):
-                rows.setdefault(start + j, {})[name] = data[j]
-    return rows
 
 
 # ----------------------------------------------------------------------------------------
@@ -539,7 +522,7 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     name = "results.jsonl" if jax.process_count() == 1 else f"results.p{jax.process_index()}.jsonl"
     cell_run = _CellRun(
         results_path=os.path.join(out_dir, name), out_dir=out_dir, mesh=mesh,
-        batch_size=batch_size, segment_actions=segment_actions, digest=digest,
+        batch_size=batch_size, segment_actions=segment_actions,
         common=dict(config_hash=digest, engine=engine_name, device=getattr(mesh.devices.flat[0], "device_kind",
                                                                           mesh.devices.flat[0].platform),
                     num_devices=num_devices, host_cpus=os.cpu_count(), process=jax.process_index(),
@@ -547,23 +530,21 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
         deadline=None if time_budget is None else time.perf_counter() + time_budget,
         bar=_Progress(sum(len(v) for v in todo.values())) if progress and jax.process_index() == 0 else None)
     _repair_tail(cell_run.results_path)
-    for task in exp.tasks:
-        needed = sorted({s for m in exp.methods for s in todo[(task.name, m.name)]})
-        if not needed:
+    scenes: dict[str, tuple[_TaskScenes, episode_lib.Problem]] = {}
+    for task, method in exp.cells():
+        remaining = todo[(task.name, method.name)]
+        if not remaining:
             continue
-        scenes = _TaskScenes.build(task, needed, exp.physics)
-        problem = episode_lib.Problem(world=scenes.world, num_classes=task.scene.num_classes, eps=task.scene.eps,
-                                      plan_push=push_fn)
-        for method in exp.methods:
-            if todo[(task.name, method.name)] and not cell_run.cell(task, method, scenes, problem,
-                                                                   todo[(task.name, method.name)], done):
-                print(f"time budget of {time_budget:g} s reached: trials in flight saved to "
-                      f"{inflight_path(out_dir, task.name, method.name)}; the same command continues",
-                      file=sys.stderr, flush=True)
-                break
-        else:
-            continue
-        break
+        if task.name not in scenes:  # once per task, for the seeds any of its methods still needs
+            needed = sorted({s for m in exp.methods for s in todo[(task.name, m.name)]})
+            built = _TaskScenes.build(task, needed, exp.physics)
+            scenes[task.name] = built, episode_lib.Problem(
+                world=built.world, num_classes=task.scene.num_classes, eps=task.scene.eps, plan_push=push_fn)
+        if not cell_run.cell(task, method, *scenes[task.name], remaining):
+            print(f"time budget of {time_budget:g} s reached: trials in flight saved to "
+                  f"{inflight_path(out_dir, task.name, method.name)}; the same command continues",
+                  file=sys.stderr, flush=True)
+            break
     if cell_run.bar is not None:
         cell_run.bar.close()
     return cell_run.written
@@ -578,14 +559,13 @@ class _CellRun:
     mesh: Mesh
     batch_size: int
     segment_actions: int
-    digest: str
-    common: dict
+    common: dict  # fields of every result line (config hash, engine, device, versions, ...)
     deadline: float | None
     bar: _Progress | None
     written: list = dataclasses.field(default_factory=list)
 
     def cell(self, task: Task, method: Method, scenes: _TaskScenes, problem: episode_lib.Problem,
-             remaining: list[int], done: set) -> bool:
+             remaining: list[int]) -> bool:
         """Run the cell's ``remaining`` seeds; False if the time budget stopped it."""
         config, params = load_policy(method)
         mesh, batch = self.mesh, self.batch_size
@@ -596,18 +576,17 @@ class _CellRun:
 
         def host_inputs():
             arrays, states, keys, execute = scenes.batch_arrays(array_seeds, task.friction_noise)
-            return _global(arrays, mesh, spec), _global(states, mesh, spec), _global(keys, mesh, spec), \
-                _global(execute, mesh, spec)
+            return tuple(_global(x, mesh, spec) for x in (arrays, states, keys, execute))
 
         arrays, states, keys, execute = host_inputs()
         params_g = _global(params, mesh, PartitionSpec())
-        init, segment, compile_seconds = _compiled(problem, config, mesh, self.segment_actions,
-                                                   (arrays, states, keys), (arrays, execute, None, params_g))
-        meta = dict(task=task.name, method=method.name, config_hash=self.digest, batch_size=batch,
+        init, segment, carry_shape, compile_seconds = _compiled(problem, config, mesh, self.segment_actions,
+                                                                arrays, states, keys, execute, params_g)
+        meta = dict(task=task.name, method=method.name, config_hash=self.common["config_hash"], batch_size=batch,
                     num_devices=mesh.devices.size, processes=jax.process_count())
-        carry = None
         path = inflight_path(self.out_dir, task.name, method.name)
-        restored = _load_inflight(path, meta, init(arrays, states, keys), mesh)
+        carry, stale = None, False  # stale: lanes changed since the carry was last refilled
+        restored = _load_inflight(path, meta, carry_shape, mesh)
         if bool(np.all(_gather(np.asarray([restored is not None])))):
             carry, saved = restored
             # Trials written (or outside this run's seeds) since the save: their lanes go idle.
@@ -615,12 +594,12 @@ class _CellRun:
             array_seeds = [s if s in scenes.specs else remaining[0] for s in saved["array_seeds"]]
             clock = np.asarray(saved["clock"], float)
             arrays, states, keys, execute = host_inputs()
-            idle = _global(np.asarray([s is None for s in lanes]), mesh, spec)
-            carry = _refill(mesh)(carry, carry, _global(np.zeros(batch, bool), mesh, spec), idle)
+            stale = True
         queue = [s for s in remaining if s not in lanes]
         label = f"{task.name} | {method.name}"
+        step = None if carry is None else _gather(carry.step)
         while True:
-            take = np.zeros(batch, bool) if carry is not None else np.ones(batch, bool)
+            take = np.full(batch, carry is None)
             for i in range(batch):
                 if lanes[i] is None and queue:
                     lanes[i] = array_seeds[i] = queue.pop(0)
@@ -629,53 +608,55 @@ class _CellRun:
                 if os.path.exists(path):
                     os.remove(path)
                 return True
-            if take.any():
+            if take.any() or stale:
                 arrays, states, keys, execute = host_inputs()
-                fresh = init(arrays, states, keys)
+                fresh = init(arrays, states, keys) if take.any() else carry
                 idle = np.asarray([s is None for s in lanes])
                 carry = _refill(mesh)(fresh, fresh if carry is None else carry, _global(take, mesh, spec),
                                       _global(idle, mesh, spec))
-            before = _gather(carry.step)
+                step, stale = np.where(take, 0, 0 if step is None else step), False
             t0 = time.perf_counter()
             carry = jax.block_until_ready(segment(arrays, execute, carry, params_g))
             seconds = time.perf_counter() - t0
-            step, ended = _gather(carry.step), _gather(carry.done)
+            before, step, ended = step, _gather(carry.step), _gather(carry.done)
             active = np.asarray([s is not None for s in lanes])
             actions = np.where(active, step - before, 0)
             clock[active, 0] += seconds
             clock[:, 1] += seconds / max(1, int(actions.max())) * actions
             finished = {i: lanes[i] for i in range(batch) if lanes[i] is not None and ended[i]}
-            lines = self._write(task, method, carry, finished, clock, compile_seconds)
+            index, host = _local_lanes(carry)  # one copy to the host for the lines and the checkpoint
+            lines = self._write(task, method, index, host, finished, clock, compile_seconds)
             for i in finished:
                 lanes[i] = None
             if self.bar is not None and finished:
                 self.bar.update(label, len(finished), len(lines), sum(r["success"] for r in lines))
-            _save_inflight(path, dict(meta, lanes=lanes, array_seeds=array_seeds,
-                                                    clock=clock.tolist()), carry)
+            _save_inflight(path, dict(meta, lanes=lanes, array_seeds=array_seeds, clock=clock.tolist()), index, host)
             if self.deadline is not None and bool(np.any(_gather(np.asarray([time.perf_counter() > self.deadline])))):
                 return False
 
-    def _write(self, task, method, carry, finished: dict[int, int], clock, compile_seconds) -> list[dict]:
-        """Append the finished lanes this process holds, one fsynced JSON line each; returns them."""
-        rows = _local_rows(carry) if finished else {}
+    def _write(self, task, method, index, host: episode_lib.EpisodeState, finished: dict[int, int], clock,
+               compile_seconds) -> list[dict]:
+        """Append the finished lanes this process holds (``host`` at lanes ``index``), one fsynced
+        JSON line each; returns them."""
         lines = []
-        for index, r in sorted(rows.items()):
-            if index not in finished:
+        for j, lane in enumerate(index):
+            if lane not in finished:
                 continue
-            steps = int(r["step"])
-            failure = episode_lib.FailureReason(int(r["failure"]))
+            steps = int(host.step[j])
+            failure = episode_lib.FailureReason(int(host.failure[j]))
             # Searches run: one per executed action, plus the one that found no action or no gain.
             plans = steps + (failure in (episode_lib.FailureReason.NO_IMPROVEMENT, episode_lib.FailureReason.NO_VALID_ACTION))
+            rewards, iterations = host.rewards[j], host.iterations[j]
             lines.append(dict(
-                task=task.name, method=method.name, seed=finished[index], success=bool(r["success"]),
+                task=task.name, method=method.name, seed=finished[lane], success=bool(host.success[j]),
                 failure_reason=failure.label, steps=steps,
-                planning_seconds_per_action=clock[index, 1] / steps if steps else clock[index, 0],
-                trial_seconds=clock[index, 0],
+                planning_seconds_per_action=clock[lane, 1] / steps if steps else clock[lane, 0],
+                trial_seconds=clock[lane, 0],
                 batch_size=self.batch_size, segment_actions=self.segment_actions, compile_seconds=compile_seconds,
-                initial_reward=float(r["rewards"][0]), final_reward=float(r["rewards"][steps]),
-                mean_iterations=float(np.mean(r["iterations"][:steps])) if steps else 0.0,
-                rewards=[float(x) for x in r["rewards"][:steps + 1]],
-                improvements=[float(x) for x in r["improvements"][:plans]],
+                initial_reward=float(rewards[0]), final_reward=float(rewards[steps]),
+                mean_iterations=float(np.mean(iterations[:steps])) if steps else 0.0,
+                rewards=[float(x) for x in rewards[:steps + 1]],
+                improvements=[float(x) for x in host.improvements[j][:plans]],
                 **self.common, time=time.strftime("%Y-%m-%dT%H:%M:%S%z")))
         if lines:
             with open(self.results_path, "a") as f:
@@ -694,14 +675,24 @@ SUMMARY_COLUMNS = ("task", "method", "trials", "success_rate", "steps_mean", "st
                    "paper_success_rate", "paper_steps_mean")
 
 
-def summarize(exp: Experiment, out_dir: str) -> list[dict]:
-    """Per cell: trials, success rate, mean +- s.e.m. of steps over successes, paper numbers."""
-    rows = load_results(out_dir)
+def _results_of(out_dir: str) -> tuple[dict, list[dict]]:
+    """``OUT/experiment.json`` ({} if none) and the trial lines of its config hash."""
     meta_path = os.path.join(out_dir, "experiment.json")
+    meta = {}
     if os.path.exists(meta_path):
         with open(meta_path) as f:
-            digest = json.load(f)["config_hash"]
-        rows = [r for r in rows if r.get("config_hash") == digest]
+            meta = json.load(f)
+    rows = load_results(out_dir)
+    if "config_hash" in meta:
+        rows = [r for r in rows if r.get("config_hash") == meta["config_hash"]]
+    return meta, rows
+
+
+def summarize(exp: Experiment, out_dir: str, rows: list[dict] | None = None) -> list[dict]:
+    """Per cell: trials, success rate, mean +- s.e.m. of steps over successes, paper numbers.
+
+    ``rows``: the lines to summarize (default: ``out_dir``'s, of its config hash)."""
+    rows = _results_of(out_dir)[1] if rows is None else rows
     table = []
     for task, method in exp.cells():
         cell = [r for r in rows if r["task"] == task.name and r["method"] == method.name]
@@ -736,14 +727,14 @@ def with_trap_test(row: dict, nu: float) -> dict:
 TRAP_THRESHOLDS = (0.0, 0.01, 0.02, 0.03, 0.05)
 
 
-def trap_study(exp: Experiment, out_dir: str, thresholds=TRAP_THRESHOLDS) -> list[dict]:
+def trap_study(exp: Experiment, out_dir: str, thresholds=TRAP_THRESHOLDS, rows: list[dict] | None = None) -> list[dict]:
     """`with_trap_test` over every trap-off cell: per cell and nu, success and steps.
 
     Rows: task, method, nu (None = the test off, as run), trials, success_rate, steps_mean,
     steps_sem, failures. Cells whose method has the test on, or whose lines predate the
-    ``improvements`` field, are left out.
+    ``improvements`` field, are left out. ``rows`` as in `summarize`.
     """
-    rows = load_results(out_dir)
+    rows = _results_of(out_dir)[1] if rows is None else rows
     out = []
     for task, method in exp.cells():
         if method.planner.trap_test:
@@ -787,7 +778,8 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
     Returns the paths written; without matplotlib there is no png (said on stderr)."""
     import csv
 
-    table = summarize(exp, out_dir) if table is None else table
+    meta, rows = _results_of(out_dir)
+    table = summarize(exp, out_dir, rows) if table is None else table
     paths = {k: os.path.join(out_dir, f"summary.{k}") for k in ("md", "csv", "png")}
     with files.atomic_open(paths["csv"], "w", newline="") as f:
         w = csv.writer(f)
@@ -795,11 +787,6 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
         for r in table:
             w.writerow(["" if r[c] is None else r[c] for c in SUMMARY_COLUMNS])
 
-    meta = {}
-    if os.path.exists(os.path.join(out_dir, "experiment.json")):
-        with open(os.path.join(out_dir, "experiment.json")) as f:
-            meta = json.load(f)
-    rows = load_results(out_dir)
     devices = sorted({_device_label(r) for r in rows})
     lines = [f"# {exp.name}: {exp.description}", "",
              f"Config hash {meta.get('config_hash', '?')}, engine {meta.get('engine', '?')}, devices: "
@@ -833,7 +820,7 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
               f"({'; '.join(r['devices'])})" for r in table if r["planning_seconds_per_action"] is not None]
     if timing:
         lines += ["", "Planning time (the lanes plan and execute each action in lock step):", *timing]
-    study = trap_study(exp, out_dir)
+    study = trap_study(exp, out_dir, rows=rows)
     if study:
         lines += ["", "IsTrapped's improvement test applied afterwards to the trap-off cells (`evaluate.with_trap_test`; "
                   "exact: a trial is the same until the test fires). nu = 0.05 is the paper's.", "",
