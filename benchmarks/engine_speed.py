@@ -9,7 +9,7 @@ real contacts) and the same physics, in one run:
 * ``c_raw``: the same pushes through `Simulator.simulate` alone (host numpy in and out), so
   the cost of the callback path (XLA around it, marshalling, model lookup) is visible;
 * ``c_raw_1thread``: the raw call on one thread, for the pool's scaling;
-* ``mjx``: `world.push` under ``jax.jit(jax.vmap(...))`` at a small batch (it is slow on CPU).
+* ``mjx``: `engines.mjx.push` under ``jax.jit(jax.vmap(...))`` at a small batch (it is slow on CPU).
 
 The three C variants are timed in interleaved rounds (median, and best in brackets), so that
 noise from the host hits them alike; MJX is timed after them. Prints env-steps/s and
@@ -35,7 +35,7 @@ import numpy as np
 import pushsort_jax as P
 from pushsort_jax.pytree import stack
 from pushsort_jax import world as W
-from pushsort_jax.engines import mujoco_c
+from pushsort_jax.engines import mjx, mujoco_c
 
 from transition_speed import aimed_scenes, device_name
 
@@ -160,7 +160,7 @@ def main():
             print(_line(f"raw rollout {args.threads} thr", raw_r) + f"   jit/raw {entry['ratio_jit_over_raw']:.3f}")
             print(_line("raw rollout 1 thr", one_r) + f"   {args.threads} thr/1 thr {entry['ratio_threads']:.2f}", flush=True)
         if args.mjx_batch:
-            call, compile_s = jit_call(world, W.push, specs, args.mjx_batch)
+            call, compile_s = jit_call(world, mjx.push, specs, args.mjx_batch)
             mjx_r = dict(_rates(world, args.mjx_batch, [_timed(call) for _ in range(args.mjx_repeats)]), compile_s=compile_s)
             row["mjx"] = dict(batch=args.mjx_batch, **mjx_r)
             best = max(row["c"], key=lambda e: e["c_jit"]["env_steps_per_s"])

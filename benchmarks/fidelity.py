@@ -1,7 +1,7 @@
 """MJX against MuJoCo C after one push: the distribution of object-position errors.
 
 Aimed pushes (`scene.aim_pusher`, action 0) on random dense scenes, batched through
-`jax.vmap(push)`, compared with `world.simulate_c` on the same MJCF (C: every contact).
+`jax.vmap(push)`, compared with `mujoco_c.simulate_c` on the same MJCF (C: every contact).
 
     python benchmarks/fidelity.py --objects 8 --scenes 16 --json out/fidelity.json
 """
@@ -20,6 +20,7 @@ import pushsort_jax as P
 from pushsort_jax.pytree import stack
 from pushsort_jax import scene as S
 from pushsort_jax import world as W
+from pushsort_jax.engines import mjx, mujoco_c
 
 
 def main():
@@ -36,15 +37,15 @@ def main():
     world = P.make_world(specs[0], physics)
     # The oracle: MuJoCo C on the same MJCF with every contact (culling is MJX-only).
     c_world = P.make_world(specs[0], P.PhysicsConfig())
-    new, info = jax.jit(jax.vmap(functools.partial(P.push, world)))(
+    new, info = jax.jit(jax.vmap(functools.partial(mjx.push, world)))(
         stack([P.scene_arrays(s) for s in specs]), stack([P.initial_state(s) for s in specs]),
         jnp.zeros(len(specs), jnp.int32))
     errors, moved = [], []
     for i, spec in enumerate(specs):
-        m = W.mj_model_for(c_world, P.scene_arrays(spec))
+        m = mujoco_c.mj_model_for(c_world, P.scene_arrays(spec))
         start = np.asarray(spec.pusher.pose, np.float64)
         end = np.asarray(W.target_pose(world, jnp.asarray(start, jnp.float32), 0), np.float64)
-        out, _, _, _ = W.simulate_c(c_world, m, mujoco.MjData(m), spec.object_poses, start, end)
+        out, _, _, _ = mujoco_c.simulate_c(c_world, m, mujoco.MjData(m), spec.object_poses, start, end)
         e = np.linalg.norm(np.asarray(new.object_poses[i])[:, :2] - out[1:, :2], axis=1)
         d = np.linalg.norm(out[1:, :2] - spec.object_poses[:, :2], axis=1)
         errors.append(e[d > 1e-4])  # objects that moved in C

@@ -26,6 +26,7 @@ import numpy as np
 import pushsort_jax as P
 from pushsort_jax import scene as S
 from pushsort_jax import world as W
+from pushsort_jax.engines import mujoco_c
 
 VARIANTS = {
     "default": {},
@@ -49,10 +50,10 @@ def action_plan(spec, count, rng):
 def replay(spec, physics, actions, reference_world=None):
     world = P.make_world(spec, physics)
     arrays = P.scene_arrays(spec)
-    m = W.mj_model_for(world, arrays)
+    m = mujoco_c.mj_model_for(world, arrays)
     d = mujoco.MjData(m)
     if reference_world is not None:
-        rm = W.mj_model_for(reference_world, arrays)
+        rm = mujoco_c.mj_model_for(reference_world, arrays)
         rd = mujoco.MjData(rm)
     poses = spec.object_poses.astype(np.float64)
     pusher = np.asarray(spec.pusher.pose, np.float64)
@@ -62,7 +63,7 @@ def replay(spec, physics, actions, reference_world=None):
             continue
         end = np.asarray(W.target_pose(world, jnp.asarray(pusher, jnp.float32), a), np.float64)
         t0 = time.perf_counter()
-        out, _, pen, speed = W.simulate_c(world, m, d, poses, pusher, end)
+        out, _, pen, speed = mujoco_c.simulate_c(world, m, d, poses, pusher, end)
         seconds += time.perf_counter() - t0
         steps += physics.num_substeps
         pushes += 1
@@ -70,7 +71,7 @@ def replay(spec, physics, actions, reference_world=None):
             diverged += 1
             continue
         if reference_world is not None:
-            ref, _, _, _ = W.simulate_c(reference_world, rm, rd, poses, pusher, end)
+            ref, _, _, _ = mujoco_c.simulate_c(reference_world, rm, rd, poses, pusher, end)
             errors.append(np.abs(out[1:, :2] - ref[1:, :2]).max())
         pens.append(pen)
         pusher, poses = out[0], out[1:]

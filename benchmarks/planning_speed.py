@@ -13,13 +13,22 @@
 The paper's planner: 2.16 s per action on 8 threads of an i7-7820X (Sec. VI-E).
 
     python benchmarks/planning_speed.py --engine mujoco --leaves 1 8 32 128 --trials 1 --json out/plan.json
+
+On a GPU (``pip install -e ".[cuda]"``), the issue's table: warp against the C engine on the
+host's cores, 1 trial at K 8-512 and batches of trials at K 8-64, in one run:
+
+    python benchmarks/planning_speed.py --engine warp mujoco --trials 1 --leaves 8 64 512 --json out/plan1.json
+    python benchmarks/planning_speed.py --engine warp mujoco --trials 64 256 --leaves 8 64 --json out/plan_lanes.json
+
+Each row: engine, leaves, trials, seconds_per_action, trial_actions_per_s (trials planned per
+second), physics_share. ``--time-budget S`` skips the configurations that would start after S
+seconds, so a long sweep ends cleanly with the rows it has.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
-import json
 import os
 import time
 
@@ -32,78 +41,102 @@ from pushsort_jax.pytree import stack
 from pushsort_jax import engines, episode as E, mcts as M
 from pushsort_jax import scene as S
 
+from gpu_engines import device_name, write_json
+
 PAPER_SECONDS_PER_ACTION = 2.16
-
-
-def device_name() -> str:
-    d = jax.devices()[0]
-    return f"CPU, {os.cpu_count()} cores" if d.platform == "cpu" else getattr(d, "device_kind", str(d))
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--engine", default="auto")
+    p.add_argument("--engine", nargs="+", default=["auto"])
     p.add_argument("--objects", type=int, default=20)
     p.add_argument("--classes", type=int, default=2)
     p.add_argument("--iterations", type=int, default=500)
     p.add_argument("--depth", type=int, default=3)
     p.add_argument("--leaves", type=int, nargs="+", default=[1, 8, 32, 128])
-    p.add_argument("--trials", type=int, default=1)
+    p.add_argument("--trials", type=int, nargs="+", default=[1])
+    p.add_argument("--time-budget", type=float, default=None, help="seconds; later configurations are skipped")
+    p.add_argument("--warp-graph-modes", nargs="+", default=None,
+                   help="with --engine warp: run it once per CUDA-graph mode (JAX, WARP, WARP_STAGED, NONE, ...)")
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--steps", type=float, default=36.1, help="steps per episode for episodes/hour")
     p.add_argument("--json", default=None)
     args = p.parse_args()
-    engine, push_fn = engines.resolve_engine(args.engine)
+    for name, values in (("--trials", args.trials), ("--leaves", args.leaves)):
+        if min(values) < 1:
+            p.error(f"{name} must be at least 1, got {min(values)}")
+    resolved = []
+    for e in args.engine:
+        name, push_fn = engines.resolve_engine(e)  # one clear error if unavailable
+        if name == "warp" and args.warp_graph_modes:
+            from pushsort_jax.engines import warp
+            resolved += [(f"warp[{mode}]", warp.make_push(warp.WarpSettings(graph_mode=mode)))
+                         for mode in args.warp_graph_modes]
+        else:
+            resolved.append((name, push_fn))
     dist = S.SceneDistribution(num_objects=args.objects, num_classes=args.classes)
-    specs = [S.sample_scene(dist, seed=s) for s in range(args.trials)]
-    world = P.make_world(specs[0])
-    arrays = stack([P.scene_arrays(s) for s in specs])
-    states = stack([P.initial_state(s) for s in specs])
-    keys = jax.random.split(jax.random.key(0), args.trials)
-    print(f"device: {device_name()}   engine: {engine}   {args.objects} objects, {args.classes} classes, "
-          f"n_max {args.iterations}, d_max {args.depth}, {args.trials} trial(s) in parallel")
+    specs_all = [S.sample_scene(dist, seed=s) for s in range(max(args.trials))]
+    world = P.make_world(specs_all[0])
+    print(f"device: {device_name()}   host CPUs: {os.cpu_count()}   engines: {', '.join(e for e, _ in resolved)}   "
+          f"{args.objects} objects, {args.classes} classes, n_max {args.iterations}, d_max {args.depth}", flush=True)
     rows = []
-    for k in args.leaves:
-        config = M.MCTSConfig(max_iterations=args.iterations, num_leaves=k, rollout_depth=args.depth)
+    start = time.perf_counter()
+    for trials in args.trials:
+        specs = specs_all[:trials]
+        arrays = stack([P.scene_arrays(s) for s in specs])
+        states = stack([P.initial_state(s) for s in specs])
+        keys = jax.random.split(jax.random.key(0), trials)
+        for k in args.leaves:
+            for engine, push_fn in resolved:
+                if args.time_budget is not None and time.perf_counter() - start > args.time_budget:
+                    print(f"time budget of {args.time_budget:.0f} s reached: skipping {engine} K {k}, {trials} trial(s)",
+                          flush=True)
+                    continue
+                row = measure(world, engine, push_fn, arrays, states, keys, k, trials, args)
+                rows.append(row)
+                print(f"{engine:10s} {trials:5d} trial(s) K {k:4d}: {row['seconds_per_action']:8.3f} s/action "
+                      f"(compile {row['compile_s']:.0f} s, {row['waves']} waves) | {row['trial_actions_per_s']:8.2f} "
+                      f"trial-actions/s | physics {row['physics_seconds']:8.3f} s = {100 * row['physics_share']:5.1f}% | "
+                      f"paper 2.16 s / ours = {row['speedup_vs_paper']:6.2f}x", flush=True)
+                if args.json:
+                    write_json(args.json, dict(device=device_name(), host_cpus=os.cpu_count(), args=vars(args), rows=rows))
 
-        def plan(a, s, key):
-            model = E.search_model(world, a, push_fn, num_classes=args.classes, lam=E.DEFAULT_LAMBDA)
-            out = M.search(model, config, key, s)
-            return out.action, out.best_reward, out.num_waves
 
-        search = jax.jit(jax.vmap(plan))
-        t0 = time.perf_counter()
-        _, _, waves = jax.block_until_ready(search(arrays, states, keys))
-        compile_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        for r in range(args.repeats):
-            out = search(arrays, states, jax.random.split(jax.random.key(r + 1), args.trials))
-        jax.block_until_ready(out)
-        search_s = (time.perf_counter() - t0) / args.repeats
-        num_waves = int(np.max(np.asarray(waves)))
-        # Physics alone: as many batched push calls as the search made, each trials x K wide.
-        lanes = jax.tree.map(lambda x: jnp.repeat(x, k, axis=0), (arrays, states))
-        pushes = jax.jit(jax.vmap(functools.partial(push_fn, world)))
-        actions = jnp.asarray(np.random.default_rng(0).integers(0, P.NUM_ACTIONS, args.trials * k), jnp.int32)
-        jax.block_until_ready(pushes(*lanes, actions))
-        calls = num_waves * (1 + args.depth)
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            res = pushes(*lanes, actions)
-        jax.block_until_ready(res)
-        physics_s = time.perf_counter() - t0
-        row = dict(engine=engine, leaves=k, trials=args.trials, seconds_per_action=search_s, compile_s=compile_s,
-                   waves=num_waves, physics_seconds=physics_s, physics_share=min(physics_s / search_s, 1.0),
-                   speedup_vs_paper=PAPER_SECONDS_PER_ACTION / search_s,
-                   episodes_per_hour=args.trials * 3600.0 / (search_s * args.steps))
-        rows.append(row)
-        print(f"K {k:4d}: {search_s:8.3f} s/action (compile {compile_s:.0f} s, {num_waves} waves) | physics {physics_s:8.3f} s "
-              f"= {100 * row['physics_share']:5.1f}% | paper 2.16 s / ours = {row['speedup_vs_paper']:6.2f}x | "
-              f"{row['episodes_per_hour']:8.1f} episodes/h for {args.trials} trial(s)", flush=True)
-        if args.json:
-            os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-            with open(args.json, "w") as f:
-                json.dump(dict(device=device_name(), args=vars(args), rows=rows), f, indent=1)
+def measure(world, engine, push_fn, arrays, states, keys, k, trials, args) -> dict:
+    """One search per trial (vmapped, timed after compilation) and its pushes alone."""
+    config = M.MCTSConfig(max_iterations=args.iterations, num_leaves=k, rollout_depth=args.depth)
+
+    def plan(a, s, key):
+        model = E.search_model(world, a, push_fn, num_classes=args.classes, lam=E.DEFAULT_LAMBDA)
+        out = M.search(model, config, key, s)
+        return out.action, out.best_reward, out.num_waves
+
+    search = jax.jit(jax.vmap(plan))
+    t0 = time.perf_counter()
+    _, _, waves = jax.block_until_ready(search(arrays, states, keys))
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for r in range(args.repeats):
+        out = search(arrays, states, jax.random.split(jax.random.key(r + 1), trials))
+    jax.block_until_ready(out)
+    search_s = (time.perf_counter() - t0) / args.repeats
+    num_waves = int(np.max(np.asarray(waves)))
+    # Physics alone: as many batched push calls as the search made, each trials x K wide.
+    lanes = jax.tree.map(lambda x: jnp.repeat(x, k, axis=0), (arrays, states))
+    pushes = jax.jit(jax.vmap(functools.partial(push_fn, world)))
+    actions = jnp.asarray(np.random.default_rng(0).integers(0, P.NUM_ACTIONS, trials * k), jnp.int32)
+    jax.block_until_ready(pushes(*lanes, actions))
+    calls = num_waves * (1 + args.depth)
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        res = pushes(*lanes, actions)
+    jax.block_until_ready(res)
+    physics_s = time.perf_counter() - t0
+    return dict(engine=engine, leaves=k, trials=trials, seconds_per_action=search_s,
+                trial_actions_per_s=trials / search_s, physics_share=min(physics_s / search_s, 1.0),
+                compile_s=compile_s, waves=num_waves, physics_seconds=physics_s,
+                speedup_vs_paper=PAPER_SECONDS_PER_ACTION / search_s,
+                episodes_per_hour=trials * 3600.0 / (search_s * args.steps))
 
 
 if __name__ == "__main__":

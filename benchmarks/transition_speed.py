@@ -27,6 +27,7 @@ import pushsort_jax as P
 from pushsort_jax.pytree import stack
 from pushsort_jax import scene as S
 from pushsort_jax import world as W
+from pushsort_jax.engines import common, mjx, mujoco_c
 
 
 def device_name() -> str:
@@ -46,7 +47,7 @@ def bench_mjx(world, specs, batch: int, repeats: int) -> dict:
     pick = lambda xs: stack([xs[i % len(xs)] for i in range(batch)])
     a, s = pick(arrays), pick(states)
     actions = jnp.zeros(batch, jnp.int32)
-    fn = jax.jit(jax.vmap(functools.partial(P.push, world)))
+    fn = jax.jit(jax.vmap(functools.partial(mjx.push, world)))
     t0 = time.perf_counter()
     jax.block_until_ready(fn(a, s, actions))
     compile_s = time.perf_counter() - t0
@@ -63,23 +64,19 @@ def _controls(world, spec) -> np.ndarray:
     """Mocap pos+quat per substep for action 0 from the scene's pusher pose: [nstep, 7]."""
     start = np.asarray(spec.pusher.pose, np.float64)
     end = np.asarray(W.target_pose(world, jnp.asarray(start, jnp.float32), 0), np.float64)
-    rows = []
-    for f in W.substep_fractions(world.physics):
-        t = start + float(f) * (end - start)
-        rows.append([t[0], t[1], 0.0, np.cos(t[2] / 2), 0.0, 0.0, np.sin(t[2] / 2)])
-    return np.array(rows)
+    return common.host_mocap_controls(common.substep_fractions(world.physics), start[None], end[None])[0]
 
 
 def bench_c(world, specs, batch: int, threads: int) -> dict:
-    models = [W.mj_model_for(world, P.scene_arrays(s)) for s in specs]
+    models = [mujoco_c.mj_model_for(world, P.scene_arrays(s)) for s in specs]
     data = mujoco.MjData(models[0])
     ends = [np.asarray(W.target_pose(world, jnp.asarray(s.pusher.pose, jnp.float32), 0), np.float64) for s in specs]
-    # Single thread: the plain mj_step loop of `world.simulate_c`.
+    # Single thread: the plain mj_step loop of `mujoco_c.simulate_c`.
     t0 = time.perf_counter()
     for i in range(batch):
         spec = specs[i % len(specs)]
         start = np.asarray(spec.pusher.pose, np.float64)
-        W.simulate_c(world, models[i % len(specs)], data, spec.object_poses, start, ends[i % len(specs)])
+        mujoco_c.simulate_c(world, models[i % len(specs)], data, spec.object_poses, start, ends[i % len(specs)])
     single = time.perf_counter() - t0
     # Thread pool: mujoco.rollout with the mocap target as the open-loop control.
     spec_bits = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -88,7 +85,7 @@ def bench_c(world, specs, batch: int, threads: int) -> dict:
     for i in range(batch):
         spec, m = specs[i % len(specs)], models[i % len(specs)]
         d = mujoco.MjData(m)
-        d.qpos[:] = np.asarray(W.state_to_qpos(P.initial_state(spec)))
+        d.qpos[:] = np.asarray(common.state_to_qpos(P.initial_state(spec)))
         d.mocap_pos[0] = (spec.pusher.pose[0], spec.pusher.pose[1], 0.0)
         d.mocap_quat[0] = (np.cos(spec.pusher.pose[2] / 2), 0, 0, np.sin(spec.pusher.pose[2] / 2))
         s = np.empty(nstate)

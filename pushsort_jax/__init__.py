@@ -3,17 +3,19 @@
 The public API; implementation modules sit behind it:
 
 * `scene`     - scene specs and random scene distributions (Sec. II, VI-A)
-* `world`     - MJCF, the MJX push transition Gamma and validity (Sec. V-A)
+* `world`     - MJCF, the actions and their validity (Sec. V-A)
 * `geometry`, `objective` - convex-hull distances, g(x) and Sorted(x) (Eq. 1-7)
 * `tree`, `mcts` - the search tree and batched-leaf MCTS (Sec. IV, V-C, Eq. 8-10)
 * `episode`   - the closed loop of Algorithm 1 (Sec. V-B), one trial, vmappable
 * `baselines` - the other planners of Table I (Sec. VI-B)
 * `experiment`, `evaluate` - the experiments of Sec. VI: configs, batched sharded runs, summaries
-* `engines`   - the physics engines of the transition (MJX, MuJoCo C)
+* `engines`   - the physics engines of the push transition Gamma (MuJoCo C, MJX, Warp) and
+  their shared push schedule (Sec. V-A); `push` is the MJX engine's
 * `show`      - top-down pictures
 """
 
 from pushsort_jax.baselines import GreedyOneStep, GreedyPolicy, GreedyRollout, IteratedLocalSearch
+from pushsort_jax.engines.mjx import push
 from pushsort_jax.episode import PlannerConfig, Problem, run_episode, solve
 from pushsort_jax.evaluate import batch_stats, run_batch
 from pushsort_jax.experiment import Experiment, Method, PaperResult, Task, load_experiment
@@ -37,7 +39,6 @@ from pushsort_jax.world import (
     action_mask,
     initial_state,
     make_world,
-    push,
     scene_arrays,
 )
 

@@ -8,6 +8,9 @@ import os
 import sys
 import time
 
+ENGINE_HELP = ("physics: auto (default: Warp on a GPU where it is installed, else MuJoCo C), mujoco, mjx "
+               "or warp")
+
 
 def _positive_int(name):
     def parse(text):
@@ -47,6 +50,16 @@ def _distribution(args, parser):
         parser.error(str(err))
 
 
+def _engine(args, parser):
+    """``(name, push_fn)`` of ``--engine``, or a one-line error naming the flag."""
+    from pushsort_jax import engines
+
+    error = engines.flag_error(args.engine)
+    if error:
+        parser.error(error)
+    return engines.resolve_engine(args.engine)
+
+
 def cmd_show(args, parser) -> int:
     """Draw a random scene, then a few greedy one-step pushes, to a PNG and a GIF."""
     dist = _distribution(args, parser)
@@ -66,9 +79,10 @@ def cmd_show(args, parser) -> int:
     print(f"wrote {png}")
     if args.pushes == 0:
         return 0
-    print("engine: mjx (MuJoCo MJX on the default JAX device)")
+    engine, push_fn = _engine(args, parser)
+    print(f"engine: {engine}")
     t0 = time.perf_counter()
-    frames = greedy_pushes(spec, args.pushes, on_step=lambda row: print(
+    frames = greedy_pushes(spec, args.pushes, push_fn=push_fn, on_step=lambda row: print(
         f"step {row['step']:3d}  action {row['action']}  g(x) {row['reward']:+.4f}  "
         f"sorted {row['sorted']}  contact {row['contact']}  valid {row['valid']}  {row['seconds']:.2f}s", flush=True))
     gif = os.path.join(args.out, "pushes.gif")
@@ -101,13 +115,11 @@ def cmd_solve(args, parser) -> int:
         parser.error(f"--variant must be one of {sorted(mcts_lib.EXPLOITATION_TERMS)}, got {args.variant!r}")
     import jax
 
-    from pushsort_jax import engines, episode, show
+    from pushsort_jax import episode, show
     from pushsort_jax.experiment import to_jsonable
     from pushsort_jax.scene import sample_scene
 
-    if args.engine not in ("auto", *engines.ENGINES):
-        parser.error(f"--engine must be one of {['auto', *engines.ENGINES]}, got {args.engine!r}")
-    engine, push_fn = engines.resolve_engine(args.engine)
+    engine, push_fn = _engine(args, parser)
     rollout, policy_params = episode.uniform_rollout, None
     if args.policy is not None:
         from pushsort_jax import policy as policy_lib
@@ -220,6 +232,7 @@ def main(argv=None) -> int:
     p = sub.add_parser("show", help="draw a random scene and a few greedy pushes (PNG + GIF)")
     _scene_args(p)
     p.add_argument("--pushes", type=int, default=6, help="greedy one-step pushes to simulate (default 6)")
+    p.add_argument("--engine", default="auto", help=ENGINE_HELP)
     p.add_argument("--out", default="out", help="output directory (default out/)")
     p.set_defaults(func=cmd_show, subparser=p)
     p = sub.add_parser("solve", help="sort one random scene with MCTS (Algorithm 1)")
@@ -232,7 +245,7 @@ def main(argv=None) -> int:
     p.add_argument("--trap-test", action="store_true",
                    help="stop when a search improves g by less than nu = 5%% (IsTrapped as in Algorithm 1; off by default)")
     p.add_argument("--max-steps", type=int, default=150, help="step cap (default 150)")
-    p.add_argument("--engine", default="auto", help="physics: mjx, mujoco or auto (default)")
+    p.add_argument("--engine", default="auto", help=ENGINE_HELP)
     p.add_argument("--policy", default=None, metavar="PATH",
                    help="learned rollout policy checkpoint (pushsort train policy); default: uniform random")
     p.add_argument("--out", default="out", help="output directory (default out/)")
@@ -242,7 +255,7 @@ def main(argv=None) -> int:
     p.add_argument("--trials", type=int, default=None, help="trials per cell (default: the config's, 100 for the paper's)")
     p.add_argument("--seed-offset", type=int, default=0, help="first trial seed (default 0)")
     p.add_argument("--out", default=None, help="output directory (default runs/CONFIG)")
-    p.add_argument("--engine", default=None, help="physics engine: mjx, mujoco or auto (default: the config's)")
+    p.add_argument("--engine", default=None, help="physics engine: mjx, mujoco, warp or auto (default: the config's)")
     p.add_argument("--batch-size", type=int, default=None,
                    help="lanes: trials that run at once; a finished trial's lane takes the next one (default: the config's)")
     p.add_argument("--segment-actions", type=int, default=8,

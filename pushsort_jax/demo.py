@@ -13,17 +13,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pushsort_jax import engines
 from pushsort_jax import world as world_lib
 from pushsort_jax.episode import DEFAULT_LAMBDA, reward as state_reward, sorted_state
 from pushsort_jax.scene import SceneSpec
 
 
 def greedy_pushes(spec: SceneSpec, num_pushes: int, lam: float = DEFAULT_LAMBDA, on_step=None,
-                  push_fn=world_lib.push) -> dict:
+                  push_fn=None) -> dict:
     """Execute ``num_pushes`` greedy one-step pushes; returns the frames and per-step values.
 
-    ``push_fn`` is the engine (`engines.resolve_engine`); MJX's `world.push` by default.
+    ``push_fn`` is the engine (`engines.resolve_engine`); ``resolve_engine("auto")``'s by default.
     """
+    push_fn = engines.default_push() if push_fn is None else push_fn
     world = world_lib.make_world(spec)
     arrays = world_lib.scene_arrays(spec)
     reward = functools.partial(state_reward, world, arrays, num_classes=spec.num_classes, lam=lam)

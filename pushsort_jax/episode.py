@@ -25,6 +25,7 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
+from pushsort_jax import engines as engines_lib
 from pushsort_jax import mcts as mcts_lib
 from pushsort_jax import objective
 from pushsort_jax import world as world_lib
@@ -226,7 +227,8 @@ class Problem:
       world: the compiled layout.
       num_classes: ``|C|``.
       eps: epsilon of Eq. (2).
-      plan_push: the transition the planner simulates.
+      plan_push: the transition the planner simulates; None (the default) is the engine of
+        ``engines.resolve_engine("auto")``, resolved when the problem is made.
       execute_push: the transition that plays the real world; by default the same. The noise
         experiment (Table III) executes with perturbed friction via ``execute_arrays``.
     """
@@ -234,8 +236,13 @@ class Problem:
     world: World
     num_classes: int
     eps: float
-    plan_push: PushFn = world_lib.push
+    plan_push: PushFn | None = None
     execute_push: PushFn | None = None
+
+    def __post_init__(self):
+        if self.plan_push is None:
+            # Frozen: the resolved engine is a field like any other (hashed, compared).
+            object.__setattr__(self, "plan_push", engines_lib.default_push())
 
 
 def init_episode(problem: Problem, config: PlannerConfig, arrays: SceneArrays, state: WorldState, key: jax.Array) -> EpisodeState:
@@ -361,7 +368,7 @@ def versions() -> dict:
     import importlib.metadata as md
 
     out = {}
-    for name in ("pushsort_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"):
+    for name in ("pushsort_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "warp-lang", "numpy"):
         try:
             out[name] = md.version(name)
         except md.PackageNotFoundError:
@@ -369,14 +376,15 @@ def versions() -> dict:
     return out
 
 
-def solve(spec, config: PlannerConfig, key: jax.Array, push_fn: PushFn = world_lib.push,
+def solve(spec, config: PlannerConfig, key: jax.Array, push_fn: PushFn | None = None,
           physics: world_lib.PhysicsConfig = world_lib.PhysicsConfig(), on_step=None,
           policy_params=None) -> tuple[dict, EpisodeState]:
     """Sort one scene with Algorithm 1, stepping the jitted loop body from the host.
 
     Returns a result dict (success, failure_reason, steps, planning_seconds_per_action,
     final_reward, ...) and the final `EpisodeState` (the trajectory for pictures).
-    ``on_step`` is called with a dict per executed action.
+    ``push_fn`` is the engine (default: ``engines.resolve_engine("auto")``'s); ``on_step`` is
+    called with a dict per executed action.
     """
     import time
 

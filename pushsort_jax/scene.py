@@ -2,7 +2,7 @@
 
 A scene is plain, frozen data: the workspace, the movable objects with their classes and
 shapes, the immovable obstacles, the pusher and the sortedness margin epsilon. Nothing here
-touches JAX or MuJoCo; `world.py` compiles a scene to MJCF and an MJX model.
+touches JAX or MuJoCo; `world.py` compiles a scene to MJCF and a MuJoCo model.
 
 Conventions: lengths in metres, angles in radians, the workspace is the axis-aligned
 rectangle centred on the origin, ``x in [-w/2, w/2]``, ``y in [-h/2, h/2]``. A pose is

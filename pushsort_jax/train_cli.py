@@ -95,8 +95,9 @@ def cmd_collect(args, parser) -> int:
     from pushsort_jax import engines, training
 
     preset = training.PRESETS[args.preset].collect
-    if args.engine is not None and args.engine not in ("auto", *engines.ENGINES):
-        parser.error(f"--engine must be one of {['auto', *engines.ENGINES]}, got {args.engine!r}")
+    error = engines.flag_error(args.engine) if args.engine is not None else None
+    if error:
+        parser.error(error)
     if args.objects is not None and any(n < 2 for n in args.objects):
         parser.error(f"--objects must be at least 2, got {args.objects}")
     planner = preset.planner
@@ -172,7 +173,7 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--leaves", type=_number("--leaves", minimum=1), help="K, leaves per wave")
     p.add_argument("--depth", type=_number("--depth", minimum=0), help="d_max, rollout depth")
     p.add_argument("--max-steps", type=_number("--max-steps", minimum=1), help="step cap of an episode")
-    p.add_argument("--engine", help="physics: mujoco (default), mjx or auto")
+    p.add_argument("--engine", help="physics: mujoco (default), mjx, warp or auto")
     p.add_argument("--scene-workers", type=_number("--scene-workers", minimum=-1),
                    help="processes sampling scenes (0: none, -1: one per CPU)")
     p.set_defaults(func=cmd_collect, subparser=p)

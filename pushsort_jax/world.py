@@ -1,4 +1,4 @@
-"""The sorting world: a scene compiled to MJCF, and the push transition Gamma (Sec. V-A).
+"""The sorting world: a scene compiled to MJCF, the 10 actions and their validity (Sec. V-A).
 
 Physics model (Sec. II: planar, rigid, quasistatic pushing):
 
@@ -15,13 +15,15 @@ Physics model (Sec. II: planar, rigid, quasistatic pushing):
   velocity, so contacts act on velocities and pushing is rigid, while the mocap keeps its
   motion exact. The pusher path is a smoothstep profile over ``push_steps`` substeps followed
   by ``settle_steps`` substeps at rest, with a feedforward lead on the target (see
-  `substep_fractions`) so that the pusher ends within a fraction of a millimetre of the
-  commanded pose. The next state stores the pusher pose as simulated, so that it never
+  `engines.common.substep_fractions`) so that the pusher ends within a fraction of a
+  millimetre of the commanded pose. The next state stores the pusher pose as simulated, so that it never
   starts a push overlapping the object it just pushed.
 * Obstacles are static geoms of the world body. Their poses and sizes are per-trial arrays
   written into the model at every push, so one compiled world serves every scene of a layout.
 
-The transition ``push`` is written for one instance; callers vmap it (see `episode.py`).
+The transition Gamma itself, ``push(world, arrays, state, action)``, is simulated by the
+engines of `pushsort_jax.engines` (MJX, MuJoCo C, Warp), which share the push schedule of
+`engines.common`; this module holds what they all build on and imports none of them.
 """
 
 from __future__ import annotations
@@ -35,7 +37,6 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from pushsort_jax import scene as scene_lib
 from pushsort_jax.geometry import box_footprint
@@ -48,7 +49,8 @@ PUSH_DISTANCE = 0.05
 TURN_ANGLE = math.pi / 4
 """Rotation of one turn: 45 degrees (Sec. VI-A)."""
 
-_Z_HALF = 0.0125  # half-height of every geom (a cube is 2.5 cm tall); geom_rbound, which MJX culls by, stays planar-sized.
+Z_HALF = 0.0125
+"""Half-height of every geom (a cube is 2.5 cm tall); geom_rbound, which MJX culls by, stays planar-sized."""
 
 
 def action_table() -> np.ndarray:
@@ -205,6 +207,10 @@ class PushInfo:
         such a push is not simulated and the state is returned unchanged.
       diverged: ``[]`` bool, the physics produced NaN or runaway speeds.
       penetration: ``[]`` float, deepest remaining penetration after the push (m).
+      overflow: ``[]`` bool, the engine's contact or constraint buffers overflowed, so
+        contacts were dropped: the push failed and is invalid (Warp engine; False elsewhere).
+      solver_limit: ``[]`` bool, the constraint solver or its line search stopped at its
+        iteration limit on some substep (Warp engine; False elsewhere). Counted, not invalid.
     """
 
     contact: jax.Array
@@ -212,6 +218,8 @@ class PushInfo:
     path_blocked: jax.Array
     diverged: jax.Array
     penetration: jax.Array
+    overflow: jax.Array
+    solver_limit: jax.Array
 
 
 # ----------------------------------------------------------------------------------------
@@ -286,7 +294,7 @@ def build_mjcf(layout: Layout, physics: PhysicsConfig) -> str:
     for k in range(layout.num_obstacles):
         # Placeholder geometry: obstacle poses and sizes are written per trial.
         lines.append(
-            f'    <geom name="obstacle{k}" type="box" size="0.01 0.01 {_Z_HALF}" pos="{10 + k} 10 0" '
+            f'    <geom name="obstacle{k}" type="box" size="0.01 0.01 {Z_HALF}" pos="{10 + k} 10 0" '
             'contype="0" conaffinity="1" rgba="0.4 0.4 0.4 1"/>'
         )
     lines.append('    <body name="pusher_target" mocap="true"/>')
@@ -297,7 +305,7 @@ def build_mjcf(layout: Layout, physics: PhysicsConfig) -> str:
         f'      <joint name="pusher_x" type="slide" axis="1 0 0" armature="{p.pusher_armature}"/>',
         f'      <joint name="pusher_y" type="slide" axis="0 1 0" armature="{p.pusher_armature}"/>',
         f'      <joint name="pusher_yaw" type="hinge" axis="0 0 1" armature="{p.pusher_armature * 0.01}"/>',
-        f'      <geom name="pusher" type="box" size="{phx} {phy} {_Z_HALF}" mass="{p.pusher_mass}" '
+        f'      <geom name="pusher" type="box" size="{phx} {phy} {Z_HALF}" mass="{p.pusher_mass}" '
         'contype="2" conaffinity="1" rgba="0.1 0.1 0.1 1"/>',
         "    </body>",
     ]
@@ -317,7 +325,7 @@ def build_mjcf(layout: Layout, physics: PhysicsConfig) -> str:
         for j, (cx, cy, hx, hy) in enumerate(parts):
             part_mass = mass * 4 * hx * hy / area
             lines.append(
-                f'      <geom name="object{i}_{j}" type="box" pos="{cx} {cy} 0" size="{hx} {hy} {_Z_HALF}" '
+                f'      <geom name="object{i}_{j}" type="box" pos="{cx} {cy} 0" size="{hx} {hy} {Z_HALF}" '
                 f'mass="{part_mass}" contype="1" conaffinity="3"/>'
             )
         lines.append("    </body>")
@@ -337,7 +345,7 @@ def build_mjcf(layout: Layout, physics: PhysicsConfig) -> str:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class World:
-    """A compiled layout: the MuJoCo and MJX models plus index tables resolved once.
+    """A compiled layout: the MuJoCo model plus index tables resolved once.
 
     Hashable by identity, so it can be closed over or passed as a static argument.
     """
@@ -346,8 +354,6 @@ class World:
     physics: PhysicsConfig
     mjcf: str
     mj_model: mujoco.MjModel
-    mjx_model: mjx.Model
-    mjx_data: mjx.Data
     obstacle_geoms: np.ndarray  # [M] geom ids
     pusher_geom: int
     object_geoms: np.ndarray  # [G] geom ids of all object parts
@@ -365,15 +371,14 @@ class World:
 
 
 def make_world(layout: Layout | SceneSpec, physics: PhysicsConfig = PhysicsConfig()) -> World:
-    """Compile a layout (or the layout of a scene) once: MJCF, MjModel, mjx.Model."""
+    """Compile a layout (or the layout of a scene) once: MJCF, MjModel, index tables.
+
+    Engines derive their own models from it on first use (`engines.mjx` its mjx.Model).
+    """
     if isinstance(layout, SceneSpec):
         layout = Layout.of(layout)
     xml = build_mjcf(layout, physics)
     mj_model = mujoco.MjModel.from_xml_string(xml)
-    # The local device: under jax.distributed, jax.devices()[0] may belong to another process.
-    device = jax.local_devices()[0]
-    mjx_model = mjx.put_model(mj_model, device=device)
-    mjx_data = mjx.make_data(mjx_model, device=device)
     name = lambda t, n: mujoco.mj_name2id(mj_model, t, n)
     obstacle_geoms = np.array(
         [name(mujoco.mjtObj.mjOBJ_GEOM, f"obstacle{k}") for k in range(layout.num_obstacles)], dtype=np.int32
@@ -391,8 +396,6 @@ def make_world(layout: Layout | SceneSpec, physics: PhysicsConfig = PhysicsConfi
         physics=physics,
         mjcf=xml,
         mj_model=mj_model,
-        mjx_model=mjx_model,
-        mjx_data=mjx_data,
         obstacle_geoms=obstacle_geoms,
         pusher_geom=name(mujoco.mjtObj.mjOBJ_GEOM, "pusher"),
         object_geoms=np.array(object_geoms, dtype=np.int32),
@@ -495,8 +498,9 @@ def target_pose(world: World, pusher_pose: jax.Array, action: jax.Array) -> jax.
     return jnp.concatenate([xy, yaw[None]])
 
 
-def _path(start: jax.Array, end: jax.Array, fractions: jax.Array) -> jax.Array:
-    """Poses along the straight pusher motion, unwrapping yaw along the short way."""
+def pusher_path(start: jax.Array, end: jax.Array, fractions: jax.Array) -> jax.Array:
+    """``[S, 3]`` poses at ``fractions [S]`` of the straight pusher motion from ``start`` to
+    ``end``, unwrapping yaw along the short way."""
     dyaw = jnp.arctan2(jnp.sin(end[2] - start[2]), jnp.cos(end[2] - start[2]))
     delta = jnp.concatenate([end[:2] - start[:2], dyaw[None]])
     return start + fractions[:, None] * delta
@@ -510,7 +514,7 @@ def path_blocked(world: World, arrays: SceneArrays, pusher_pose: jax.Array, acti
     """
     end = target_pose(world, pusher_pose, action)
     fractions = jnp.linspace(0.0, 1.0, world.physics.push_steps + 1)
-    poses = _path(pusher_pose, end, fractions)
+    poses = pusher_path(pusher_pose, end, fractions)
     half = jnp.asarray(world.layout.pusher_half_extents)
     rects = jax.vmap(rect_vertices, in_axes=(0, None))(poses, half)  # [S, 4, 2]
     outside = ~_inside(rects, world.layout.workspace)
@@ -529,190 +533,3 @@ def action_mask(world: World, arrays: SceneArrays, state: WorldState) -> jax.Arr
 def objects_in_bounds(world: World, state: WorldState) -> jax.Array:
     """True if every object's footprint lies inside the workspace."""
     return _inside(object_footprints(world, state), world.layout.workspace)
-
-
-# ----------------------------------------------------------------------------------------
-# The MJX transition
-
-
-def _smoothstep(u: jax.Array) -> jax.Array:
-    # Zero speed at both ends: the pusher starts and stops without a jolt, which keeps
-    # transient penetrations small and lets the weld catch up before the settle phase.
-    return u * u * (3.0 - 2.0 * u)
-
-
-def substep_fractions(physics: PhysicsConfig) -> np.ndarray:
-    """``[num_substeps]`` fraction of the motion commanded to the mocap target at each substep.
-
-    The pusher should follow the smoothstep path r(t). The weld pulls it with the reference
-    acceleration ``-b p' - k (p - m)`` (MuJoCo's solref: ``k = 1/tau^2``, ``b = 2/tau`` at
-    critical damping) towards the mocap target m, which has no velocity of its own, so a
-    target on the path would trail the pusher by about ``2 tau r'`` (12 mm at full speed).
-    Commanding ``m = r + (b r' + r'') / k`` instead makes ``p = r`` the solution: feedforward.
-    """
-    n, dt = physics.num_substeps, physics.timestep
-    u = np.minimum(np.arange(-1, n + 1) / physics.push_steps, 1.0)
-    u = np.maximum(u, 0.0)
-    r = u * u * (3.0 - 2.0 * u)  # r[0] is one step before the start
-    tau = physics.contact_timeconst * dt
-    zeta = physics.contact_dampratio
-    stiffness, damping = 1.0 / (tau * zeta) ** 2, 2.0 / tau
-    velocity = np.diff(r, prepend=r[0]) / dt
-    acceleration = np.diff(velocity, prepend=velocity[0]) / dt
-    command = r + (damping * velocity + acceleration) / stiffness
-    return command[2:].astype(np.float32)
-
-
-def yaw_quat(yaw: jax.Array) -> jax.Array:
-    return jnp.array([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)])
-
-
-def _model_for(world: World, arrays: SceneArrays) -> mjx.Model:
-    """The MJX model with this trial's obstacles and friction written in."""
-    m = world.mjx_model
-    if world.num_obstacles:
-        ids = jnp.asarray(world.obstacle_geoms)
-        pos = jnp.concatenate([arrays.obstacle_poses[:, :2], jnp.zeros((world.num_obstacles, 1))], 1)
-        quat = jax.vmap(yaw_quat)(arrays.obstacle_poses[:, 2])
-        size = jnp.concatenate(
-            [arrays.obstacle_half_extents, jnp.full((world.num_obstacles, 1), _Z_HALF)], 1
-        )
-        m = m.replace(
-            geom_pos=m.geom_pos.at[ids].set(pos),
-            geom_quat=m.geom_quat.at[ids].set(quat),
-            geom_size=m.geom_size.at[ids].set(size),
-            geom_rbound=m.geom_rbound.at[ids].set(jnp.linalg.norm(size, axis=1)),
-        )
-    # Object dofs are laid out after the pusher's three, three per object.
-    scale = jnp.concatenate([jnp.ones(3), jnp.repeat(arrays.friction_scale, 3)])
-    return m.replace(dof_frictionloss=m.dof_frictionloss * scale)
-
-
-def state_to_qpos(state: WorldState) -> jax.Array:
-    return jnp.concatenate([state.pusher_pose, state.object_poses.reshape(-1)])
-
-
-def _simulate_mjx(world: World, arrays: SceneArrays, state: WorldState, end: jax.Array):
-    """Step MJX through one push; returns object poses, contact, penetration, max speed."""
-    m = _model_for(world, arrays)
-    start = state.pusher_pose
-    d = world.mjx_data.replace(
-        qpos=state_to_qpos(state),
-        qvel=jnp.zeros_like(world.mjx_data.qvel),
-        mocap_pos=jnp.concatenate([start[:2], jnp.zeros(1)])[None],
-        mocap_quat=yaw_quat(start[2])[None],
-    )
-    poses = _path(start, end, jnp.asarray(substep_fractions(world.physics)))
-    pusher_geom = world.pusher_geom
-
-    def substep(d, target):
-        d = d.replace(
-            mocap_pos=jnp.concatenate([target[:2], jnp.zeros(1)])[None],
-            mocap_quat=yaw_quat(target[2])[None],
-        )
-        d = mjx.step(m, d)
-        c = d._impl.contact if hasattr(d, "_impl") else d.contact
-        touching = jnp.any(jnp.any(c.geom == pusher_geom, axis=-1) & (c.dist < 0))
-        return d, touching
-
-    d, touching = jax.lax.scan(substep, d, poses)
-    c = d._impl.contact if hasattr(d, "_impl") else d.contact
-    penetration = jnp.maximum(0.0, -jnp.min(c.dist, initial=jnp.inf))
-    speed = jnp.max(jnp.abs(d.qvel))
-    return d.qpos.reshape(-1, 3), jnp.any(touching), penetration, speed
-
-
-def push(world: World, arrays: SceneArrays, state: WorldState, action: jax.Array) -> tuple[WorldState, PushInfo]:
-    """The transition Gamma(x, a) for one instance (Sec. V-A), simulated in MJX.
-
-    A push whose pusher path is blocked is not simulated: the state comes back unchanged and
-    ``valid`` is False. Otherwise the result is valid unless an object left the workspace,
-    objects are jammed deeper than the penetration tolerance, or the physics diverged.
-    """
-    blocked = path_blocked(world, arrays, state.pusher_pose, action)
-    end = target_pose(world, state.pusher_pose, action)
-    poses, touched, penetration, speed = _simulate_mjx(world, arrays, state, end)
-    return finish_push(world, state, blocked, poses, touched, penetration, speed)
-
-
-def finish_push(world, state, blocked, poses, touched, penetration, speed):
-    """Shared by every engine: wrap yaw, judge validity, keep blocked pushes unsimulated.
-
-    ``poses`` is ``[1 + N, 3]``: the simulated pusher pose, then every object's.
-    """
-    yaw = jnp.arctan2(jnp.sin(poses[:, 2]), jnp.cos(poses[:, 2]))
-    poses = jnp.concatenate([poses[:, :2], yaw[:, None]], 1)
-    diverged = ~jnp.all(jnp.isfinite(poses)) | ~(speed < world.physics.divergence_speed)
-    new = WorldState(object_poses=poses[1:], pusher_pose=poses[0])
-    in_bounds = objects_in_bounds(world, new)
-    valid = ~blocked & ~diverged & in_bounds & (penetration <= world.physics.penetration_tolerance)
-    # Blocked pushes are not simulated through; invalid results are reported, and the caller
-    # decides (the planner discards them). Keep NaNs out of the state either way.
-    keep = blocked | diverged
-    out = jax.tree.map(lambda a, b: jnp.where(keep, a, b), state, new)
-    info = PushInfo(
-        contact=touched & ~blocked,
-        valid=valid,
-        path_blocked=blocked,
-        diverged=diverged & ~blocked,
-        penetration=jnp.where(blocked, 0.0, penetration),
-    )
-    return out, info
-
-
-# ----------------------------------------------------------------------------------------
-# MuJoCo's C engine on the host: the oracle for MJX (tests, benchmarks)
-
-
-def mj_model_for(world: World, arrays: SceneArrays, model: mujoco.MjModel | None = None) -> mujoco.MjModel:
-    """A copy of the C model with this trial's obstacles and friction written in."""
-    m = model if model is not None else mujoco.MjModel.from_xml_string(world.mjcf)
-    obstacle_poses = np.asarray(arrays.obstacle_poses, np.float64)
-    half = np.asarray(arrays.obstacle_half_extents, np.float64)
-    if world.num_obstacles:
-        # The model was compiled with placeholder obstacles. Written-in poses only collide as
-        # placed if MuJoCo stops assuming their frame equals the world body's (sameframe),
-        # their bounding boxes match, and the world body's mid-phase tree (built around the
-        # placeholders) is not used to cull their pairs.
-        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
-        m.geom_sameframe[world.obstacle_geoms] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
-    for k, g in enumerate(world.obstacle_geoms):
-        m.geom_pos[g] = (obstacle_poses[k, 0], obstacle_poses[k, 1], 0.0)
-        yaw = obstacle_poses[k, 2]
-        m.geom_quat[g] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
-        m.geom_size[g] = (half[k, 0], half[k, 1], _Z_HALF)
-        m.geom_rbound[g] = float(np.linalg.norm(m.geom_size[g]))
-        m.geom_aabb[g] = (0.0, 0.0, 0.0, half[k, 0], half[k, 1], _Z_HALF)
-    scale = np.concatenate([np.ones(3), np.repeat(np.asarray(arrays.friction_scale, np.float64), 3)])
-    m.dof_frictionloss[:] = world.mj_model.dof_frictionloss * scale
-    return m
-
-
-def simulate_c(world: World, model: mujoco.MjModel, data: mujoco.MjData, object_poses: np.ndarray,
-               start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, bool, float, float]:
-    """One push in MuJoCo C, the same schedule as the MJX transition. Host numpy in and out.
-
-    Returns the simulated poses ``[1 + N, 3]`` (pusher first), whether the pusher touched an
-    object, the final penetration and the final maximum joint speed.
-    """
-    mujoco.mj_resetData(model, data)
-    data.qpos[:3] = start
-    data.qpos[3:] = np.asarray(object_poses, np.float64).reshape(-1)
-    data.mocap_pos[0] = (start[0], start[1], 0.0)
-    data.mocap_quat[0] = (math.cos(start[2] / 2), 0.0, 0.0, math.sin(start[2] / 2))
-    dyaw = math.atan2(math.sin(end[2] - start[2]), math.cos(end[2] - start[2]))
-    delta = np.array([end[0] - start[0], end[1] - start[1], dyaw])
-    touched = False
-    for f in substep_fractions(world.physics):
-        target = start + float(f) * delta
-        data.mocap_pos[0] = (target[0], target[1], 0.0)
-        data.mocap_quat[0] = (math.cos(target[2] / 2), 0.0, 0.0, math.sin(target[2] / 2))
-        mujoco.mj_step(model, data)
-        n = data.ncon
-        if n and not touched:
-            geoms = data.contact.geom[:n]
-            touched = bool(np.any(np.any(geoms == world.pusher_geom, axis=1) & (data.contact.dist[:n] < 0)))
-    n = data.ncon
-    penetration = float(max(0.0, -data.contact.dist[:n].min())) if n else 0.0
-    speed = float(np.abs(data.qvel).max())
-    return data.qpos.reshape(-1, 3).copy(), touched, penetration, speed

@@ -1,5 +1,6 @@
 """The `pushsort` command line: clear one-line errors, and a tiny real solve."""
 
+import importlib.metadata
 import json
 import subprocess
 import sys
@@ -45,5 +46,5 @@ def test_solve_writes_result_and_gif(tmp_path):
     assert code == (0 if result["success"] else 1)
     for key in ("success", "failure_reason", "steps", "planning_seconds_per_action", "final_reward", "config", "versions"):
         assert key in result
-    assert result["engine"] == "mujoco" and result["versions"]["mujoco"] == "3.17.0"
+    assert result["engine"] == "mujoco" and result["versions"]["mujoco"] == importlib.metadata.version("mujoco")
     assert (tmp_path / "episode.gif").stat().st_size > 1000

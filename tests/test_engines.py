@@ -1,7 +1,8 @@
 """The physics engines of `push`: one contract for all, and the C engine against its oracles.
 
-Every engine runs the same assertions (`ENGINES` is parametrised); the MuJoCo C engine is also
-checked push by push against `world.simulate_c`, for its one host call per batch and for
+Every engine that can run here runs the same assertions (`TESTED` is parametrised: Warp too
+where it is installed, on Warp's CPU backend if there is no GPU); the MuJoCo C engine is also
+checked push by push against `mujoco_c.simulate_c`, for its one host call per batch and for
 thread-count independence. The oracle runs on the engine's own trial models
 (`mujoco_c.trial_model`: the world's model plus sensors and the obstacle fixes), which have the
 world model's dynamics wherever obstacles are not involved (tested). Layout: 8 cubes,
@@ -10,6 +11,7 @@ world model's dynamics wherever obstacles are not involved (tested). Layout: 8 c
 
 import dataclasses
 import functools
+import inspect
 import math
 
 import jax
@@ -22,12 +24,15 @@ import pushsort_jax as P
 from pushsort_jax.pytree import stack
 from pushsort_jax import scene as S
 from pushsort_jax import world as W
-from pushsort_jax.engines import ENGINES, mujoco_c, resolve_engine
+from pushsort_jax import demo, engines, episode as E
+from pushsort_jax.engines import ENGINES, common, mjx, mujoco_c, resolve_engine
 
 from conftest import NUM_OBJECTS
 from test_world import FIDELITY_TOL  # MJX against MuJoCo C after one push, in metres
 
 BACK = 4  # straight back: away from the object an aimed push faces
+
+TESTED = sorted(name for name in ENGINES if engines.availability(name) is None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,13 +99,14 @@ def cases(scenes):
 def results(world, cases):
     """Each engine's ``(new_state, info)`` on the whole case batch, computed once."""
     out = {}
-    for name, push in ENGINES.items():
+    for name in TESTED:
+        push = ENGINES[name]
         out[name] = jax.jit(jax.vmap(functools.partial(push, world)))(*cases.batch())
     return out
 
 
 def _c_oracle(world, arrays, states, actions, model_fn=mujoco_c.trial_model):
-    """`world.simulate_c` push by push, from lists of per-push arrays, states and actions.
+    """`mujoco_c.simulate_c` push by push, from lists of per-push arrays, states and actions.
 
     Returns poses ``[B, 1 + N, 3]``, touched ``[B]``, penetration ``[B]``, speed ``[B]``.
     """
@@ -108,7 +114,7 @@ def _c_oracle(world, arrays, states, actions, model_fn=mujoco_c.trial_model):
     for arr, state, action in zip(arrays, states, actions):
         model = model_fn(world, arr)
         end = np.asarray(W.target_pose(world, state.pusher_pose, int(action)), np.float64)
-        out.append(W.simulate_c(world, model, mujoco.MjData(model), np.asarray(state.object_poses),
+        out.append(mujoco_c.simulate_c(world, model, mujoco.MjData(model), np.asarray(state.object_poses),
                                 np.asarray(state.pusher_pose, np.float64), end))
     return [np.array(x) for x in zip(*out)]
 
@@ -118,7 +124,7 @@ def _spec_oracle(world, specs, actions, model_fn=mujoco_c.trial_model):
     return _c_oracle(world, [P.scene_arrays(s) for s in specs], [P.initial_state(s) for s in specs], actions, model_fn)
 
 
-@pytest.mark.parametrize("engine", sorted(ENGINES))
+@pytest.mark.parametrize("engine", TESTED)
 def test_push_contract(engine, cases, results):
     new, info = results[engine]
     b = len(cases.kinds)
@@ -160,7 +166,7 @@ def test_engines_agree_within_the_fidelity_tolerance(world, cases, results):
 
 
 def test_c_contact_flag_is_the_oracle_s(world, cases, results):
-    """Touched or not, with and without contacts between objects: as in `world.simulate_c`."""
+    """Touched or not, with and without contacts between objects: as in `mujoco_c.simulate_c`."""
     _, info = results["mujoco"]
     _, touched, _, _ = _c_oracle(world, cases.arrays, cases.states, cases.actions)
     unblocked = ~np.asarray(info.path_blocked)
@@ -170,7 +176,7 @@ def test_c_contact_flag_is_the_oracle_s(world, cases, results):
     for i in (i for i, kind in enumerate(cases.kinds) if kind == "others"):
         model = mujoco_c.trial_model(world, cases.arrays[i])
         data = mujoco.MjData(model)
-        data.qpos[:] = np.asarray(W.state_to_qpos(cases.states[i]))
+        data.qpos[:] = np.asarray(common.state_to_qpos(cases.states[i]))
         mujoco.mj_forward(model, data)
         dists = [data.contact.dist[j] for j in range(data.ncon) if world.pusher_geom not in data.contact.geom[j]]
         assert dists and min(dists) < 0
@@ -202,7 +208,7 @@ def test_c_engine_under_vmap_of_vmap_is_simulate_c_with_one_host_call(world, sce
     flat_arrays = [trial_arrays[t] for t in range(3) for _ in range(5)]
     flat_states = [s for row in leaf_states for s in row]
     poses, touched, penetration, speed = _c_oracle(world, flat_arrays, flat_states, leaf_actions.reshape(-1))
-    expected = jax.jit(jax.vmap(functools.partial(W.finish_push, world)))(
+    expected = jax.jit(jax.vmap(functools.partial(common.finish_push, world)))(
         stack(flat_states), jnp.asarray(blocked), jnp.asarray(poses, jnp.float32), jnp.asarray(touched),
         jnp.asarray(penetration, jnp.float32), jnp.asarray(speed, jnp.float32))
     got = jax.tree.map(lambda x: np.asarray(x).reshape((-1,) + x.shape[2:]), (new, info))
@@ -234,7 +240,7 @@ def test_c_engine_is_simulate_c_on_other_layouts(u_share, num_obstacles):
     new, info = jax.jit(jax.vmap(functools.partial(mujoco_c.push, world)))(stack(arrays), stack(states), jnp.asarray(actions))
     poses, touched, penetration, speed = _c_oracle(world, arrays, states, actions)
     assert bool(info.contact[0]) and bool(info.contact[1])
-    expected = jax.jit(jax.vmap(functools.partial(W.finish_push, world)))(
+    expected = jax.jit(jax.vmap(functools.partial(common.finish_push, world)))(
         stack(states), info.path_blocked, jnp.asarray(poses, jnp.float32), jnp.asarray(touched),
         jnp.asarray(penetration, jnp.float32), jnp.asarray(speed, jnp.float32))
     for g, e in zip(jax.tree.leaves((new, info)), jax.tree.leaves(expected)):
@@ -246,7 +252,7 @@ def test_engine_model_has_the_dynamics_of_the_world_model(world, scenes):
     # obstacle is bit-identical in the world's own C model.
     specs, actions = scenes[:2], np.zeros(2, np.int32)
     ours = _spec_oracle(world, specs, actions)
-    theirs = _spec_oracle(world, specs, actions, W.mj_model_for)
+    theirs = _spec_oracle(world, specs, actions, mujoco_c.mj_model_for)
     for a, b in zip(ours, theirs):
         np.testing.assert_array_equal(a, b)
 
@@ -290,12 +296,34 @@ def test_c_pushes_that_blow_up_are_reported_as_diverged(world, scenes):
 
 
 def test_resolve_engine():
-    assert resolve_engine("mjx") == ("mjx", W.push)
+    assert resolve_engine("mjx") == ("mjx", mjx.push)
     assert resolve_engine("mujoco") == ("mujoco", mujoco_c.push)
-    expected = "mjx" if jax.default_backend() != "cpu" else "mujoco"
+    gpu = jax.default_backend() in ("gpu", "cuda")
+    expected = "warp" if gpu and "warp" in ENGINES and engines.availability("warp") is None else "mujoco"
     assert resolve_engine("auto") == (expected, ENGINES[expected])
     with pytest.raises(ValueError, match="^engine: .*'auto', 'mjx', 'mujoco'"):
         resolve_engine("bullet")
+
+
+def test_an_unavailable_engine_is_refused_in_one_line(monkeypatch):
+    reason = "engine 'warp' needs warp-lang: pip install -e '.[cuda]'"
+    monkeypatch.setitem(engines.ENGINES, "warp", mjx.push)
+    monkeypatch.setattr(engines, "availability", lambda name: reason if name == "warp" else None)
+    with pytest.raises(ValueError) as err:
+        resolve_engine("warp")
+    assert str(err.value) == reason
+    assert resolve_engine("auto")[0] == "mujoco"
+    assert engines.flag_error("warp") == f"--engine warp: {reason}"
+
+
+def test_library_defaults_resolve_auto(world):
+    auto = resolve_engine("auto")[1]
+    problem = E.Problem(world=world, num_classes=2, eps=0.05)
+    assert problem.plan_push is auto
+    assert problem == E.Problem(world=world, num_classes=2, eps=0.05, plan_push=auto)
+    assert hash(problem) == hash(E.Problem(world=world, num_classes=2, eps=0.05, plan_push=auto))
+    for fn in (E.solve, demo.greedy_pushes):
+        assert inspect.signature(fn).parameters["push_fn"].default is None
 
 
 def test_c_engine_runs_unbatched(world, scenes, results):

@@ -17,6 +17,7 @@ import pushsort_jax as P
 from pushsort_jax.pytree import stack
 from pushsort_jax import scene as S
 from pushsort_jax import world as W
+from pushsort_jax.engines import common, mjx, mujoco_c
 
 from conftest import NUM_OBJECTS
 
@@ -30,16 +31,16 @@ FIDELITY_TOL = 0.002
 
 @pytest.fixture(scope="module")
 def batched_push(world):
-    return jax.jit(jax.vmap(functools.partial(P.push, world)))
+    return jax.jit(jax.vmap(functools.partial(mjx.push, world)))
 
 
 def _c_push(world, spec, state, action, arrays=None):
     arrays = arrays if arrays is not None else P.scene_arrays(spec)
-    m = W.mj_model_for(world, arrays)
+    m = mujoco_c.mj_model_for(world, arrays)
     d = mujoco.MjData(m)
     start = np.asarray(state.pusher_pose, np.float64)
     end = np.asarray(W.target_pose(world, state.pusher_pose, action), np.float64)
-    return W.simulate_c(world, m, d, np.asarray(state.object_poses), start, end)
+    return mujoco_c.simulate_c(world, m, d, np.asarray(state.object_poses), start, end)
 
 
 @pytest.fixture(scope="module")
@@ -86,13 +87,13 @@ def test_the_pusher_sinks_less_than_1mm_into_a_pushed_cube(world):
     )
     # Watch every substep in the C engine on the same MJCF: the deepest contact of the push.
     arrays = P.scene_arrays(spec)
-    m = W.mj_model_for(world, arrays)
+    m = mujoco_c.mj_model_for(world, arrays)
     d = mujoco.MjData(m)
-    d.qpos[:] = np.asarray(W.state_to_qpos(P.initial_state(spec)))
+    d.qpos[:] = np.asarray(common.state_to_qpos(P.initial_state(spec)))
     start = np.array(spec.pusher.pose)
     d.mocap_pos[0] = (*start[:2], 0)
     deepest = 0.0
-    for f in W.substep_fractions(world.physics):
+    for f in common.substep_fractions(world.physics):
         d.mocap_pos[0, 0] = start[0] + 0.05 * float(f)
         mujoco.mj_step(m, d)
         if d.ncon:
@@ -105,7 +106,7 @@ def test_the_pusher_sinks_less_than_1mm_into_a_pushed_cube(world):
     assert deepest < 1.5 * 0.05 / world.physics.push_steps
     # The cube started 5 mm ahead of the pusher's face: a rigid push carries it the remaining
     # 4.5 cm. The pusher overshoots by under 2 mm while it decelerates (the feedforward of
-    # `substep_fractions`), and the cube keeps that.
+    # `common.substep_fractions`), and the cube keeps that.
     assert abs((cube_x - (-0.1)) - 0.045) < 0.002
     assert abs(d.qpos[0] - (start[0] + 0.05)) < 5e-4
     # Quasistatic: with the pusher held still, the objects stay where the push left them.
@@ -169,7 +170,7 @@ def test_no_divergence_over_random_dense_pushes():
     worst = 0.0
     for spec in specs:
         arrays = P.scene_arrays(spec)
-        m = W.mj_model_for(world, arrays)
+        m = mujoco_c.mj_model_for(world, arrays)
         d = mujoco.MjData(m)
         poses = spec.object_poses.astype(np.float64)
         pusher = np.asarray(spec.pusher.pose, np.float64)
@@ -182,7 +183,7 @@ def test_no_divergence_over_random_dense_pushes():
             if bool(W.path_blocked(world, arrays, jnp.asarray(pusher, jnp.float32), action)):
                 continue
             end = np.asarray(W.target_pose(world, jnp.asarray(pusher, jnp.float32), action), np.float64)
-            out, _, pen, speed = W.simulate_c(world, m, d, poses, pusher, end)
+            out, _, pen, speed = mujoco_c.simulate_c(world, m, d, poses, pusher, end)
             assert np.all(np.isfinite(out)) and speed < world.physics.divergence_speed
             worst = max(worst, pen)
             pusher, poses = out[0], out[1:]

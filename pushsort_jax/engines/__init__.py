@@ -1,13 +1,17 @@
-"""Physics engines of the push transition Gamma, all with the signature of `world.push`.
+"""Physics engines of the push transition Gamma, each a module of this package.
 
 Every engine is ``push(world, arrays, state, action) -> (WorldState, PushInfo)`` for ONE
-instance, jit- and vmap-able:
+instance, jit- and vmap-able, on the push schedule of `common` (Sec. V-A):
 
-* ``"mjx"``    - `world.push`: MJX, inside the XLA program (fast on an accelerator).
+* ``"mjx"``    - `mjx.push`: MuJoCo MJX's JAX implementation, inside the XLA program.
 * ``"mujoco"`` - `mujoco_c.push`: MuJoCo's C engine on a host thread pool, one host call per
   vmapped batch (the usable engine on CPU-only hosts, where MJX is ~100x slower).
+* ``"warp"``   - `warp.push`: MuJoCo Warp on an NVIDIA GPU, where the module
+  ``pushsort_jax/engines/warp.py`` exists (it says with ``availability()`` whether it can run).
 
-``"auto"`` picks MJX when JAX runs on an accelerator and the C engine otherwise.
+``"auto"`` picks Warp when JAX's default backend is a GPU and Warp is available, and the C
+engine otherwise. Every library default (`episode.solve`, `episode.Problem`, `demo`, the
+CLI) goes through ``resolve_engine("auto")``.
 """
 
 from __future__ import annotations
@@ -16,20 +20,69 @@ from typing import Callable
 
 import jax
 
-from pushsort_jax import world
-from pushsort_jax.engines import mujoco_c
+from pushsort_jax.engines import common, mjx, mujoco_c
 
-ENGINES: dict[str, Callable] = {"mjx": world.push, "mujoco": mujoco_c.push}
+ENGINES: dict[str, Callable] = {"mjx": mjx.push, "mujoco": mujoco_c.push}
+
+_BROKEN: dict[str, str] = {}
+"""Engines whose module exists but does not import: the one-line reason."""
+
+try:
+    from pushsort_jax.engines import warp
+except ImportError as err:  # the module is there, something it imports is not
+    warp = None
+    _BROKEN["warp"] = f"engine 'warp' cannot be imported ({err}): pip install -e '.[cuda]'"
+else:
+    ENGINES["warp"] = warp.push
+
+
+def names() -> tuple[str, ...]:
+    """Every engine name that `resolve_engine` knows, ``"auto"`` first."""
+    return ("auto", *ENGINES, *(n for n in _BROKEN if n not in ENGINES))
+
+
+def availability(name: str) -> str | None:
+    """None when engine ``name`` can run here, else a one-line reason (which says what to install)."""
+    if name in _BROKEN:
+        return _BROKEN[name]
+    if name == "warp":
+        return warp.availability()
+    return None
 
 
 def resolve_engine(name: str) -> tuple[str, Callable]:
-    """``(resolved_name, push_fn)`` of an engine name; ``"auto"`` follows the JAX backend."""
+    """``(resolved_name, push_fn)`` of an engine name; ``"auto"`` follows the JAX backend.
+
+    Raises ValueError for an unknown name, and with `availability`'s reason for an engine
+    that cannot run here.
+    """
     if name == "auto":
-        name = "mjx" if jax.default_backend() != "cpu" else "mujoco"
-    if name not in ENGINES:
-        allowed = ", ".join(repr(n) for n in ("auto", *ENGINES))
+        gpu = jax.default_backend() in ("gpu", "cuda")
+        name = "warp" if gpu and "warp" in ENGINES and availability("warp") is None else "mujoco"
+    if name not in names()[1:]:
+        allowed = ", ".join(repr(n) for n in names())
         raise ValueError(f"engine: expected one of {allowed}, got {name!r}")
+    reason = availability(name)
+    if reason is not None:
+        raise ValueError(reason)
     return name, ENGINES[name]
 
 
-__all__ = ["ENGINES", "resolve_engine", "mujoco_c"]
+def flag_error(name: str) -> str | None:
+    """The one-line error of a command line's ``--engine NAME``; None when it resolves here."""
+    if name not in names():
+        return f"--engine must be one of {list(names())}, got {name!r}"
+    try:
+        resolve_engine(name)
+    except ValueError as err:
+        return f"--engine {name}: {err}"
+    return None
+
+
+def default_push() -> Callable:
+    """The transition of ``resolve_engine("auto")``: the default of every library entry point."""
+    return resolve_engine("auto")[1]
+
+
+__all__ = ["ENGINES", "availability", "default_push", "flag_error", "names", "resolve_engine", "common", "mjx",
+           "mujoco_c"]

@@ -1,12 +1,12 @@
 """The push transition Gamma simulated by MuJoCo's C engine on a host thread pool.
 
-`push` has the signature and outputs of `world.push` and is written for ONE instance;
-callers vmap it. Path checking, the target pose and validity (`world.finish_push`) stay in
-JAX; only the simulation of the push, the counterpart of MJX's ``lax.scan`` of ``mjx.step``,
-goes to the host through ``jax.pure_callback`` with ``vmap_method="expand_dims"``. So
-``jax.vmap(push)``, and a vmap of vmaps (trials x K leaves, as the search does), becomes ONE
-host call per batch, which steps every unblocked push with ``mujoco.rollout`` on a pool of
-C threads (the GIL is released for the whole batch).
+`push` has the signature and outputs of every engine's (`engines.mjx.push`) and is written
+for ONE instance; callers vmap it. Path checking, the target pose and validity
+(`common.finish_push`) stay in JAX; only the simulation of the push, the counterpart of MJX's
+``lax.scan`` of ``mjx.step``, goes to the host through ``jax.pure_callback`` with
+``vmap_method="expand_dims"``. So ``jax.vmap(push)``, and a vmap of vmaps (trials x K leaves,
+as the search does), becomes ONE host call per batch, which steps every unblocked push with
+``mujoco.rollout`` on a pool of C threads (the GIL is released for the whole batch).
 
 Design, measured in ``benchmarks/engine_speed.py``:
 
@@ -16,13 +16,13 @@ Design, measured in ``benchmarks/engine_speed.py``:
   its own inputs only: results are bit-identical whatever the thread count or the order in
   which threads pick pushes up.
 * Models: pushes of one trial share one ``MjModel`` (obstacles and friction written in by
-  `world.mj_model_for`), cached by the bytes of the trial's arrays (LRU). Under the search's
+  `mj_model_for`), cached by the bytes of the trial's arrays (LRU). Under the search's
   vmap of vmaps the trial arrays arrive with a size-1 leaf axis, so a call looks up one
   model per trial, not one per push.
 * Contact flag and penetration: the engine's model is the world's MJCF plus two contact
   sensors (``data="dist" reduce="mindist"``), one on the pusher geom and one on every
   contact. Sensors are evaluated inside ``mj_step`` on the contacts of that step, before
-  integration: exactly the contacts `world.simulate_c` (and MJX) inspect after each step.
+  integration: exactly the contacts `simulate_c` (and MJX) inspect after each step.
   So the pusher touched an object iff its sensor read a negative distance at some step, and
   the final penetration is minus the other sensor's last reading: no extra collision pass.
   The final pose and speed come from the last recorded state.
@@ -30,7 +30,10 @@ Design, measured in ``benchmarks/engine_speed.py``:
   and ``rollout`` stops stepping a push at its first warning. Either way the last state's time
   falls short of the full push duration, and such a push is reported as diverged.
 
-Obstacles: `world.mj_model_for` writes each trial's obstacles into a model compiled with
+`simulate_c` is the engine's oracle: one push, one ``mj_step`` loop, the same schedule
+(`common.host_mocap_controls`), used by the tests and benchmarks.
+
+Obstacles: `mj_model_for` writes each trial's obstacles into a model compiled with
 placeholders and makes them collide as placed (``geom_sameframe = NONE``, a matching
 ``geom_aabb``, no mid-phase); see its comments.
 """
@@ -50,6 +53,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from pushsort_jax import world as world_lib
+from pushsort_jax.engines import common
 from pushsort_jax.world import PushInfo, SceneArrays, World, WorldState
 
 _FULL_PHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -79,7 +83,60 @@ def engine_model(world: World) -> mujoco.MjModel:
 def trial_model(world: World, arrays: SceneArrays, base: mujoco.MjModel | None = None) -> mujoco.MjModel:
     """A copy of ``base`` (default `engine_model`) with one trial's obstacles and friction."""
     base = base if base is not None else engine_model(world)
-    return world_lib.mj_model_for(world, arrays, base.__copy__())
+    return mj_model_for(world, arrays, base.__copy__())
+
+
+def mj_model_for(world: World, arrays: SceneArrays, model: mujoco.MjModel | None = None) -> mujoco.MjModel:
+    """``model`` (default: a fresh C model of the world) with this trial's obstacles and
+    friction written in."""
+    m = model if model is not None else mujoco.MjModel.from_xml_string(world.mjcf)
+    obstacle_poses = np.asarray(arrays.obstacle_poses, np.float64)
+    half = np.asarray(arrays.obstacle_half_extents, np.float64)
+    if world.num_obstacles:
+        # The model was compiled with placeholder obstacles. Written-in poses only collide as
+        # placed if MuJoCo stops assuming their frame equals the world body's (sameframe),
+        # their bounding boxes match, and the world body's mid-phase tree (built around the
+        # placeholders) is not used to cull their pairs.
+        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
+        m.geom_sameframe[world.obstacle_geoms] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
+    for k, g in enumerate(world.obstacle_geoms):
+        m.geom_pos[g] = (obstacle_poses[k, 0], obstacle_poses[k, 1], 0.0)
+        yaw = obstacle_poses[k, 2]
+        m.geom_quat[g] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        m.geom_size[g] = (half[k, 0], half[k, 1], world_lib.Z_HALF)
+        m.geom_rbound[g] = float(np.linalg.norm(m.geom_size[g]))
+        m.geom_aabb[g] = (0.0, 0.0, 0.0, half[k, 0], half[k, 1], world_lib.Z_HALF)
+    scale = np.concatenate([np.ones(3), np.repeat(np.asarray(arrays.friction_scale, np.float64), 3)])
+    m.dof_frictionloss[:] = world.mj_model.dof_frictionloss * scale
+    return m
+
+
+def simulate_c(world: World, model: mujoco.MjModel, data: mujoco.MjData, object_poses: np.ndarray,
+               start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, bool, float, float]:
+    """One push in MuJoCo C, one ``mj_step`` at a time: the oracle of this engine (and of MJX).
+
+    The schedule of every engine (`common.host_mocap_controls`); host numpy in and out.
+    Returns the simulated poses ``[1 + N, 3]`` (pusher first), whether the pusher touched an
+    object, the final penetration and the final maximum joint speed.
+    """
+    start = np.asarray(start, np.float64)
+    mujoco.mj_resetData(model, data)
+    data.qpos[:3] = start
+    data.qpos[3:] = np.asarray(object_poses, np.float64).reshape(-1)
+    fractions = common.substep_fractions(world.physics)
+    touched = False
+    for control in common.host_mocap_controls(fractions, start[None], np.asarray(end, np.float64)[None])[0]:
+        data.mocap_pos[0] = control[:3]
+        data.mocap_quat[0] = control[3:]
+        mujoco.mj_step(model, data)
+        n = data.ncon
+        if n and not touched:
+            geoms = data.contact.geom[:n]
+            touched = bool(np.any(np.any(geoms == world.pusher_geom, axis=1) & (data.contact.dist[:n] < 0)))
+    n = data.ncon
+    penetration = float(max(0.0, -data.contact.dist[:n].min())) if n else 0.0
+    speed = float(np.abs(data.qvel).max())
+    return data.qpos.reshape(-1, 3).copy(), touched, penetration, speed
 
 
 def _state_offset(model: mujoco.MjModel, component: int) -> int:
@@ -120,7 +177,7 @@ class Simulator:
         self.num_simulated = 0
 
         m = self.base_model
-        self.fractions = world_lib.substep_fractions(world.physics).astype(np.float64)  # [S]
+        self.fractions = common.substep_fractions(world.physics).astype(np.float64)  # [S]
         self.nstate = mujoco.mj_stateSize(m, _FULL_PHYSICS)
         self._qpos_at = _state_offset(m, mujoco.mjtState.mjSTATE_QPOS)
         self._qvel_at = _state_offset(m, mujoco.mjtState.mjSTATE_QVEL)
@@ -170,27 +227,8 @@ class Simulator:
     # Simulation
 
     def _controls(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
-        """``[B, S, 7]`` mocap position and quaternion per substep, as in `world.simulate_c`."""
-        # Trigonometry through libm (math), as `world.simulate_c` does: numpy's SIMD float64
-        # kernels may differ in the last bit (its arctan2 does here), and the C engine is meant
-        # to be that oracle bit for bit.
-        libm = lambda fn, x: np.array([fn(v) for v in x.ravel().tolist()]).reshape(x.shape)
-        turn = end[:, 2] - start[:, 2]
-        dyaw = np.array([math.atan2(math.sin(t), math.cos(t)) for t in turn.tolist()])
-        delta = np.concatenate([end[:, :2] - start[:, :2], dyaw[:, None]], 1)
-        target = start[:, None, :] + self.fractions[None, :, None] * delta[:, None, :]  # [B, S, 3]
-        half_yaw = target[..., 2] / 2  # [B, S]
-        # A translation keeps the same yaw bits at every substep: one cos/sin per push instead
-        # of one per substep (libm costs ~10 us per push otherwise, ~10% of a 16-thread pool).
-        bits = half_yaw.view(np.int64)
-        still = np.all(bits == bits[:, :1], axis=1)
-        cos, sin = np.empty_like(half_yaw), np.empty_like(half_yaw)
-        cos[still] = libm(math.cos, half_yaw[still, :1])
-        sin[still] = libm(math.sin, half_yaw[still, :1])
-        cos[~still] = libm(math.cos, half_yaw[~still])
-        sin[~still] = libm(math.sin, half_yaw[~still])
-        zero = np.zeros_like(half_yaw)
-        return np.stack([target[..., 0], target[..., 1], zero, cos, zero, zero, sin], -1)
+        """``[B, S, 7]`` mocap position and quaternion per substep, as in `simulate_c`."""
+        return common.host_mocap_controls(self.fractions, start, end)
 
     def _trajectory_buffers(self, batch: int) -> tuple[np.ndarray, np.ndarray]:
         steps = self.physics.num_substeps
@@ -201,7 +239,7 @@ class Simulator:
 
     def simulate(self, models: list[mujoco.MjModel], object_poses: np.ndarray, start: np.ndarray,
                  end: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Step B pushes in MuJoCo C on the pool; the batched counterpart of `world.simulate_c`.
+        """Step B pushes in MuJoCo C on the pool; the batched counterpart of `simulate_c`.
 
         Args:
           models: B models (one per push; pushes of a trial share one).
@@ -247,7 +285,7 @@ class Simulator:
 
         Returns poses ``[*batch, 1 + N, 3]`` float32, touched ``[*batch]`` bool, penetration
         and speed ``[*batch]`` float32. Blocked pushes are not simulated: they return their
-        input poses and no contact (`world.finish_push` keeps their state anyway).
+        input poses and no contact (`common.finish_push` keeps their state anyway).
         """
         args = [np.asarray(a) for a in (obstacle_poses, obstacle_half_extents, friction_scale,
                                         object_poses, pusher_pose, end, blocked)]
@@ -289,7 +327,7 @@ class Simulator:
 
 
 class MujocoEngine:
-    """The C-engine transition, called like `world.push`: ``(world, arrays, state, action)``.
+    """The C-engine transition, called like every engine: ``(world, arrays, state, action)``.
 
     Holds one `Simulator` per world (created on first use, at trace time, and dropped with
     the world). ``nthread`` defaults to ``os.cpu_count()``.
@@ -315,7 +353,7 @@ class MujocoEngine:
                  action: jax.Array) -> tuple[WorldState, PushInfo]:
         """The transition Gamma(x, a) for one instance (Sec. V-A), simulated in MuJoCo C.
 
-        Same contract as `world.push`: a blocked push is not simulated and comes back
+        Same contract as `engines.mjx.push`: a blocked push is not simulated and comes back
         unchanged and invalid; otherwise the result is valid unless an object left the
         workspace, objects are jammed deeper than the tolerance, or the physics diverged.
         """
@@ -335,7 +373,7 @@ class MujocoEngine:
             f32(state.object_poses), f32(state.pusher_pose), f32(end), blocked,
             vmap_method="expand_dims",
         )
-        return world_lib.finish_push(world, state, blocked, poses, touched, penetration, speed)
+        return common.finish_push(world, state, blocked, poses, touched, penetration, speed)
 
 
 def make_push(nthread: int | None = None, model_cache_size: int = 256, max_chunk: int = 1024) -> MujocoEngine:
@@ -348,4 +386,4 @@ def make_push(nthread: int | None = None, model_cache_size: int = 256, max_chunk
 
 
 push = make_push()
-"""The C-engine transition with ``os.cpu_count()`` threads; a drop-in for `world.push`."""
+"""The C-engine transition with ``os.cpu_count()`` threads; a drop-in for `engines.mjx.push`."""

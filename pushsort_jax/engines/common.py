@@ -1,0 +1,132 @@
+"""The push schedule that every engine of the transition Gamma shares (Sec. V-A).
+
+One push moves the pusher along the straight path from its pose to `world.target_pose`: the
+mocap target it is welded to follows a smoothstep profile over ``push_steps`` substeps, with
+a feedforward lead (`substep_fractions`), then rests for ``settle_steps`` substeps. Every
+engine steps its physics through those mocap poses and hands the simulated poses, the contact
+flag, the final penetration and the final speed to `finish_push`, which judges validity the
+same way for all of them. Path checking and the action geometry live in `world`.
+
+* `substep_fractions`: the fraction of the motion commanded at each substep.
+* `mocap_targets` (JAX) and `host_mocap_controls` (host numpy, libm trigonometry): the mocap
+  poses of a push at those fractions.
+* `yaw_quat`, `state_to_qpos`: the JAX conversions between poses and MuJoCo's quaternions
+  and ``qpos``.
+* `finish_push`: wrap yaw, judge validity, keep blocked pushes unsimulated.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pushsort_jax import world as world_lib
+from pushsort_jax.world import PhysicsConfig, PushInfo, World, WorldState
+
+
+def substep_fractions(physics: PhysicsConfig) -> np.ndarray:
+    """``[num_substeps]`` fraction of the motion commanded to the mocap target at each substep.
+
+    The pusher should follow the smoothstep path r(t), which has zero speed at both ends: it
+    starts and stops without a jolt, which keeps transient penetrations small and lets the
+    weld catch up before the settle phase. The weld pulls it with the reference acceleration
+    ``-b p' - k (p - m)`` (MuJoCo's solref: ``k = 1/tau^2``, ``b = 2/tau`` at critical
+    damping) towards the mocap target m, which has no velocity of its own, so a target on the
+    path would trail the pusher by about ``2 tau r'`` (12 mm at full speed). Commanding
+    ``m = r + (b r' + r'') / k`` instead makes ``p = r`` the solution: feedforward.
+    """
+    n, dt = physics.num_substeps, physics.timestep
+    u = np.minimum(np.arange(-1, n + 1) / physics.push_steps, 1.0)
+    u = np.maximum(u, 0.0)
+    r = u * u * (3.0 - 2.0 * u)  # r[0] is one step before the start
+    tau = physics.contact_timeconst * dt
+    zeta = physics.contact_dampratio
+    stiffness, damping = 1.0 / (tau * zeta) ** 2, 2.0 / tau
+    velocity = np.diff(r, prepend=r[0]) / dt
+    acceleration = np.diff(velocity, prepend=velocity[0]) / dt
+    command = r + (damping * velocity + acceleration) / stiffness
+    return command[2:].astype(np.float32)
+
+
+def mocap_targets(world: World, start: jax.Array, end: jax.Array) -> jax.Array:
+    """``[S, 3]`` mocap target pose at each substep of the push from ``start`` to ``end``."""
+    return world_lib.pusher_path(start, end, jnp.asarray(substep_fractions(world.physics)))
+
+
+def host_mocap_controls(fractions: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """``[B, S, 7]`` mocap position and quaternion per substep of B pushes, host float64.
+
+    ``fractions [S]`` come from `substep_fractions`; ``start, end [B, 3]`` are the pusher pose
+    before each push and its commanded target. The host counterpart of `mocap_targets` and
+    `yaw_quat`, with the trigonometry through libm (math): numpy's SIMD float64 kernels may
+    differ in the last bit (its arctan2 does here), and the C engine is meant to be its
+    oracle `mujoco_c.simulate_c` bit for bit.
+    """
+    libm = lambda fn, x: np.array([fn(v) for v in x.ravel().tolist()]).reshape(x.shape)
+    start = np.asarray(start, np.float64)
+    end = np.asarray(end, np.float64)
+    fractions = np.asarray(fractions, np.float64)
+    turn = end[:, 2] - start[:, 2]
+    dyaw = np.array([math.atan2(math.sin(t), math.cos(t)) for t in turn.tolist()])
+    delta = np.concatenate([end[:, :2] - start[:, :2], dyaw[:, None]], 1)
+    target = start[:, None, :] + fractions[None, :, None] * delta[:, None, :]  # [B, S, 3]
+    half_yaw = target[..., 2] / 2  # [B, S]
+    # A translation keeps the same yaw bits at every substep: one cos/sin per push instead
+    # of one per substep (libm costs ~10 us per push otherwise, ~10% of a 16-thread pool).
+    bits = half_yaw.view(np.int64)
+    still = np.all(bits == bits[:, :1], axis=1)
+    cos, sin = np.empty_like(half_yaw), np.empty_like(half_yaw)
+    cos[still] = libm(math.cos, half_yaw[still, :1])
+    sin[still] = libm(math.sin, half_yaw[still, :1])
+    cos[~still] = libm(math.cos, half_yaw[~still])
+    sin[~still] = libm(math.sin, half_yaw[~still])
+    zero = np.zeros_like(half_yaw)
+    return np.stack([target[..., 0], target[..., 1], zero, cos, zero, zero, sin], -1)
+
+
+def yaw_quat(yaw: jax.Array) -> jax.Array:
+    """The quaternion ``[4]`` of a rotation by ``yaw`` about z."""
+    return jnp.array([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)])
+
+
+def state_to_qpos(state: WorldState) -> jax.Array:
+    """``qpos`` of a state: the pusher's pose, then every object's."""
+    return jnp.concatenate([state.pusher_pose, state.object_poses.reshape(-1)])
+
+
+def finish_push(world: World, state: WorldState, blocked: jax.Array, poses: jax.Array, touched: jax.Array,
+                penetration: jax.Array, speed: jax.Array, overflow: jax.Array | bool = False,
+                solver_limit: jax.Array | bool = False) -> tuple[WorldState, PushInfo]:
+    """Shared by every engine: wrap yaw, judge validity, keep blocked pushes unsimulated.
+
+    ``poses`` is ``[1 + N, 3]``: the simulated pusher pose, then every object's. A blocked push
+    keeps ``state`` and is invalid; otherwise the result is valid unless an object left the
+    workspace, objects are jammed deeper than the penetration tolerance, or the physics
+    diverged (non-finite poses or a joint speed at ``divergence_speed`` or above), or the
+    engine's buffers ``overflow``-ed (contacts were dropped: a failed push, never a silent one).
+    ``solver_limit`` (the solver stopped at its iteration limit) is reported, not judged.
+    """
+    yaw = jnp.arctan2(jnp.sin(poses[:, 2]), jnp.cos(poses[:, 2]))
+    poses = jnp.concatenate([poses[:, :2], yaw[:, None]], 1)
+    diverged = ~jnp.all(jnp.isfinite(poses)) | ~(speed < world.physics.divergence_speed)
+    new = WorldState(object_poses=poses[1:], pusher_pose=poses[0])
+    in_bounds = world_lib.objects_in_bounds(world, new)
+    overflow = jnp.asarray(overflow, bool) & ~blocked
+    valid = ~blocked & ~diverged & ~overflow & in_bounds & (penetration <= world.physics.penetration_tolerance)
+    # Blocked pushes are not simulated through; invalid results are reported, and the caller
+    # decides (the planner discards them). Keep NaNs out of the state either way.
+    keep = blocked | diverged | overflow
+    out = jax.tree.map(lambda a, b: jnp.where(keep, a, b), state, new)
+    info = PushInfo(
+        contact=touched & ~blocked,
+        valid=valid,
+        path_blocked=blocked,
+        diverged=diverged & ~blocked,
+        penetration=jnp.where(blocked, 0.0, penetration),
+        overflow=overflow,
+        solver_limit=jnp.asarray(solver_limit, bool) & ~blocked,
+    )
+    return out, info

@@ -1,0 +1,341 @@
+"""The push transition Gamma (Sec. V-A) simulated by MJX's Warp implementation (MuJoCo Warp).
+
+`push` has the signature and outputs of every engine (`engines.mjx.push`) and is written for
+ONE instance; callers vmap it. Path checking, the target pose and validity
+(`common.finish_push`) stay in JAX; the simulation of the push goes to MuJoCo Warp through
+``mjx.step`` with ``impl="warp"``, an XLA FFI call that steps every world of a batch at once.
+
+Batching: MuJoCo Warp's contact buffer is shared by all worlds of a call and must be sized
+for the whole batch (``naconmax``), so the simulation needs to know the batch size. It is a
+``jax.custom_batching.custom_vmap`` function of arrays with a leading batch axis: under
+``jax.vmap`` (and a vmap of vmaps: trials x K leaves, as the search does) its rule folds the
+new batch axis into the leading one and calls itself again, so the outermost call sees one
+flat batch of B worlds and makes ONE ``mjx.step`` per substep over all of them, with a
+contact buffer of ``B * contacts_per_world``.
+
+Per-trial scene data goes in as per-world model fields: obstacle poses and sizes (``geom_pos``,
+``geom_quat``, ``geom_size``, ``geom_rbound`` and ``geom_aabb``, which MuJoCo Warp's
+broadphase culls by) and each object's ground friction (``dof_frictionloss``). Only those
+fields carry the batch axis; the rest of the model is shared. MuJoCo Warp computes the frames
+of geoms fixed to the world body once, in ``make_data``, and never in a step, so each world's
+obstacle frames are also written into its data (``geom_xpos``, ``geom_xquat``).
+
+Contacts are read through the two contact sensors of `mujoco_c.engine_model` (the pusher's
+smallest contact distance, and the smallest of every contact), as the C engine does, never
+through ``d.contact``.
+
+Overflow: a world whose contacts or constraint rows overflowed the buffers (``naconmax``,
+``njmax``, and the other buffer bits of MuJoCo Warp's ``OverflowType``) is reported as a
+failed push (``PushInfo.overflow``, invalid), never silently dropped. A world whose solver or
+line search hit its iteration limit is counted (``PushInfo.solver_limit``) but kept: the
+solver stops with its best iterate, as MuJoCo C does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import importlib.util
+import math
+import threading
+import weakref
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from pushsort_jax import world as world_lib
+from pushsort_jax.engines import common
+from pushsort_jax.engines import mujoco_c
+from pushsort_jax.world import PushInfo, SceneArrays, World, WorldState
+
+INSTALL_HINT = "pip install -e '.[cuda]' (mujoco-mjx[warp] and warp-lang)"
+
+# MuJoCo Warp's OverflowType bits (mujoco_warp/_src/types.py). A buffer overflow means
+# contacts or constraint rows were dropped: the push's physics is wrong, so it fails.
+_BUFFER_OVERFLOW = (1 << 0) | (1 << 1) | (1 << 2) | (1 << 3) | (1 << 4) | (1 << 5) | (1 << 6) | (1 << 7) | (1 << 8)
+_SOLVER_LIMIT = (1 << 9) | (1 << 10)  # ITERATIONS, LS_ITERATIONS
+_BAD_QACC = 1 << 11
+
+
+def availability(require_gpu: bool = False) -> str | None:
+    """None if this engine can run here, else a one-line reason naming the fix."""
+    for module in ("warp", "mujoco.mjx"):
+        if importlib.util.find_spec(module) is None:
+            return f"engine 'warp' needs {module.split('.')[-1]}, which is not installed: {INSTALL_HINT}"
+    try:
+        from mujoco.mjx._src import io as mjx_io  # noqa: F401  (MJX >= 4.1 has the Warp impl)
+        import warp  # noqa: F401
+    except Exception as e:  # a broken install must still give one line
+        return f"engine 'warp' could not import MuJoCo Warp ({type(e).__name__}: {e}): {INSTALL_HINT}"
+    if require_gpu and jax.default_backend() == "cpu":
+        return "engine 'warp' is asked to run on a GPU, but JAX sees no CUDA device: pip install -e '.[cuda]'"
+    return None
+
+
+@dataclasses.dataclass(frozen=True)
+class WarpSettings:
+    """Buffer sizes and CUDA-graph mode of the Warp engine.
+
+    Attributes:
+      contacts_per_world: contact slots per world; the shared buffer holds
+        ``batch * contacts_per_world`` (``naconmax``). None: 4 per object geom, at least 32.
+      constraints_per_world: constraint rows per world (``njmax``). None: every dof's friction
+        row, the weld and 4 pyramidal rows per contact slot.
+      graph_mode: Warp's ``JaxCallableGraphMode`` name ("JAX", "WARP", "WARP_STAGED",
+        "WARP_STAGED_EX", "NONE"); None picks MJX's default for the device.
+    """
+
+    contacts_per_world: int | None = None
+    constraints_per_world: int | None = None
+    graph_mode: str | None = None
+
+    def __post_init__(self):
+        for name in ("contacts_per_world", "constraints_per_world"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, int) or v < 1):
+                raise ValueError(f"{name}: must be None or a positive int, got {v!r}")
+        modes = ("JAX", "WARP", "WARP_STAGED", "WARP_STAGED_EX", "NONE")
+        if self.graph_mode is not None and self.graph_mode not in modes:
+            raise ValueError(f"graph_mode: expected None or one of {modes}, got {self.graph_mode!r}")
+
+    def sizes(self, world: World) -> tuple[int, int]:
+        """``(contacts_per_world, constraints_per_world)`` for a world."""
+        geoms = len(world.object_geoms) + 1 + world.num_obstacles
+        contacts = self.contacts_per_world or max(32, 4 * geoms)
+        nv = world.mj_model.nv
+        rows = self.constraints_per_world or (nv + 6 + 4 * contacts)
+        return contacts, rows
+
+
+class Simulator:
+    """Device side of the Warp engine for one world: the MJX-Warp model and data templates."""
+
+    def __init__(self, world: World, settings: WarpSettings):
+        reason = availability()
+        if reason:
+            raise ValueError(reason)
+        from mujoco import mjx
+
+        self._mjx = mjx
+        self.physics = world.physics
+        self.settings = settings
+        self.model = mujoco_c.engine_model(world)  # world MJCF + the two contact sensors
+        self.contacts_per_world, self.constraints_per_world = settings.sizes(world)
+        graph_mode = None
+        if settings.graph_mode is not None:
+            import warp as wp
+
+            graph_mode = getattr(wp.JaxCallableGraphMode, settings.graph_mode)
+        device = jax.local_devices()[0]
+        # Simulators are made on first use, at trace time: keep the model concrete.
+        with jax.ensure_compile_time_eval():
+            mx = mjx.put_model(self.model, device=device, impl="warp", graph_mode=graph_mode)
+        # Overflows are read from d._impl.overflow per world; printing them from the kernels
+        # would flood the log with one line per world and step.
+        self.mx = mx.replace(opt=mx.opt.replace(_impl=mx.opt._impl.replace(warn_overflow=0)))
+        self.obstacle_geoms = np.asarray(world.obstacle_geoms)
+        self.num_objects = world.num_objects
+        self.fractions = common.substep_fractions(world.physics)  # numpy: a constant of every trace
+        self._templates: dict[int, dict] = {}
+        self._lock = threading.Lock()
+        self.num_calls = 0  # traced batched simulations (one per compiled batch shape)
+
+    # ------------------------------------------------------------------------------------
+    # Data
+
+    def _template(self, batch: int):
+        """Host description of a fresh Data for ``batch`` worlds: (treedef, leaves as
+        ``("fill", shape, dtype, value)`` or ``("array", ndarray)``)."""
+        with self._lock:
+            cached = self._templates.get(batch)
+            if cached is None:
+                # Called at trace time: make the host arrays concretely, outside the trace.
+                with jax.ensure_compile_time_eval():
+                    d = self._mjx.make_data(self.model, device=jax.devices("cpu")[0], impl="warp",
+                                            naconmax=batch * self.contacts_per_world,
+                                            njmax=self.constraints_per_world)
+                leaves, treedef = jax.tree.flatten(d)
+                described = []
+                for leaf in leaves:
+                    a = np.asarray(leaf)
+                    flat = a.reshape(-1)
+                    if flat.size and np.all(flat == flat[0]):
+                        described.append(("fill", a.shape, a.dtype, flat[0].item()))
+                    elif flat.size == 0:
+                        described.append(("fill", a.shape, a.dtype, 0))
+                    else:
+                        described.append(("array", a))
+                cached = (treedef, described)
+                self._templates[batch] = cached
+            return cached
+
+    def fresh_data(self, batch: int):
+        """A fresh single-world Data whose shared buffers are sized for ``batch`` worlds.
+
+        Built inside the trace (``jnp.full``), so the contact buffer of a large batch is
+        not a constant of the compiled program.
+        """
+        treedef, described = self._template(batch)
+        leaves = []
+        for kind, *spec in described:
+            if kind == "fill":
+                shape, dtype, value = spec
+                leaves.append(jnp.full(shape, value, dtype=dtype))
+            else:
+                leaves.append(jnp.asarray(spec[0]))
+        return jax.tree.unflatten(treedef, leaves)
+
+    # ------------------------------------------------------------------------------------
+    # Model
+
+    def batched_model(self, obstacle_poses, obstacle_half_extents, friction_scale):
+        """``(model, in_axes)``: the model with per-world obstacle and friction fields."""
+        mx = self.mx
+        batch = friction_scale.shape[0]
+        fields = {}
+        m_obs = len(self.obstacle_geoms)
+        if m_obs:
+            ids = jnp.asarray(self.obstacle_geoms)
+            half = jnp.concatenate([obstacle_half_extents, jnp.full((batch, m_obs, 1), world_lib.Z_HALF)], -1)
+            pos = jnp.concatenate([obstacle_poses[..., :2], jnp.zeros((batch, m_obs, 1))], -1)
+            quat = jax.vmap(jax.vmap(common.yaw_quat))(obstacle_poses[..., 2])
+            tile = lambda a: jnp.broadcast_to(a, (batch,) + a.shape)
+            fields["geom_pos"] = tile(mx.geom_pos).at[:, ids].set(pos)
+            fields["geom_quat"] = tile(mx.geom_quat).at[:, ids].set(quat)
+            fields["geom_size"] = tile(mx.geom_size).at[:, ids].set(half)
+            fields["geom_rbound"] = tile(mx.geom_rbound).at[:, ids].set(jnp.linalg.norm(half, axis=-1))
+            # geom_aabb is [ngeom, 2, 3]: local centre, then half sizes.
+            fields["geom_aabb"] = tile(mx.geom_aabb).at[:, ids, 0].set(0.0).at[:, ids, 1].set(half)
+        # Object dofs are laid out after the pusher's three, three per object.
+        scale = jnp.concatenate([jnp.ones((batch, 3)), jnp.repeat(friction_scale, 3, axis=1)], 1)
+        fields["dof_frictionloss"] = mx.dof_frictionloss[None] * scale
+        model = mx.replace(**fields)
+        in_axes = jax.tree.map(lambda _: None, mx).replace(**{k: 0 for k in fields})
+        return model, in_axes
+
+    # ------------------------------------------------------------------------------------
+    # Simulation
+
+    def simulate(self, obstacle_poses, obstacle_half_extents, friction_scale, object_poses, start, end):
+        """Step B pushes in MuJoCo Warp, one ``mjx.step`` per substep over all B worlds.
+
+        Args (leading batch axis B): obstacle poses ``[B, M, 3]`` and half extents
+        ``[B, M, 2]``, friction scale ``[B, N]``, object poses ``[B, N, 3]``, pusher pose
+        ``[B, 3]`` and its commanded target ``[B, 3]``.
+
+        Returns poses ``[B, 1 + N, 3]`` (pusher first), touched ``[B]``, final penetration
+        ``[B]``, max joint speed ``[B]`` (inf where the accelerations went bad), buffer
+        overflow ``[B]`` and solver iteration limit reached ``[B]``.
+        """
+        mjx = self._mjx
+        batch = object_poses.shape[0]
+        self.num_calls += 1
+        model, model_axes = self.batched_model(obstacle_poses, obstacle_half_extents, friction_scale)
+        d0 = self.fresh_data(batch)
+        targets = jax.vmap(lambda s, e: world_lib.pusher_path(s, e, self.fractions))(start, end)  # [B, S, 3]
+        qpos = jnp.concatenate([start[:, None], object_poses], 1).reshape(batch, -1)
+
+        def mocap(d, pose):
+            return d.replace(mocap_pos=jnp.concatenate([pose[:2], jnp.zeros(1)])[None],
+                             mocap_quat=common.yaw_quat(pose[2])[None])
+
+        ids = jnp.asarray(self.obstacle_geoms)
+        obstacle_quat = jax.vmap(jax.vmap(common.yaw_quat))(obstacle_poses[..., 2])  # [B, M, 4]
+        obstacle_pos = jnp.concatenate([obstacle_poses[..., :2], jnp.zeros(obstacle_poses.shape[:-1] + (1,))], -1)
+
+        def one_world(m, qpos, start, targets, obstacle_pos, obstacle_quat):
+            d = d0.replace(qpos=qpos)
+            if len(self.obstacle_geoms):
+                # MuJoCo Warp computes the frames of geoms fixed to the world body once, in
+                # make_data, never in a step: this world's obstacles go into its data here.
+                d = d.replace(geom_xpos=d.geom_xpos.at[ids].set(obstacle_pos),
+                              _impl=d._impl.replace(geom_xquat=d._impl.geom_xquat.at[ids].set(obstacle_quat)))
+            d = mocap(d, start)
+
+            def substep(d, target):
+                d = mjx.step(m, mocap(d, target))
+                return d, d.sensordata[0] < 0  # the pusher's sensor: a contact with dist < 0
+
+            d, touching = jax.lax.scan(substep, d, targets)
+            return (d.qpos.reshape(-1, 3), jnp.any(touching), jnp.maximum(0.0, -d.sensordata[1]),
+                    jnp.max(jnp.abs(d.qvel)), d._impl.overflow)
+
+        poses, touched, penetration, speed, overflow = jax.vmap(one_world, in_axes=(model_axes, 0, 0, 0, 0, 0))(
+            model, qpos, start, targets, obstacle_pos, obstacle_quat)
+        overflow = overflow.reshape(batch)
+        speed = jnp.where((overflow & _BAD_QACC) != 0, jnp.inf, speed)
+        return (poses, touched, penetration, speed, (overflow & _BUFFER_OVERFLOW) != 0,
+                (overflow & _SOLVER_LIMIT) != 0)
+
+
+def _flat_batched(simulate):
+    """``simulate`` (arrays with one leading batch axis) made vmappable by folding every
+    vmapped axis into that leading axis: nested vmaps end in ONE call over all worlds."""
+
+    @jax.custom_batching.custom_vmap
+    def call(*args):
+        return simulate(*args)
+
+    @call.def_vmap
+    def rule(axis_size, in_batched, *args):
+        args = [a if b else jnp.broadcast_to(a, (axis_size,) + a.shape) for a, b in zip(args, in_batched)]
+        inner = args[0].shape[1]
+        out = call(*[a.reshape((axis_size * inner,) + a.shape[2:]) for a in args])
+        out = tuple(o.reshape((axis_size, inner) + o.shape[1:]) for o in out)
+        return out, tuple(True for _ in out)
+
+    return call
+
+
+class WarpEngine:
+    """The Warp-engine transition, called like every engine: ``(world, arrays, state, action)``.
+
+    Holds one `Simulator` per world (created on first use, at trace time, dropped with the
+    world). ``settings`` sizes the buffers and picks the CUDA-graph mode.
+    """
+
+    def __init__(self, settings: WarpSettings = WarpSettings()):
+        self.settings = settings
+        self._simulators: weakref.WeakKeyDictionary[World, tuple[Simulator, object]] = weakref.WeakKeyDictionary()
+        self._lock = threading.Lock()
+
+    def simulator(self, world: World) -> Simulator:
+        return self._entry(world)[0]
+
+    def _entry(self, world: World):
+        with self._lock:
+            entry = self._simulators.get(world)
+            if entry is None:
+                sim = Simulator(world, self.settings)
+                entry = (sim, _flat_batched(sim.simulate))
+                self._simulators[world] = entry
+            return entry
+
+    def __call__(self, world: World, arrays: SceneArrays, state: WorldState,
+                 action: jax.Array) -> tuple[WorldState, PushInfo]:
+        """The transition Gamma(x, a) for one instance (Sec. V-A), simulated in MuJoCo Warp.
+
+        Same contract as every engine: a blocked push comes back unchanged and invalid;
+        otherwise the result is valid unless an object left the workspace, objects are
+        jammed deeper than the tolerance, the physics diverged, or a buffer overflowed.
+        """
+        blocked = world_lib.path_blocked(world, arrays, state.pusher_pose, action)
+        end = world_lib.target_pose(world, state.pusher_pose, action)
+        _, call = self._entry(world)
+        f32 = lambda x: jnp.asarray(x, jnp.float32)[None]
+        out = call(f32(arrays.obstacle_poses), f32(arrays.obstacle_half_extents), f32(arrays.friction_scale),
+                   f32(state.object_poses), f32(state.pusher_pose), f32(end))
+        poses, touched, penetration, speed, overflow, solver_limit = (o[0] for o in out)
+        return common.finish_push(world, state, blocked, poses, touched, penetration, speed,
+                                  overflow=overflow, solver_limit=solver_limit)
+
+
+def make_push(settings: WarpSettings = WarpSettings()) -> WarpEngine:
+    """A Warp-engine ``push`` with its own buffer sizes and graph mode."""
+    return WarpEngine(settings)
+
+
+push = make_push()
+"""The Warp-engine transition with default buffer sizes; a drop-in for every engine."""

@@ -1,0 +1,157 @@
+"""The Warp engine (MJX's Warp implementation) on Warp's CPU backend, against MuJoCo C.
+
+`test_engines.py` runs the engine contract on every engine, Warp included; this module checks
+what is Warp's own: one simulation per batched call however the vmaps nest, per-world
+obstacles and friction, buffer overflows reported as failed pushes, agreement with the C
+oracle on dense scenes with obstacles, and the one-line error when it cannot run. Layout: 8
+cubes, 1 obstacle (conftest); each jitted function compiles once.
+"""
+
+import functools
+import math
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pushsort_jax as P
+from pushsort_jax import engines
+from pushsort_jax import scene as S
+from pushsort_jax import world as W
+from pushsort_jax.engines import mujoco_c
+from pushsort_jax.engines import warp as warp_engine
+from pushsort_jax.pytree import stack
+
+from test_world import FIDELITY_TOL  # an engine against MuJoCo C after one push, in metres
+
+TRIALS, LEAVES = 2, 3
+
+
+def _batch(specs, actions, friction=None):
+    arrays = [P.scene_arrays(s, None if friction is None else friction[i]) for i, s in enumerate(specs)]
+    return stack(arrays), stack([P.initial_state(s) for s in specs]), jnp.asarray(actions, jnp.int32)
+
+
+@pytest.fixture(scope="module")
+def dense(scenes):
+    """Aimed and random pushes on the dense scenes with their obstacle, friction varied per world."""
+    rng = np.random.default_rng(1)
+    specs = [*scenes, *scenes]
+    actions = [0] * len(scenes) + [int(a) for a in rng.integers(0, P.NUM_ACTIONS, len(scenes))]
+    friction = rng.uniform(0.5, 2.0, (len(specs), scenes[0].num_objects)).astype(np.float32)
+    return specs, np.array(actions, np.int32), friction
+
+
+@pytest.fixture(scope="module")
+def warp_and_c(world, dense):
+    specs, actions, friction = dense
+    args = _batch(specs, actions, friction)
+    run = lambda push: jax.device_get(jax.jit(jax.vmap(functools.partial(push, world)))(*args))
+    return run(warp_engine.push), run(mujoco_c.push)
+
+
+def test_warp_agrees_with_c_on_dense_scenes_with_obstacles(warp_and_c):
+    (w_new, w_info), (c_new, c_info) = warp_and_c
+    for field in ("path_blocked", "valid", "contact"):
+        np.testing.assert_array_equal(getattr(w_info, field), getattr(c_info, field), err_msg=field)
+    assert not np.any(w_info.overflow)
+    kept = np.asarray(c_info.valid)
+    assert kept.sum() >= 4
+    diff = np.abs(np.asarray(w_new.object_poses)[kept, :, :2] - np.asarray(c_new.object_poses)[kept, :, :2])
+    assert diff.max() < FIDELITY_TOL, diff.max()
+    pusher = np.abs(np.asarray(w_new.pusher_pose)[kept, :2] - np.asarray(c_new.pusher_pose)[kept, :2])
+    assert pusher.max() < FIDELITY_TOL, pusher.max()
+
+
+def test_trials_times_leaves_is_one_simulation_call(world, scenes):
+    """vmap over trials of a vmap over leaves, as the search does: ONE Warp call per substep
+    over all trials x leaves worlds, with a contact buffer sized for all of them."""
+    specs = [scenes[i % len(scenes)] for i in range(TRIALS * LEAVES)]
+    arrays, states, actions = _batch(specs, np.zeros(len(specs)))
+    grid = lambda x: x.reshape((TRIALS, LEAVES) + x.shape[1:])
+    push = jax.vmap(jax.vmap(functools.partial(warp_engine.push, world)))
+    text = jax.jit(push).lower(*jax.tree.map(grid, (arrays, states, actions))).as_text()
+    calls = [line for line in text.splitlines() if "stablehlo.custom_call" in line and "jax_callable" in line]
+    assert len(calls) == 1, len(calls)  # mjx.step, inside the scan over substeps
+    contacts, _ = warp_engine.WarpSettings().sizes(world)
+    worlds = TRIALS * LEAVES
+    assert f"tensor<{worlds}x{world.mj_model.nq}xf32>" in calls[0]  # qpos of every world
+    assert re.search(rf"tensor<{worlds * contacts}x3xf32>", calls[0])  # the shared contact buffer
+
+
+def test_obstacles_are_per_world_and_collide_where_placed(world, scenes):
+    """The same aimed push in two worlds: an obstacle placed right in front of the pushed
+    object stops it in one world; the other world's obstacle is far away."""
+    spec = scenes[0]
+    state = P.initial_state(spec)
+    end = np.asarray(W.target_pose(world, state.pusher_pose, 0))
+    heading = np.array([math.cos(float(state.pusher_pose[2])), math.sin(float(state.pusher_pose[2]))])
+    # The object the pusher faces: nearest to the pusher's end pose, ahead of it.
+    ahead = np.asarray(spec.object_poses[:, :2]) - end[:2]
+    front = int(np.argmin(np.where(ahead @ heading > 0, np.linalg.norm(ahead, axis=1), np.inf)))
+    wall_center = spec.object_poses[front, :2] + heading * (S.CUBE_SIZE / 2 + 0.006)
+    near = np.array([[*wall_center, math.atan2(heading[1], heading[0])]], np.float32)
+    arrays = [P.scene_arrays(spec), P.scene_arrays(spec)]
+    arrays = [a.replace(obstacle_poses=jnp.asarray(p), obstacle_half_extents=jnp.asarray([[0.005, 0.05]], jnp.float32))
+              for a, p in zip(arrays, [near, np.array([[0.25, -0.25, 0.0]], np.float32)])]
+    batch = stack(arrays), stack([state, state]), jnp.zeros(2, jnp.int32)
+    run = lambda push: jax.device_get(jax.jit(jax.vmap(functools.partial(push, world)))(*batch))
+    (w_new, w_info), (c_new, _) = run(warp_engine.push), run(mujoco_c.push)
+    moved = np.linalg.norm(np.asarray(w_new.object_poses)[:, front, :2] - spec.object_poses[front, :2], axis=-1)
+    assert moved[1] > 0.02, "without the obstacle in front, the object is pushed along"
+    assert moved[0] < moved[1] - 0.02, "the obstacle placed in front of it stops it"
+    c_moved = np.linalg.norm(np.asarray(c_new.object_poses)[:, front, :2] - spec.object_poses[front, :2], axis=-1)
+    np.testing.assert_allclose(moved, c_moved, atol=FIDELITY_TOL)
+
+
+def test_buffer_overflow_is_a_failed_push(world, scenes):
+    """With one contact slot per world, a push with several contacts overflows the contact
+    buffer, which all worlds of a call share: every push of that call fails (invalid, state
+    kept), since which contacts were dropped is unknown. A call whose pushes touch nothing
+    does not overflow."""
+    tiny = jax.jit(jax.vmap(functools.partial(
+        warp_engine.make_push(warp_engine.WarpSettings(contacts_per_world=1, constraints_per_world=80)), world)))
+    back = 4
+    new, info = jax.device_get(tiny(*_batch(scenes[:2], [0, back])))
+    assert np.all(info.overflow) and not np.any(info.valid)
+    for i in range(2):
+        np.testing.assert_array_equal(np.asarray(new.object_poses[i]), scenes[i].object_poses.astype(np.float32))
+    new, info = jax.device_get(tiny(*_batch(scenes[:2], [back, back])))
+    assert not np.any(info.overflow) and np.all(info.valid)
+
+
+def test_settings_and_availability_give_one_line_errors(monkeypatch):
+    with pytest.raises(ValueError, match="contacts_per_world: must be None or a positive int, got 0"):
+        warp_engine.WarpSettings(contacts_per_world=0)
+    with pytest.raises(ValueError, match="graph_mode: expected None or one of"):
+        warp_engine.WarpSettings(graph_mode="CUDA")
+    assert warp_engine.availability() is None  # installed with the package; Warp runs on the CPU too
+    reason = "engine 'warp' needs warp, which is not installed: " + warp_engine.INSTALL_HINT
+    monkeypatch.setattr(warp_engine, "availability", lambda require_gpu=False: reason)
+    with pytest.raises(ValueError) as err:
+        engines.resolve_engine("warp")
+    assert str(err.value) == reason and "\n" not in str(err.value)
+    assert engines.resolve_engine("auto")[0] == "mujoco"  # never an engine that cannot run
+
+
+def test_each_wave_of_the_search_is_one_simulation_per_push_step(world, scenes):
+    """The whole search, vmapped over trials: a wave's K expansions are ONE Warp call over
+    trials x K worlds, and so is each rollout step; nothing else simulates."""
+    from pushsort_jax import episode as E, mcts as M
+
+    config = M.MCTSConfig(max_iterations=2 * LEAVES, num_leaves=LEAVES, rollout_depth=2)
+
+    def plan(arrays, state, key):
+        model = E.search_model(world, arrays, warp_engine.push, num_classes=2, lam=E.DEFAULT_LAMBDA)
+        return M.search(model, config, key, state).action
+
+    specs = scenes[:TRIALS]
+    args = (stack([P.scene_arrays(s) for s in specs]), stack([P.initial_state(s) for s in specs]),
+            jax.random.split(jax.random.key(0), TRIALS))
+    text = jax.jit(jax.vmap(plan)).lower(*args).as_text()
+    calls = [line for line in text.splitlines() if "stablehlo.custom_call" in line and "jax_callable" in line]
+    assert len(calls) == 2, len(calls)  # the expansions' substep scan, the rollout step's substep scan
+    for call in calls:
+        assert f"tensor<{TRIALS * LEAVES}x{world.mj_model.nq}xf32>" in call
