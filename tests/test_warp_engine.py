@@ -98,7 +98,7 @@ def test_obstacles_are_per_world_and_collide_where_placed(world, scenes):
               for a, p in zip(arrays, [near, np.array([[0.25, -0.25, 0.0]], np.float32)])]
     batch = stack(arrays), stack([state, state]), jnp.zeros(2, jnp.int32)
     run = lambda push: jax.device_get(jax.jit(jax.vmap(functools.partial(push, world)))(*batch))
-    (w_new, w_info), (c_new, _) = run(warp_engine.push), run(mujoco_c.push)
+    (w_new, _), (c_new, _) = run(warp_engine.push), run(mujoco_c.push)
     moved = np.linalg.norm(np.asarray(w_new.object_poses)[:, front, :2] - spec.object_poses[front, :2], axis=-1)
     assert moved[1] > 0.02, "without the obstacle in front, the object is pushed along"
     assert moved[0] < moved[1] - 0.02, "the obstacle placed in front of it stops it"
@@ -129,7 +129,7 @@ def test_settings_and_availability_give_one_line_errors(monkeypatch):
         warp_engine.WarpSettings(graph_mode="CUDA")
     assert warp_engine.availability() is None  # installed with the package; Warp runs on the CPU too
     reason = "engine 'warp' needs warp, which is not installed: " + warp_engine.INSTALL_HINT
-    monkeypatch.setattr(warp_engine, "availability", lambda require_gpu=False: reason)
+    monkeypatch.setattr(warp_engine, "availability", lambda: reason)
     with pytest.raises(ValueError) as err:
         engines.resolve_engine("warp")
     assert str(err.value) == reason and "\n" not in str(err.value)

@@ -26,7 +26,8 @@ through ``d.contact``.
 
 Overflow: a world whose contacts or constraint rows overflowed the buffers (``naconmax``,
 ``njmax``, and the other buffer bits of MuJoCo Warp's ``OverflowType``) is reported as a
-failed push (``PushInfo.overflow``, invalid), never silently dropped. A world whose solver or
+failed push (``PushInfo.overflow``, invalid), never silently dropped. The contact buffer is
+shared, so its overflow fails every push of that call: which worlds lost contacts is unknown. A world whose solver or
 line search hit its iteration limit is counted (``PushInfo.solver_limit``) but kept: the
 solver stops with its best iterate, as MuJoCo C does.
 """
@@ -34,15 +35,12 @@ solver stops with its best iterate, as MuJoCo C does.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import importlib.util
-import math
 import threading
 import weakref
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
 from pushsort_jax import world as world_lib
@@ -52,25 +50,15 @@ from pushsort_jax.world import PushInfo, SceneArrays, World, WorldState
 
 INSTALL_HINT = "pip install -e '.[cuda]' (mujoco-mjx[warp] and warp-lang)"
 
-# MuJoCo Warp's OverflowType bits (mujoco_warp/_src/types.py). A buffer overflow means
-# contacts or constraint rows were dropped: the push's physics is wrong, so it fails.
-_BUFFER_OVERFLOW = (1 << 0) | (1 << 1) | (1 << 2) | (1 << 3) | (1 << 4) | (1 << 5) | (1 << 6) | (1 << 7) | (1 << 8)
-_SOLVER_LIMIT = (1 << 9) | (1 << 10)  # ITERATIONS, LS_ITERATIONS
-_BAD_QACC = 1 << 11
-
-
-def availability(require_gpu: bool = False) -> str | None:
-    """None if this engine can run here, else a one-line reason naming the fix."""
+def availability() -> str | None:
+    """None if this engine can run here (a GPU, or Warp's CPU backend), else a one-line reason naming the fix."""
     for module in ("warp", "mujoco.mjx"):
         if importlib.util.find_spec(module) is None:
             return f"engine 'warp' needs {module.split('.')[-1]}, which is not installed: {INSTALL_HINT}"
     try:
-        from mujoco.mjx._src import io as mjx_io  # noqa: F401  (MJX >= 4.1 has the Warp impl)
-        import warp  # noqa: F401
+        import mujoco.mjx.warp  # noqa: F401  (MJX's bridge to MuJoCo Warp; it imports warp)
     except Exception as e:  # a broken install must still give one line
         return f"engine 'warp' could not import MuJoCo Warp ({type(e).__name__}: {e}): {INSTALL_HINT}"
-    if require_gpu and jax.default_backend() == "cpu":
-        return "engine 'warp' is asked to run on a GPU, but JAX sees no CUDA device: pip install -e '.[cuda]'"
     return None
 
 
@@ -119,6 +107,14 @@ class Simulator:
         from mujoco import mjx
 
         self._mjx = mjx
+        from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType as O
+
+        # A buffer overflow means contacts or constraint rows were dropped: the push's
+        # physics is wrong, so it fails. The iteration limits only stop the solver early.
+        self.buffer_bits = int(O.NEFC | O.NJMAX_NNZ | O.BROADPHASE | O.NARROWPHASE | O.CCD | O.HFIELD
+                               | O.CONTACT_MATCH | O.NVMAX | O.EPA_HORIZON | O.TACTILE)
+        self.solver_limit_bits = int(O.ITERATIONS | O.LS_ITERATIONS)
+        self.bad_qacc_bit = int(O.BADQACC)
         self.physics = world.physics
         self.settings = settings
         self.model = mujoco_c.engine_model(world)  # world MJCF + the two contact sensors
@@ -265,9 +261,9 @@ class Simulator:
         poses, touched, penetration, speed, overflow = jax.vmap(one_world, in_axes=(model_axes, 0, 0, 0, 0, 0))(
             model, qpos, start, targets, obstacle_pos, obstacle_quat)
         overflow = overflow.reshape(batch)
-        speed = jnp.where((overflow & _BAD_QACC) != 0, jnp.inf, speed)
-        return (poses, touched, penetration, speed, (overflow & _BUFFER_OVERFLOW) != 0,
-                (overflow & _SOLVER_LIMIT) != 0)
+        speed = jnp.where((overflow & self.bad_qacc_bit) != 0, jnp.inf, speed)
+        return (poses, touched, penetration, speed, (overflow & self.buffer_bits) != 0,
+                (overflow & self.solver_limit_bits) != 0)
 
 
 def _flat_batched(simulate):
