@@ -186,7 +186,7 @@ class Simulator:
     # ------------------------------------------------------------------------------------
     # Model
 
-    def batched_model(self, obstacle_poses, obstacle_half_extents, friction_scale):
+    def batched_model(self, obstacle_pos, obstacle_quat, obstacle_half_extents, friction_scale):
         """``(model, in_axes)``: the model with per-world obstacle and friction fields."""
         mx = self.mx
         batch = friction_scale.shape[0]
@@ -195,11 +195,9 @@ class Simulator:
         if m_obs:
             ids = jnp.asarray(self.obstacle_geoms)
             half = jnp.concatenate([obstacle_half_extents, jnp.full((batch, m_obs, 1), world_lib.Z_HALF)], -1)
-            pos = jnp.concatenate([obstacle_poses[..., :2], jnp.zeros((batch, m_obs, 1))], -1)
-            quat = jax.vmap(jax.vmap(common.yaw_quat))(obstacle_poses[..., 2])
             tile = lambda a: jnp.broadcast_to(a, (batch,) + a.shape)
-            fields["geom_pos"] = tile(mx.geom_pos).at[:, ids].set(pos)
-            fields["geom_quat"] = tile(mx.geom_quat).at[:, ids].set(quat)
+            fields["geom_pos"] = tile(mx.geom_pos).at[:, ids].set(obstacle_pos)
+            fields["geom_quat"] = tile(mx.geom_quat).at[:, ids].set(obstacle_quat)
             fields["geom_size"] = tile(mx.geom_size).at[:, ids].set(half)
             fields["geom_rbound"] = tile(mx.geom_rbound).at[:, ids].set(jnp.linalg.norm(half, axis=-1))
             # geom_aabb is [ngeom, 2, 3]: local centre, then half sizes.
@@ -228,7 +226,6 @@ class Simulator:
         mjx = self._mjx
         batch = object_poses.shape[0]
         self.num_calls += 1
-        model, model_axes = self.batched_model(obstacle_poses, obstacle_half_extents, friction_scale)
         d0 = self.fresh_data(batch)
         targets = jax.vmap(lambda s, e: world_lib.pusher_path(s, e, self.fractions))(start, end)  # [B, S, 3]
         qpos = jnp.concatenate([start[:, None], object_poses], 1).reshape(batch, -1)
@@ -240,6 +237,7 @@ class Simulator:
         ids = jnp.asarray(self.obstacle_geoms)
         obstacle_quat = jax.vmap(jax.vmap(common.yaw_quat))(obstacle_poses[..., 2])  # [B, M, 4]
         obstacle_pos = jnp.concatenate([obstacle_poses[..., :2], jnp.zeros(obstacle_poses.shape[:-1] + (1,))], -1)
+        model, model_axes = self.batched_model(obstacle_pos, obstacle_quat, obstacle_half_extents, friction_scale)
 
         def one_world(m, qpos, start, targets, obstacle_pos, obstacle_quat):
             d = d0.replace(qpos=qpos)
