@@ -1,8 +1,7 @@
 """Fig. 7 (simulation part): the real robot's 0.39 m x 0.25 m workspace with 2 x 6 and 3 x 5
 cubes, Ours with n_max 500 (Sec. VI-D; the paper's simulation column, 100 trials)."""
 
-from _common import methods, paper_cells
-
+from pushsort_jax.configs._common import methods, paper_cells
 from pushsort_jax.experiment import Experiment, Task
 from pushsort_jax.scene import SceneDistribution
 

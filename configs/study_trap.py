@@ -3,8 +3,7 @@ improvement test (nu = 0.05, Sec. V-B) on and off; 20 cubes, 2 classes, n 500, s
 
 import dataclasses
 
-from _common import methods
-
+from pushsort_jax.configs._common import methods
 from pushsort_jax.experiment import Experiment, Method, Task
 from pushsort_jax.scene import SceneDistribution
 

@@ -1,7 +1,6 @@
 """Table I: every method on 20 and 30 cubes of 2, 3 and 4 classes, n_max = 500 (Sec. VI-B)."""
 
-from _common import cube_tasks, methods, paper_cells
-
+from pushsort_jax.configs._common import cube_tasks, methods, paper_cells
 from pushsort_jax.experiment import Experiment
 
 METHODS = ("Greedy-one-step", "Greedy-rollout", "MCTS-no-rollout", "ILS-3", "ILS-6", "Ours-avg", "Ours")

@@ -1,9 +1,8 @@
 """Table II: Ours with dynamic iterations (n_min 500, n_max 1500, nu_t 0.2) on 20-40 cubes of
 2, 3 and 4 classes (Sec. VI-C)."""
 
-from _common import cube_tasks, paper_cells
-
 from pushsort_jax import episode, mcts
+from pushsort_jax.configs._common import cube_tasks, paper_cells
 from pushsort_jax.experiment import Experiment, Method
 
 _OBJECTS = (20, 25, 30, 35, 40)

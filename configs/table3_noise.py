@@ -2,8 +2,7 @@
 model only, p in {0, 0.5, 0.75}; Ours with n_max 500 on 20 and 30 cubes of 2-4 classes
 (Sec. VI-D)."""
 
-from _common import methods, paper_cells
-
+from pushsort_jax.configs._common import methods, paper_cells
 from pushsort_jax.experiment import Experiment, Task
 from pushsort_jax.scene import SceneDistribution
 

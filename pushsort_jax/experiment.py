@@ -1,7 +1,8 @@
 """Experiments of Sec. VI as frozen configs: tasks x methods x trials, with the paper's numbers.
 
-One `Experiment` per table or figure of the paper lives in ``configs/<name>.py`` (a module
-defining ``EXPERIMENT``); `load_experiment` finds it by name or path. `evaluate` runs one.
+One `Experiment` per table or figure of the paper lives in the repository's ``configs/<name>.py``
+(a module defining ``EXPERIMENT``), installed as ``pushsort_jax.configs.<name>``; `load_experiment`
+finds it by name, or a user's own config file by path. `evaluate` runs one.
 
 The config hash (`Experiment.digest`) covers everything that changes a trial's result:
 tasks, methods, physics and the resolved engine; not the trial count, the batch size or the
@@ -13,11 +14,12 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib
 import importlib.util
 import json
 import math
-import pathlib
-import sys
+import os
+import pkgutil
 from typing import Any, Mapping
 
 from pushsort_jax import episode as episode_lib
@@ -161,42 +163,42 @@ def to_jsonable(obj: Any):
 # ----------------------------------------------------------------------------------------
 # Finding configs
 
-
-def config_dirs() -> list[pathlib.Path]:
-    """Where config names are looked up: ./configs, then the repository's configs/."""
-    here = pathlib.Path.cwd() / "configs"
-    repo = pathlib.Path(__file__).resolve().parents[1] / "configs"
-    return [d for d in dict.fromkeys([here, repo]) if d.is_dir()]
+CONFIG_PACKAGE = "pushsort_jax.configs"  # the repository's top-level configs/, shipped in the wheel
 
 
 def available_configs() -> list[str]:
-    return sorted({p.stem for d in config_dirs() for p in d.glob("*.py") if not p.stem.startswith("_")})
+    """Names of the shipped configs (the modules of `CONFIG_PACKAGE` not starting with ``_``)."""
+    package = importlib.import_module(CONFIG_PACKAGE)
+    return sorted(m.name for m in pkgutil.iter_modules(package.__path__) if not m.name.startswith("_"))
 
 
 def load_experiment(name_or_path: str) -> Experiment:
-    """The ``EXPERIMENT`` of ``configs/<name>.py``, or of a .py file given by path.
+    """The ``EXPERIMENT`` of a shipped config by name (``"table1"``, see `available_configs`),
+    or of a .py file given by path (a user's own; it imports what it needs, for example
+    ``from pushsort_jax.configs._common import cube_tasks``).
 
     Raises ValueError naming the config if it does not exist or defines no valid Experiment.
     """
-    path = pathlib.Path(name_or_path)
-    if path.suffix != ".py":
-        found = [d / f"{name_or_path}.py" for d in config_dirs() if (d / f"{name_or_path}.py").is_file()]
-        if not found:
-            raise ValueError(f"unknown config {name_or_path!r}; available: {', '.join(available_configs()) or 'none'}")
-        path = found[0]
-    elif not path.is_file():
+    by_path = name_or_path.endswith(".py")
+    if by_path and not os.path.isfile(name_or_path):
         raise ValueError(f"config file {name_or_path!r} does not exist")
-    spec = importlib.util.spec_from_file_location(f"pushsort_config_{path.stem}", path)
-    module = importlib.util.module_from_spec(spec)
-    # Configs share helpers (configs/_common.py) imported by plain module name.
-    sys.path.insert(0, str(path.resolve().parent))
+    if not by_path and name_or_path not in (names := available_configs()):
+        raise ValueError(f"unknown config {name_or_path!r}; available: {', '.join(names)}")
     try:
-        spec.loader.exec_module(module)
+        module = (_import_file(name_or_path) if by_path
+                  else importlib.import_module(f"{CONFIG_PACKAGE}.{name_or_path}"))
     except (ValueError, TypeError) as err:
-        raise ValueError(f"config {path}: {err}") from None
-    finally:
-        sys.path.remove(str(path.resolve().parent))
+        raise ValueError(f"config {name_or_path}: {err}") from None
     exp = getattr(module, "EXPERIMENT", None)
     if not isinstance(exp, Experiment):
-        raise ValueError(f"config {path}: defines no EXPERIMENT = experiment.Experiment(...)")
+        raise ValueError(f"config {name_or_path}: defines no EXPERIMENT = experiment.Experiment(...)")
     return exp
+
+
+def _import_file(path: str):
+    """A config file outside the package, run as a module of its own."""
+    name = f"pushsort_config_{os.path.splitext(os.path.basename(path))[0]}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
