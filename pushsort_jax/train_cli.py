@@ -5,6 +5,7 @@ parser of `cli.py`. Each command takes ``--preset tiny|full`` (`training.PRESETS
 ``--out DIR``; flags override single fields of the preset. Rerunning a command with the same
 ``--out`` resumes it (training) or extends it (collection). Errors in flag values are one
 line naming the flag; a bad checkpoint or data set is one line naming the file.
+`run_recipe` is the entry of the repository's training/ recipes: one stage with a given config.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import functools
 import os
 import sys
 import time
+from typing import Any, Callable
 
 
 def _number(name: str, kind=int, minimum=None, below=None):
@@ -84,6 +86,13 @@ def cmd_autoencoder(args, parser) -> int:
     preset = training.PRESETS[args.preset].autoencoder
     config = _override(preset, num_images=args.images, batch_size=args.batch_size, learning_rate=args.lr,
                        epochs=args.epochs, seed=args.seed)
+    return _autoencoder(config, args)
+
+
+def _autoencoder(config, args) -> int:
+    """Train the autoencoder with ``config`` into ``args.out``; print what it wrote."""
+    from pushsort_jax import training
+
     result = training.train_autoencoder(config, args.out, time_budget=args.time_budget)
     print(f"wrote {args.out} (epochs {result['epochs_done']}; config.json, checkpoints/, history.json, loss.png)")
     return 0
@@ -108,6 +117,13 @@ def cmd_collect(args, parser) -> int:
     config = _override(preset, trials=args.trials, batch_trials=args.batch_trials, engine=args.engine,
                        object_counts=tuple(args.objects) if args.objects else None, planner=planner,
                        max_steps=args.max_steps, scene_workers=args.scene_workers)
+    return _collect(config, args)
+
+
+def _collect(config, args) -> int:
+    """Collect planning data with ``config`` into ``args.out``; print what it wrote."""
+    from pushsort_jax import training
+
     result = training.collect(config, args.out, time_budget=args.time_budget)
     print(f"wrote {len(result['shards'])} shard(s) to {args.out}: {result['episodes']} episodes, "
           f"{result['solved']} solved, {result['transitions']} transitions")
@@ -121,10 +137,46 @@ def cmd_policy(args, parser) -> int:
 
     preset = training.PRESETS[args.preset].policy
     config = _override(preset, batch_size=args.batch_size, learning_rate=args.lr, epochs=args.epochs, seed=args.seed)
+    return _policy(config, args)
+
+
+def _policy(config, args) -> int:
+    """Train the policy with ``config`` into ``args.out``; print what it wrote."""
+    from pushsort_jax import training
+
     result = training.train_policy(config, args.data, args.encoder, args.out, time_budget=args.time_budget)
     print(f"wrote {args.out} (epochs {result['epochs_done']}, {result['transitions']} transitions); "
           f"plan with it: policy.load_policy({args.out!r})")
     return 0
+
+
+def _inputs(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="directory written by `pushsort train collect`")
+    p.add_argument("--encoder", required=True, help="directory written by `pushsort train autoencoder`")
+
+
+# stage -> (runs the stage's config with the parsed --out, --time-budget, ...; adds the stage's input flags)
+_STAGES = {"autoencoder": (_autoencoder, None), "collect": (_collect, None), "policy": (_policy, _inputs)}
+
+
+def run_recipe(stage: str, config: Callable[[str], Any], description: str | None = None, argv=None) -> int:
+    """The entry of a recipe in the repository's training/: one stage run with ``config(preset)``.
+
+    Parses ``--preset``, ``--out`` and ``--time-budget`` (the policy stage also ``--data`` and
+    ``--encoder``) as ``pushsort train STAGE`` does; a bad setting, checkpoint or data set ends
+    it with one line (exit 2).
+    """
+    run, add_inputs = _STAGES[stage]
+    parser = argparse.ArgumentParser(prog=f"training/{stage}.py", description=description,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    _common(parser)
+    if add_inputs:
+        add_inputs(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(config(args.preset), args)
+    except ValueError as err:
+        return _fail(parser, err)
 
 
 @_one_line_errors
@@ -180,8 +232,7 @@ def add_parsers(subparsers) -> None:
 
     p = stages.add_parser("policy", help="train the ResNet-18 rollout policy on collected data (Fig. 4)")
     _common(p)
-    p.add_argument("--data", required=True, help="directory written by `pushsort train collect`")
-    p.add_argument("--encoder", required=True, help="directory written by `pushsort train autoencoder`")
+    _inputs(p)
     p.add_argument("--epochs", type=_number("--epochs", minimum=1), help="epochs in total (more than before continues)")
     p.add_argument("--batch-size", type=_number("--batch-size", minimum=1))
     p.add_argument("--lr", type=_positive_float("--lr"), help="learning rate")
