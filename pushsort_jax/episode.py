@@ -96,7 +96,7 @@ class PlannerConfig:
     Attributes:
       planner: what computes (a*, g_hat) in each step: an `mcts.MCTSConfig` ("Ours",
         "Ours-avg", "MCTS-no-rollout") or a baseline of `baselines` (Sec. VI-B). Anything
-        with the `mcts.Planner` methods works.
+        with the ``init_memory`` and ``plan`` methods that `mcts.Plan` describes works.
       lam: lambda of the reward (Eq. 3-5).
       trap_threshold: nu of IsTrapped (Sec. V-B); default 0.05, the paper's.
       use_trap_test: whether IsTrapped's (g_hat - g(x)) / |g(x)| < nu test ends an episode.
@@ -134,7 +134,7 @@ class PlannerConfig:
             raise ValueError(f"use_trap_test: must be True or False, got {self.use_trap_test!r}")
         for name in ("init_memory", "plan"):
             if not callable(getattr(self.planner, name, None)):
-                raise ValueError(f"planner: {type(self.planner).__name__} has no {name}() (see mcts.Planner)")
+                raise ValueError(f"planner: {type(self.planner).__name__} has no {name}() (see mcts.Plan)")
         if not callable(self.reward_fn):
             raise ValueError(f"reward_fn: must be callable, got {self.reward_fn!r}")
         if not callable(self.rollout_policy):

@@ -301,8 +301,9 @@ class _TaskScenes:
         return stack(arrays, np), stack(states, np), keys, stack(execute, np)
 
 
-def load_policy(method: Method):
-    """(rollout_policy fn, params) of a method: the learned policy if it names one."""
+def method_config(method: Method) -> tuple:
+    """The method's closed-loop config and its policy params: with the learned rollout policy
+    of ``method.policy`` loaded (`policy.load_policy`) if it names one, else as it is and None."""
     if method.policy is None:
         return method.planner, None
     from pushsort_jax import policy as policy_lib
@@ -567,7 +568,7 @@ class _CellRun:
     def cell(self, task: Task, method: Method, scenes: _TaskScenes, problem: episode_lib.Problem,
              remaining: list[int]) -> bool:
         """Run the cell's ``remaining`` seeds; False if the time budget stopped it."""
-        config, params = load_policy(method)
+        config, params = method_config(method)
         mesh, batch = self.mesh, self.batch_size
         spec = PartitionSpec(TRIAL_AXIS)
         lanes: list[int | None] = [None] * batch  # the seed each lane runs (None: idle)

@@ -352,11 +352,11 @@ learned_rollout = LearnedRollout()
 """``learned_rollout(params, world, arrays)``: the paper-sized learned pi_roll (256 -> 32, ResNet-18)."""
 
 
-def greedy_action(rollout_policy: mcts_lib.RolloutPolicy, key: jax.Array, state, valid_mask: jax.Array) -> jax.Array:
+def best_valid_action(rollout_policy: mcts_lib.RolloutPolicy, key: jax.Array, state, valid_mask: jax.Array) -> jax.Array:
     """``i32[]`` argmax of a rollout policy's logits over the valid actions; -1 if none is valid.
 
-    The action of the Greedy-policy baseline (Sec. VI-C, Fig. 6) for ONE state; ties go to
-    the lowest index.
+    For ONE state; ties go to the lowest index (the Greedy-policy baseline of Sec. VI-C,
+    `baselines.GreedyPolicy`, breaks them at random). Not `mcts.greedy_action`, the search's a*.
     """
     logits = rollout_policy(key, state, valid_mask)
     best = jnp.argmax(jnp.where(valid_mask, logits, -jnp.inf)).astype(jnp.int32)
@@ -367,7 +367,7 @@ def greedy_policy_action(params: PolicyParams, world: World, arrays: SceneArrays
                          config: PolicyConfig = PolicyConfig()) -> jax.Array:
     """``i32[]`` the learned policy's most probable action among the a-priori valid ones."""
     policy = LearnedRollout(config)(params, world, arrays)
-    return greedy_action(policy, jax.random.key(0), state, world_lib.action_mask(world, arrays, state))
+    return best_valid_action(policy, jax.random.key(0), state, world_lib.action_mask(world, arrays, state))
 
 
 # ----------------------------------------------------------------------------------------

@@ -142,14 +142,14 @@ def test_learned_rollout_batches_over_lanes_and_trials(params, world):
     assert np.abs(batched[0, 0] - batched[0, 1]).max() > 1e-4
 
 
-def test_greedy_action_is_the_best_valid_action():
+def test_best_valid_action_is_the_argmax_over_valid_actions():
     logits = jnp.array([0.0, 5.0, 1.0, 4.0, 0, 0, 0, 0, 0, 0])
     policy = lambda key, state, mask: logits
     key = jax.random.key(0)
     mask = jnp.ones(10, bool)
-    assert int(Pl.greedy_action(policy, key, None, mask)) == 1
-    assert int(Pl.greedy_action(policy, key, None, mask.at[1].set(False))) == 3
-    assert int(Pl.greedy_action(policy, key, None, jnp.zeros(10, bool))) == -1
+    assert int(Pl.best_valid_action(policy, key, None, mask)) == 1
+    assert int(Pl.best_valid_action(policy, key, None, mask.at[1].set(False))) == 3
+    assert int(Pl.best_valid_action(policy, key, None, jnp.zeros(10, bool))) == -1
 
 
 def test_learned_rollout_needs_weights(world):
