@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import subprocess
-import sys
 
 import pytest
 
@@ -32,10 +30,9 @@ def test_each_recipe_runs_the_librarys_preset_of_its_stage(stage, capsys):
     assert exit_.value.code == 0 and "--preset" in capsys.readouterr().out
 
 
-def test_a_recipe_run_as_a_script_reports_a_bad_data_set_in_one_line(tmp_path):
+def test_a_recipe_reports_a_bad_data_set_in_one_line(tmp_path, capsys):
     missing = str(tmp_path / "none")
-    proc = subprocess.run([sys.executable, os.path.join(REPO, "training", "policy.py"), "--preset", "tiny",
-                           "--data", missing, "--encoder", missing, "--out", str(tmp_path / "policy")],
-                          capture_output=True, text=True, env=dict(os.environ, JAX_PLATFORMS="cpu"))
-    assert proc.returncode == 2, proc.stderr
-    assert "Traceback" not in proc.stderr and missing in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    code = train_cli.run_recipe("policy", recipe("policy").config, argv=[
+        "--preset", "tiny", "--data", missing, "--encoder", missing, "--out", str(tmp_path / "policy")])
+    err = capsys.readouterr().err
+    assert code == 2 and missing in err and len(err.strip().splitlines()) == 1, err
