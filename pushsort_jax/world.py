@@ -525,6 +525,41 @@ def path_blocked(world: World, arrays: SceneArrays, pusher_pose: jax.Array, acti
     return outside | jnp.any(hits)
 
 
+CONTACT_FREE_SLACK = 1e-3
+"""Extra clearance (m) a push must keep from every object to be answered without simulation:
+it covers the pusher's tracking error (about 0.1 mm) with a wide margin."""
+
+
+def contact_free_margin(world: World) -> float:
+    """Clearance (m) that makes the sampled pusher path a superset of the swept one.
+
+    `push_touches_nothing` checks the pusher at ``push_steps + 1`` poses. Between two of them
+    no point of the pusher moves farther than the largest step of any action: its translation
+    plus its turn times the pusher's corner radius, divided by ``push_steps``.
+    """
+    radius = math.hypot(*world.layout.pusher_half_extents)
+    table = np.asarray(world.actions, np.float64)
+    step = np.max(np.hypot(table[:, 0], table[:, 1]) + np.abs(table[:, 2]) * radius) / world.physics.push_steps
+    return float(step + CONTACT_FREE_SLACK)
+
+
+def push_touches_nothing(world: World, state: WorldState, end: jax.Array) -> jax.Array:
+    """True if the pusher's straight motion from ``state.pusher_pose`` to ``end`` keeps at
+    least `contact_free_margin` from every object's footprint hull.
+
+    Such a push has a known outcome without simulation: the pusher ends at ``end`` and every
+    object stays where it is (objects at rest, no contact: Gamma leaves them). Conservative:
+    False does not mean that the push touches something. Obstacles are `path_blocked`'s matter.
+    """
+    fractions = jnp.linspace(0.0, 1.0, world.physics.push_steps + 1)
+    poses = pusher_path(state.pusher_pose, end, fractions)
+    half = jnp.asarray(world.layout.pusher_half_extents) + contact_free_margin(world)
+    pusher = jax.vmap(rect_vertices, in_axes=(0, None))(poses, half)  # [S, 4, 2]
+    objects = object_footprints(world, state)  # [N, 4, 2]
+    hits = jax.vmap(lambda r: jax.vmap(lambda o: _rects_overlap(r, o))(objects))(pusher)
+    return ~jnp.any(hits)
+
+
 def action_mask(world: World, arrays: SceneArrays, state: WorldState) -> jax.Array:
     """``[10]`` bool: actions whose pusher path is clear (a-priori validity)."""
     return ~jax.vmap(lambda a: path_blocked(world, arrays, state.pusher_pose, a))(jnp.arange(NUM_ACTIONS))

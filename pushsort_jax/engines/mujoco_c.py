@@ -280,15 +280,16 @@ class Simulator:
         penetration = np.where(last_dist < 0, -last_dist, 0.0)
         return poses, touched, penetration, speed
 
-    def host_push(self, obstacle_poses, obstacle_half_extents, friction_scale, object_poses, pusher_pose, end, blocked):
+    def host_push(self, obstacle_poses, obstacle_half_extents, friction_scale, object_poses, pusher_pose, end, skip):
         """The ``pure_callback`` body: any leading batch axes (size 1 where unbatched).
 
         Returns poses ``[*batch, 1 + N, 3]`` float32, touched ``[*batch]`` bool, penetration
-        and speed ``[*batch]`` float32. Blocked pushes are not simulated: they return their
-        input poses and no contact (`common.finish_push` keeps their state anyway).
+        and speed ``[*batch]`` float32. Pushes marked ``skip`` (blocked or contact-free) are not
+        simulated: they return their input poses, no contact and no penetration (the engine
+        finishes them in JAX; a contact-free push leaves a valid state valid).
         """
         args = [np.asarray(a) for a in (obstacle_poses, obstacle_half_extents, friction_scale,
-                                        object_poses, pusher_pose, end, blocked)]
+                                        object_poses, pusher_pose, end, skip)]
         leads = [a.shape[:a.ndim - k] for a, k in zip(args, _CORE_NDIM)]
         batch_shape = np.broadcast_shapes(*leads)
 
@@ -301,14 +302,14 @@ class Simulator:
         trial_shape = np.broadcast_shapes(*leads[:_NUM_TRIAL_ARGS])
         trials = [flat(a, k, trial_shape) for a, k in zip(args[:_NUM_TRIAL_ARGS], _CORE_NDIM)]
         trial_of_push = np.broadcast_to(np.arange(len(trials[0])).reshape(trial_shape), batch_shape).reshape(-1)
-        objects, start, target, is_blocked = (flat(a, k, batch_shape) for a, k in
+        objects, start, target, is_skipped = (flat(a, k, batch_shape) for a, k in
                                               zip(args[_NUM_TRIAL_ARGS:], _CORE_NDIM[_NUM_TRIAL_ARGS:]))
         size = len(trial_of_push)
         poses = np.concatenate([start[:, None, :], objects], 1).astype(np.float32)
         touched = np.zeros(size, bool)
         penetration = np.zeros(size, np.float32)
         speed = np.zeros(size, np.float32)
-        run = np.flatnonzero(~is_blocked)
+        run = np.flatnonzero(~is_skipped)
         with self._lock:
             self.num_calls += 1
             models = {}
@@ -331,14 +332,29 @@ class MujocoEngine:
 
     Holds one `Simulator` per world (created on first use, at trace time, and dropped with
     the world). ``nthread`` defaults to ``os.cpu_count()``.
+
+    ``skip_contact_free``: a push whose pusher path clears every object by
+    `world.contact_free_margin` (`world.push_touches_nothing`) is answered without simulation,
+    as the simulation would answer it: the pusher at its target, the objects where they were,
+    no contact. Simulated, such a push moves the resting objects by at most a few tenths of a
+    millimetre (tests/test_contact_free.py). Off by default: on Table I episodes it skipped
+    a quarter of the pushes (46% touch nothing; the test is conservative), but saved no
+    measurable time on a loaded 2-core host (``benchmarks/contact_free.py``), since a push
+    without pusher contact is also among the cheapest to simulate; and it makes the engine
+    differ from its oracle `simulate_c` by those sub-millimetre amounts.
     """
 
-    def __init__(self, nthread: int | None = None, model_cache_size: int = 256, max_chunk: int = 1024):
+    def __init__(self, nthread: int | None = None, model_cache_size: int = 256, max_chunk: int = 1024,
+                 skip_contact_free: bool = False):
         self.nthread = nthread
         self.model_cache_size = model_cache_size
         self.max_chunk = max_chunk
+        self.skip_contact_free = skip_contact_free
         self._simulators: weakref.WeakKeyDictionary[World, Simulator] = weakref.WeakKeyDictionary()
-        self._lock = threading.Lock()
+        # Reentrant: a world's finalizer (`_retire`) may run during a garbage collection that
+        # starts while this thread holds the lock.
+        self._lock = threading.RLock()
+        self._retired = 0  # pushes simulated by the simulators of worlds that are gone
 
     def simulator(self, world: World) -> Simulator:
         """The host simulator of ``world`` for this engine."""
@@ -347,7 +363,18 @@ class MujocoEngine:
             if sim is None:
                 sim = Simulator(world, self.nthread, self.model_cache_size, self.max_chunk)
                 self._simulators[world] = sim
+                weakref.finalize(world, self._retire, sim)
             return sim
+
+    def _retire(self, sim: Simulator):
+        with self._lock:
+            self._retired += sim.num_simulated
+
+    @property
+    def num_simulated(self) -> int:
+        """Pushes simulated so far by this engine, over every world it has seen."""
+        with self._lock:
+            return self._retired + sum(sim.num_simulated for sim in self._simulators.values())
 
     def __call__(self, world: World, arrays: SceneArrays, state: WorldState,
                  action: jax.Array) -> tuple[WorldState, PushInfo]:
@@ -359,6 +386,7 @@ class MujocoEngine:
         """
         blocked = world_lib.path_blocked(world, arrays, state.pusher_pose, action)
         end = world_lib.target_pose(world, state.pusher_pose, action)
+        free = ~blocked & world_lib.push_touches_nothing(world, state, end) if self.skip_contact_free else False
         n = world.num_objects
         result_shapes = (
             jax.ShapeDtypeStruct((1 + n, 3), jnp.float32),  # poses, pusher first
@@ -370,19 +398,23 @@ class MujocoEngine:
         poses, touched, penetration, speed = jax.pure_callback(
             self.simulator(world).host_push, result_shapes,
             f32(arrays.obstacle_poses), f32(arrays.obstacle_half_extents), f32(arrays.friction_scale),
-            f32(state.object_poses), f32(state.pusher_pose), f32(end), blocked,
+            f32(state.object_poses), f32(state.pusher_pose), f32(end), blocked | free,
             vmap_method="expand_dims",
         )
+        # The host returns an unsimulated push as it came in; a contact-free one ends at its target.
+        poses = jnp.where(free, jnp.concatenate([f32(end)[None], f32(state.object_poses)]), poses)
         return common.finish_push(world, state, blocked, poses, touched, penetration, speed)
 
 
-def make_push(nthread: int | None = None, model_cache_size: int = 256, max_chunk: int = 1024) -> MujocoEngine:
+def make_push(nthread: int | None = None, model_cache_size: int = 256, max_chunk: int = 1024,
+              skip_contact_free: bool = False) -> MujocoEngine:
     """A C-engine ``push`` with its own thread pools: ``nthread`` C threads per world.
 
     ``model_cache_size`` trial models are kept (LRU); ``max_chunk`` pushes go to the pool per
     rollout call, which bounds the recorded trajectories to ``max_chunk x S x nstate`` doubles.
+    ``skip_contact_free=True`` answers contact-free pushes without simulating them (see `MujocoEngine`).
     """
-    return MujocoEngine(nthread, model_cache_size, max_chunk)
+    return MujocoEngine(nthread, model_cache_size, max_chunk, skip_contact_free)
 
 
 push = make_push()
