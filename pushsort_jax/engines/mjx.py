@@ -8,20 +8,27 @@ result. Fast on an accelerator, ~100x slower than the C engine on a CPU.
 The MJX model and data of a world are made on first use (at trace time) and kept while the
 world lives (`device_model`). They use MJX's JAX implementation explicitly (``impl="jax"``):
 from mujoco-mjx 4 on, the default may pick MuJoCo Warp, which is the ``"warp"`` engine's.
+
+``mujoco.mjx`` is imported on first use, not with this module: from mujoco-mjx 4 on it
+imports MuJoCo Warp's kernels too (about 10 s of CPU), which every process that picks
+another engine (the CLI, evaluation workers, notebooks on a CPU) would pay for nothing.
 """
 
 from __future__ import annotations
 
 import threading
 import weakref
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
 
 from pushsort_jax import world as world_lib
 from pushsort_jax.engines import common
 from pushsort_jax.world import PushInfo, SceneArrays, World, WorldState
+
+if TYPE_CHECKING:
+    from mujoco import mjx
 
 _device_models: weakref.WeakKeyDictionary[World, tuple[mjx.Model, mjx.Data]] = weakref.WeakKeyDictionary()
 _lock = threading.Lock()
@@ -35,6 +42,8 @@ def device_model(world: World) -> tuple[mjx.Model, mjx.Data]:
             # The local device: under jax.distributed, jax.devices()[0] may belong to another
             # process. Concrete arrays even when first called inside a jit trace: the cache
             # outlives the trace.
+            from mujoco import mjx
+
             device = jax.local_devices()[0]
             with jax.ensure_compile_time_eval():
                 model = mjx.put_model(world.mj_model, device=device, impl="jax")
@@ -66,6 +75,8 @@ def model_for(world: World, arrays: SceneArrays) -> mjx.Model:
 
 def simulate(world: World, arrays: SceneArrays, state: WorldState, end: jax.Array):
     """Step MJX through one push; returns poses ``[1 + N, 3]``, contact, penetration, max speed."""
+    from mujoco import mjx
+
     m = model_for(world, arrays)
     _, data = device_model(world)
     start = state.pusher_pose
