@@ -6,10 +6,10 @@ checked push by push against `mujoco_c.simulate_c`, for its one host call per ba
 thread-count independence. The oracle runs on the engine's own trial models
 (`mujoco_c.trial_model`: the world's model plus sensors and the obstacle fixes), which have the
 world model's dynamics wherever obstacles are not involved (tested). Layout: 8 cubes,
-1 obstacle; each jitted function compiles once.
+1 obstacle; each jitted function compiles once (MJX's once per session: conftest's
+`mjx_results`, shared with test_world).
 """
 
-import dataclasses
 import functools
 import inspect
 import math
@@ -27,81 +27,22 @@ from pushsort_jax import world as W
 from pushsort_jax import demo, engines, episode as E
 from pushsort_jax.engines import ENGINES, common, mjx, mujoco_c, resolve_engine
 
-from conftest import NUM_OBJECTS
+from conftest import BACK, NUM_OBJECTS
 from test_world import FIDELITY_TOL  # MJX against MuJoCo C after one push, in metres
-
-BACK = 4  # straight back: away from the object an aimed push faces
 
 TESTED = sorted(name for name in ENGINES if engines.availability(name) is None)
 
 
-@dataclasses.dataclass(frozen=True)
-class Cases:
-    """One batch of pushes: per-push ``arrays``, ``states``, ``actions`` [B] and ``kinds``."""
-
-    arrays: list
-    states: list
-    actions: np.ndarray
-    kinds: list
-
-    def batch(self):
-        return stack(self.arrays), stack(self.states), jnp.asarray(self.actions)
-
-
-def _touching_neighbour(spec: S.SceneSpec) -> W.WorldState:
-    """The scene's state with one object moved against the outer side of another, 1 mm deep.
-
-    The pair sits on the side of the clump away from the pusher, so stepping back touches
-    nothing while two objects are in contact.
-    """
-    poses = spec.object_poses.copy()
-    outward = poses[:, :2] - poses[:, :2].mean(0)
-    heading = np.array([math.cos(spec.pusher.pose[2]), math.sin(spec.pusher.pose[2])])
-    anchor = int(np.argmax(outward @ heading))
-    yaw = poses[anchor, 2]
-    sides = [np.array([math.cos(yaw + q * math.pi / 2), math.sin(yaw + q * math.pi / 2)]) for q in range(4)]
-    side = max(sides, key=lambda d: d @ outward[anchor])
-    mover = (anchor + 1) % spec.num_objects
-    poses[mover] = (*(poses[anchor, :2] + (S.CUBE_SIZE - 0.001) * side), yaw)
-    return W.WorldState(object_poses=jnp.asarray(poses, jnp.float32), pusher_pose=jnp.asarray(spec.pusher.pose, jnp.float32))
-
-
 @pytest.fixture(scope="module")
-def cases(scenes):
-    """Every kind of push the contract speaks about, in one batch.
-
-    Kinds: "wall" (pusher path leaves the workspace), "obstacle" (path enters the obstacle),
-    "edge" (an object is shoved out of bounds), "aimed" (action 0 of an aimed scene pushes an
-    object), "back" (stepping back: touches nothing), "others" (stepping back while two
-    objects touch each other: the pusher still touches nothing), "random" (random actions on
-    the dense scenes).
-    """
-    spec = scenes[0]
-    w = spec.workspace[0]
-    ob = spec.obstacles[0]
-    wall = dataclasses.replace(spec, pusher=S.PusherSpec((w / 2 - 0.03, -0.2, 0.0)))
-    into_obstacle = dataclasses.replace(
-        spec, pusher=S.PusherSpec((ob.center[0] - 0.04 - max(ob.half_extents), ob.center[1], 0.0))
-    )
-    objects = list(spec.objects)
-    objects[0] = dataclasses.replace(objects[0], pose=(-w / 2 + 0.04, 0.2, 0.0))
-    edge = dataclasses.replace(spec, objects=tuple(objects), pusher=S.PusherSpec((-w / 2 + 0.07, 0.2, math.pi)))
-    rng = np.random.default_rng(0)
-    specs = [wall, into_obstacle, edge, *scenes, *scenes, *scenes]
-    actions = [0, 0, 0] + [0] * 4 + [BACK] * 4 + [int(a) for a in rng.integers(0, P.NUM_ACTIONS, 4)]
-    kinds = ["wall", "obstacle", "edge"] + ["aimed"] * 4 + ["back"] * 4 + ["random"] * 4
-    arrays = [P.scene_arrays(s) for s in specs] + [P.scene_arrays(s) for s in scenes[:2]]
-    states = [P.initial_state(s) for s in specs] + [_touching_neighbour(s) for s in scenes[:2]]
-    return Cases(arrays, states, np.array(actions + [BACK] * 2, np.int32), kinds + ["others"] * 2)
-
-
-@pytest.fixture(scope="module")
-def results(world, cases):
-    """Each engine's ``(new_state, info)`` on the whole case batch, computed once."""
+def results(world, cases, mjx_results):
+    """Each engine's ``(new_state, info)`` on the whole case batch (conftest's `cases`), computed
+    once; MJX's comes from the session (`mjx_results`), which test_world shares."""
     out = {}
     for name in TESTED:
-        push = ENGINES[name]
-        out[name] = jax.jit(jax.vmap(functools.partial(push, world)))(*cases.batch())
+        if name == "mjx":
+            out[name] = mjx_results
+        else:
+            out[name] = jax.jit(jax.vmap(functools.partial(ENGINES[name], world)))(*cases.batch())
     return out
 
 

@@ -1,9 +1,10 @@
 """The MJX push transition against MuJoCo's C engine, and the contract of `push`.
 
-Every jitted function here is compiled once for the module's layout (8 cubes, 1 obstacle).
+Every jitted function here is compiled once for the module's layout (8 cubes, 1 obstacle);
+MJX's pushes are conftest's `mjx_results` on the `cases` batch, compiled once per session
+(test_engines checks the same batch).
 """
 
-import dataclasses
 import functools
 import math
 
@@ -14,10 +15,9 @@ import numpy as np
 import pytest
 
 import pushsort_jax as P
-from pushsort_jax.pytree import stack
 from pushsort_jax import scene as S
 from pushsort_jax import world as W
-from pushsort_jax.engines import common, mjx, mujoco_c
+from pushsort_jax.engines import common, mujoco_c
 
 from conftest import NUM_OBJECTS
 
@@ -29,11 +29,6 @@ from conftest import NUM_OBJECTS
 FIDELITY_TOL = 0.002
 
 
-@pytest.fixture(scope="module")
-def batched_push(world):
-    return jax.jit(jax.vmap(functools.partial(mjx.push, world)))
-
-
 def _c_push(world, spec, state, action, arrays=None):
     arrays = arrays if arrays is not None else P.scene_arrays(spec)
     m = mujoco_c.mj_model_for(world, arrays)
@@ -43,12 +38,16 @@ def _c_push(world, spec, state, action, arrays=None):
     return mujoco_c.simulate_c(world, m, d, np.asarray(state.object_poses), start, end)
 
 
+def _select(results, rows):
+    return jax.tree.map(lambda x: x[np.asarray(rows)], results)
+
+
 @pytest.fixture(scope="module")
-def aimed_results(scenes, batched_push):
-    arrays = stack([P.scene_arrays(s) for s in scenes])
-    states = stack([P.initial_state(s) for s in scenes])
-    actions = jnp.zeros(len(scenes), jnp.int32)
-    return batched_push(arrays, states, actions)
+def aimed_results(scenes, cases, mjx_results):
+    """MJX's action 0 on each of ``scenes`` (the "aimed" cases)."""
+    aimed = cases.where("aimed")
+    assert len(aimed) == len(scenes)
+    return _select(mjx_results, aimed)
 
 
 def test_mjx_push_agrees_with_mujoco_c(scenes, world, aimed_results):
@@ -127,37 +126,23 @@ def test_actions_are_robot_centric(world):
     assert W.action_table().shape == (P.NUM_ACTIONS, 3)
 
 
-def test_invalid_pushes_are_reported_and_not_simulated(scenes, world, batched_push):
-    spec = scenes[0]
-    w = spec.workspace[0]
+def test_invalid_pushes_are_reported_and_not_simulated(world, cases, mjx_results):
     # 1: pusher near the right wall facing it; 2: pusher facing the obstacle 3 cm away;
-    # 3: an object at the edge pushed out of bounds.
-    ob = spec.obstacles[0]
-    wall = dataclasses.replace(spec, pusher=S.PusherSpec((w / 2 - 0.03, -0.2, 0.0)))
-    try:
-        into_obstacle = dataclasses.replace(
-            spec, pusher=S.PusherSpec((ob.center[0] - 0.04 - max(ob.half_extents), ob.center[1], 0.0))
-        )
-    except ValueError:
-        pytest.skip("pusher does not fit beside this obstacle")
-    objects = list(spec.objects)
-    objects[0] = dataclasses.replace(objects[0], pose=(-w / 2 + 0.04, 0.2, 0.0))
-    edge = dataclasses.replace(spec, objects=tuple(objects), pusher=S.PusherSpec((-w / 2 + 0.07, 0.2, math.pi)))
-    cases = [wall, into_obstacle, edge, spec]
-    arrays = stack([P.scene_arrays(s) for s in cases])
-    states = stack([P.initial_state(s) for s in cases])
-    new, info = batched_push(arrays, states, jnp.zeros(4, jnp.int32))
+    # 3: an object at the edge pushed out of bounds; 4: scenes[0]'s aimed push (conftest's `cases`).
+    rows = [*cases.where("wall"), *cases.where("obstacle"), *cases.where("edge"), cases.where("aimed")[0]]
+    assert cases.actions[rows].tolist() == [0, 0, 0, 0]
+    new, info = _select(mjx_results, rows)
     assert bool(info.path_blocked[0]) and not bool(info.valid[0])
     assert bool(info.path_blocked[1]) and not bool(info.valid[1])
     # Blocked pushes come back unchanged.
     for i in (0, 1):
-        np.testing.assert_array_equal(np.asarray(new.object_poses[i]), cases[i].object_poses)
-        np.testing.assert_array_equal(np.asarray(new.pusher_pose[i]), np.asarray(cases[i].pusher.pose, np.float32))
+        np.testing.assert_array_equal(np.asarray(new.object_poses[i]), np.asarray(cases.states[rows[i]].object_poses))
+        np.testing.assert_array_equal(np.asarray(new.pusher_pose[i]), np.asarray(cases.states[rows[i]].pusher_pose))
     # The pusher could move, but it shoved an object out of the workspace.
     assert not bool(info.path_blocked[2]) and not bool(info.valid[2])
     assert bool(info.contact[2])
     assert not bool(jnp.any(info.diverged))
-    mask = jax.jit(functools.partial(P.action_mask, world))(P.scene_arrays(wall), P.initial_state(wall))
+    mask = jax.jit(functools.partial(P.action_mask, world))(cases.arrays[rows[0]], cases.states[rows[0]])
     assert not bool(mask[0]) and bool(mask[4]), "straight ahead is blocked by the wall, straight back is free"
 
 
