@@ -1,0 +1,80 @@
+"""Batched, sharded, resumable evaluation of an `experiment.Experiment` (Sec. VI).
+
+For every (task, method) cell, trials run in batches: one compiled program per cell,
+``jit(shard_map(vmap(run_episode)))``, with the trial axis sharded over every device JAX
+sees (`trial_mesh`, a ``NamedSharding`` on the ``"trials"`` axis). Each device runs its own
+slice of the batch; on several processes (``jax.distributed``) the mesh spans all of them
+and each process feeds and reads only its addressable shards.
+
+Lanes, not batches: a cell keeps ``batch_size`` lanes busy. The trials of the lanes advance by
+segments of at most ``segment_actions`` actions (`episode.continue_episode`, vmapped and sharded
+like the whole episode); after each segment the finished trials are written and their lanes are
+refilled with the next seeds, so a batch never waits for its slowest trial (a lock-stepped batch
+of 16 trials with one at the 300-step cap would run 300 actions for all 16). Cutting episodes
+into segments changes no result: `run_batch` (whole episodes) gives the same trials.
+
+Results are one JSON line per finished trial in ``OUT/results.jsonl`` (``results.p<k>.jsonl``
+for process k of several), appended and fsynced as trials finish. After every segment the
+trials in flight are saved to ``OUT/inflight-<cell>.npz`` (``inflight-<cell>.p<k>.npz``; one file
+per (task, method) cell, so a run of other cells leaves them be), atomically. A killed
+or time-budgeted run resumes: trials on file are skipped, trials in flight continue from
+their last segment, a torn last line is cut off, and nothing is written twice.
+``OUT/experiment.json`` pins the config hash; a directory holding another config's results
+is refused before any work starts. `summarize` merges every process's lines.
+
+Timing: the lanes run in lock step (one vmapped loop), so ``planning_seconds_per_action`` of a
+trial is the mean, over its actions, of its segment's wall time divided by the segment's loop
+iterations: the time to plan and execute one action *for all lanes at once*.
+``trial_seconds`` is the wall time of the segments it lived through.
+
+Modules:
+
+* `programs` - the trial mesh, the sharded programs and the compile cache of a cell
+* `trials`   - the scenes of a task, friction noise, `run_batch` (one batch, no files)
+* `lanes`    - `run`: the lane scheduler over every cell, `select`
+* `results`  - the trial lines on disk (JSONL, torn-line repair) and the run directory
+* `inflight` - the in-flight checkpoints of a cell's lanes
+* `progress` - the status line
+* `trap`     - the trap study (`with_trap_test`, `trap_study`)
+* `summary`  - `summarize`, summary.md / .csv / .png
+"""
+
+from pushsort_jax.evaluate.inflight import inflight_path
+from pushsort_jax.evaluate.lanes import run, select
+from pushsort_jax.evaluate.programs import (
+    TRIAL_AXIS,
+    _program,  # tests read its cache_info()
+    batched_episodes,
+    batched_init,
+    batched_segments,
+    trial_mesh,
+)
+from pushsort_jax.evaluate.results import RESULTS_GLOB, load_results, prepare_out_dir
+from pushsort_jax.evaluate.summary import SUMMARY_COLUMNS, plot_summary, summarize, write_summary
+from pushsort_jax.evaluate.trap import TRAP_THRESHOLDS, trap_study, with_trap_test
+from pushsort_jax.evaluate.trials import batch_stats, friction_scale, method_config, run_batch
+
+__all__ = [
+    "RESULTS_GLOB",
+    "SUMMARY_COLUMNS",
+    "TRAP_THRESHOLDS",
+    "TRIAL_AXIS",
+    "batch_stats",
+    "batched_episodes",
+    "batched_init",
+    "batched_segments",
+    "friction_scale",
+    "inflight_path",
+    "load_results",
+    "method_config",
+    "plot_summary",
+    "prepare_out_dir",
+    "run",
+    "run_batch",
+    "select",
+    "summarize",
+    "trap_study",
+    "trial_mesh",
+    "with_trap_test",
+    "write_summary",
+]

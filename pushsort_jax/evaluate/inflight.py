@@ -1,0 +1,60 @@
+"""In-flight checkpoints: the lanes of a cell saved after every segment, restored on resume."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from pushsort_jax import episode as episode_lib
+from pushsort_jax import files
+from pushsort_jax.evaluate.programs import TRIAL_AXIS, _from_local
+
+
+def inflight_path(out_dir: str, task: str, method: str) -> str:
+    """Where the trials in flight of one (task, method) cell are saved (this process's lanes)."""
+    cell = hashlib.sha1(f"{task}\0{method}".encode()).hexdigest()[:12]
+    process = "" if jax.process_count() == 1 else f".p{jax.process_index()}"
+    return os.path.join(out_dir, f"inflight-{cell}{process}.npz")
+
+
+def _save_inflight(path: str, meta: dict, index: np.ndarray, host: episode_lib.EpisodeState) -> None:
+    """This process's lanes (`_local_lanes`) and the lanes' bookkeeping, written atomically."""
+    arrays = {f"leaf{i}": x for i, x in enumerate(jax.tree.leaves(host))}
+    files.write_npz(path, meta=np.asarray(json.dumps(meta)), index=index, **arrays)
+
+
+def _load_inflight(path: str, meta: dict, template: episode_lib.EpisodeState, mesh: Mesh):
+    """``(carry, saved meta)`` saved by `_save_inflight` for the same cell and lanes, else None.
+
+    ``meta`` holds the keys that must match (cell, config hash, lanes, devices, processes);
+    ``template`` is the carry's structure (`jax.ShapeDtypeStruct` leaves).
+    """
+    if not os.path.exists(path):
+        return None
+    try:
+        with np.load(path) as z:
+            saved = json.loads(str(z["meta"]))
+            index = z["index"]
+            data = [z[f"leaf{i}"] for i in range(len(jax.tree.leaves(template)))]
+    except (OSError, ValueError, KeyError) as err:
+        print(f"ignoring {path}: unreadable ({err}); its trials start again", file=sys.stderr)
+        return None
+    differ = {k: (saved.get(k), v) for k, v in meta.items() if saved.get(k) != v}
+    if differ:
+        print(f"ignoring {path}: saved with " + ", ".join(f"{k} {a!r}, not {b!r}" for k, (a, b) in differ.items())
+              + "; its trials start again", file=sys.stderr)
+        return None
+    leaves, treedef = jax.tree.flatten(template)
+    for x, leaf in zip(data, leaves):
+        if x.shape[1:] != leaf.shape[1:] or x.dtype != leaf.dtype:
+            print(f"ignoring {path}: saved with another state layout; its trials start again", file=sys.stderr)
+            return None
+    sharding = NamedSharding(mesh, PartitionSpec(TRIAL_AXIS))
+    batch = leaves[0].shape[0]
+    return jax.tree.unflatten(treedef, [_from_local(index, x, batch, sharding) for x in data]), saved

@@ -1,0 +1,234 @@
+"""The run: every cell's lanes kept busy, segment by segment, results written as trials end."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
+
+from pushsort_jax import engines as engines_lib
+from pushsort_jax import episode as episode_lib
+from pushsort_jax.evaluate.inflight import _load_inflight, _save_inflight, inflight_path
+from pushsort_jax.evaluate.programs import TRIAL_AXIS, _compiled, _gather, _global, _local_lanes, _refill, trial_mesh
+from pushsort_jax.evaluate.progress import _Progress
+from pushsort_jax.evaluate.results import _repair_tail, prepare_out_dir
+from pushsort_jax.evaluate.trials import _TaskScenes, method_config
+from pushsort_jax.experiment import Experiment, Method, Task
+
+
+def select(exp: Experiment, tasks=None, methods=None) -> Experiment:
+    """The experiment restricted to (and ordered as) the named tasks and methods.
+
+    The result keeps the full experiment's config hash (`Experiment.digest` of the original
+    is what `run` pins), so runs of subsets add up to the whole table. Raises ValueError
+    naming an unknown task or method.
+    """
+    def pick(items, names, what):
+        if not names:
+            return items
+        by = {x.name: x for x in items}
+        unknown = [n for n in names if n not in by]
+        if unknown:
+            raise ValueError(f"unknown {what} {unknown[0]!r}; {exp.name} has: {', '.join(by)}")
+        return tuple(by[n] for n in names)
+
+    return dataclasses.replace(exp, tasks=pick(exp.tasks, tasks, "task"), methods=pick(exp.methods, methods, "method"),
+                               paper={k: v for k, v in exp.paper.items()
+                                      if (not tasks or k[0] in tasks) and (not methods or k[1] in methods)})
+
+
+def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset: int = 0,
+        engine: str | None = None, batch_size: int | None = None, devices=None, progress: bool = True,
+        tasks=None, methods=None, segment_actions: int = 8, time_budget: float | None = None) -> list[dict]:
+    """Run every cell's missing trials (seeds ``seed_offset .. seed_offset + trials - 1``).
+
+    ``tasks`` / ``methods`` restrict the run to those cells (see `select`). ``batch_size`` lanes
+    run at once, each advancing by segments of ``segment_actions`` actions (see the module
+    docstring). With ``time_budget`` (seconds), the run stops after the first segment that
+    ends past it, trials in flight saved; the same call continues it. Returns the rows this
+    process wrote. Validates everything before compiling anything.
+    """
+    trials = exp.trials if trials is None else trials
+    if not isinstance(trials, int) or trials < 1:
+        raise ValueError(f"trials: must be a positive int, got {trials!r}")
+    if not isinstance(seed_offset, int) or seed_offset < 0:
+        raise ValueError(f"seed_offset: must be a non-negative int, got {seed_offset!r}")
+    batch_size = exp.batch_size if batch_size is None else batch_size
+    if not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"batch_size: must be a positive int, got {batch_size!r}")
+    if not isinstance(segment_actions, int) or segment_actions < 1:
+        raise ValueError(f"segment_actions: must be a positive int, got {segment_actions!r}")
+    if time_budget is not None and not time_budget >= 0:
+        raise ValueError(f"time_budget: must be non-negative seconds, got {time_budget!r}")
+    engine_name, push_fn = engines_lib.resolve_engine(engine or exp.engine)
+    digest = exp.digest(engine_name)
+    subset = select(exp, tasks, methods)
+    existing = prepare_out_dir(out_dir, exp, digest, engine_name)
+    exp = subset
+    for method in exp.methods:
+        if method.policy is not None and not os.path.exists(method.policy):
+            raise ValueError(f"method {method.name!r}: policy checkpoint {method.policy!r} does not exist")
+
+    mesh = trial_mesh(devices)
+    num_devices = mesh.devices.size
+    batch_size = -(-batch_size // num_devices) * num_devices  # every device gets the same share
+    seeds = list(range(seed_offset, seed_offset + trials))
+    done = {(r["task"], r["method"], r["seed"]) for r in existing}
+    todo = {(t.name, m.name): [s for s in seeds if (t.name, m.name, s) not in done] for t, m in exp.cells()}
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        # Every process has read the same results before anyone appends (same todo lists).
+        multihost_utils.sync_global_devices("pushsort_eval_start")
+    name = "results.jsonl" if jax.process_count() == 1 else f"results.p{jax.process_index()}.jsonl"
+    cell_run = _CellRun(
+        results_path=os.path.join(out_dir, name), out_dir=out_dir, mesh=mesh,
+        batch_size=batch_size, segment_actions=segment_actions,
+        common=dict(config_hash=digest, engine=engine_name, device=getattr(mesh.devices.flat[0], "device_kind",
+                                                                          mesh.devices.flat[0].platform),
+                    num_devices=num_devices, host_cpus=os.cpu_count(), process=jax.process_index(),
+                    versions=episode_lib.versions()),
+        deadline=None if time_budget is None else time.perf_counter() + time_budget,
+        bar=_Progress(sum(len(v) for v in todo.values())) if progress and jax.process_index() == 0 else None)
+    _repair_tail(cell_run.results_path)
+    scenes: dict[str, tuple[_TaskScenes, episode_lib.Problem]] = {}
+    for task, method in exp.cells():
+        remaining = todo[(task.name, method.name)]
+        if not remaining:
+            continue
+        if task.name not in scenes:  # once per task, for the seeds any of its methods still needs
+            needed = sorted({s for m in exp.methods for s in todo[(task.name, m.name)]})
+            built = _TaskScenes.build(task, needed, exp.physics)
+            scenes[task.name] = built, episode_lib.Problem(
+                world=built.world, num_classes=task.scene.num_classes, eps=task.scene.eps, plan_push=push_fn)
+        if not cell_run.cell(task, method, *scenes[task.name], remaining):
+            print(f"time budget of {time_budget:g} s reached: trials in flight saved to "
+                  f"{inflight_path(out_dir, task.name, method.name)}; the same command continues",
+                  file=sys.stderr, flush=True)
+            break
+    if cell_run.bar is not None:
+        cell_run.bar.close()
+    return cell_run.written
+
+
+@dataclasses.dataclass
+class _CellRun:
+    """The lane loop of `run`, one (task, method) cell at a time (state shared across cells)."""
+
+    results_path: str
+    out_dir: str
+    mesh: Mesh
+    batch_size: int
+    segment_actions: int
+    common: dict  # fields of every result line (config hash, engine, device, versions, ...)
+    deadline: float | None
+    bar: _Progress | None
+    written: list = dataclasses.field(default_factory=list)
+
+    def cell(self, task: Task, method: Method, scenes: _TaskScenes, problem: episode_lib.Problem,
+             remaining: list[int]) -> bool:
+        """Run the cell's ``remaining`` seeds; False if the time budget stopped it."""
+        config, params = method_config(method)
+        mesh, batch = self.mesh, self.batch_size
+        spec = PartitionSpec(TRIAL_AXIS)
+        lanes: list[int | None] = [None] * batch  # the seed each lane runs (None: idle)
+        array_seeds = [remaining[0]] * batch  # whose scene arrays each lane holds
+        clock = np.zeros((batch, 2))  # per lane: wall seconds lived, sum of per-action seconds x actions
+
+        def host_inputs():
+            arrays, states, keys, execute = scenes.batch_arrays(array_seeds, task.friction_noise)
+            return tuple(_global(x, mesh, spec) for x in (arrays, states, keys, execute))
+
+        arrays, states, keys, execute = host_inputs()
+        params_g = _global(params, mesh, PartitionSpec())
+        init, segment, carry_shape, compile_seconds = _compiled(problem, config, mesh, self.segment_actions,
+                                                                arrays, states, keys, execute, params_g)
+        meta = dict(task=task.name, method=method.name, config_hash=self.common["config_hash"], batch_size=batch,
+                    num_devices=mesh.devices.size, processes=jax.process_count())
+        path = inflight_path(self.out_dir, task.name, method.name)
+        carry, stale = None, False  # stale: lanes changed since the carry was last refilled
+        restored = _load_inflight(path, meta, carry_shape, mesh)
+        if bool(np.all(_gather(np.asarray([restored is not None])))):
+            carry, saved = restored
+            # Trials written (or outside this run's seeds) since the save: their lanes go idle.
+            lanes = [s if s in remaining else None for s in saved["lanes"]]
+            array_seeds = [s if s in scenes.specs else remaining[0] for s in saved["array_seeds"]]
+            clock = np.asarray(saved["clock"], float)
+            arrays, states, keys, execute = host_inputs()
+            stale = True
+        queue = [s for s in remaining if s not in lanes]
+        label = f"{task.name} | {method.name}"
+        step = None if carry is None else _gather(carry.step)
+        while True:
+            take = np.full(batch, carry is None)
+            for i in range(batch):
+                if lanes[i] is None and queue:
+                    lanes[i] = array_seeds[i] = queue.pop(0)
+                    take[i], clock[i] = True, 0.0
+            if all(s is None for s in lanes):
+                if os.path.exists(path):
+                    os.remove(path)
+                return True
+            if take.any() or stale:
+                arrays, states, keys, execute = host_inputs()
+                fresh = init(arrays, states, keys) if take.any() else carry
+                idle = np.asarray([s is None for s in lanes])
+                carry = _refill(mesh)(fresh, fresh if carry is None else carry, _global(take, mesh, spec),
+                                      _global(idle, mesh, spec))
+                step, stale = np.where(take, 0, 0 if step is None else step), False
+            t0 = time.perf_counter()
+            carry = jax.block_until_ready(segment(arrays, execute, carry, params_g))
+            seconds = time.perf_counter() - t0
+            before, step, ended = step, _gather(carry.step), _gather(carry.done)
+            active = np.asarray([s is not None for s in lanes])
+            actions = np.where(active, step - before, 0)
+            clock[active, 0] += seconds
+            clock[:, 1] += seconds / max(1, int(actions.max())) * actions
+            finished = {i: lanes[i] for i in range(batch) if lanes[i] is not None and ended[i]}
+            index, host = _local_lanes(carry)  # one copy to the host for the lines and the checkpoint
+            lines = self._write(task, method, index, host, finished, clock, compile_seconds)
+            for i in finished:
+                lanes[i] = None
+            if self.bar is not None and finished:
+                self.bar.update(label, len(finished), len(lines), sum(r["success"] for r in lines))
+            _save_inflight(path, dict(meta, lanes=lanes, array_seeds=array_seeds, clock=clock.tolist()), index, host)
+            if self.deadline is not None and bool(np.any(_gather(np.asarray([time.perf_counter() > self.deadline])))):
+                return False
+
+    def _write(self, task, method, index, host: episode_lib.EpisodeState, finished: dict[int, int], clock,
+               compile_seconds) -> list[dict]:
+        """Append the finished lanes this process holds (``host`` at lanes ``index``), one fsynced
+        JSON line each; returns them."""
+        lines = []
+        for j, lane in enumerate(index):
+            if lane not in finished:
+                continue
+            steps = int(host.step[j])
+            failure = episode_lib.FailureReason(int(host.failure[j]))
+            # Searches run: one per executed action, plus the one that found no action or no gain.
+            plans = steps + (failure in (episode_lib.FailureReason.NO_IMPROVEMENT, episode_lib.FailureReason.NO_VALID_ACTION))
+            rewards, iterations = host.rewards[j], host.iterations[j]
+            lines.append(dict(
+                task=task.name, method=method.name, seed=finished[lane], success=bool(host.success[j]),
+                failure_reason=failure.label, steps=steps,
+                planning_seconds_per_action=clock[lane, 1] / steps if steps else clock[lane, 0],
+                trial_seconds=clock[lane, 0],
+                batch_size=self.batch_size, segment_actions=self.segment_actions, compile_seconds=compile_seconds,
+                initial_reward=float(rewards[0]), final_reward=float(rewards[steps]),
+                mean_iterations=float(np.mean(iterations[:steps])) if steps else 0.0,
+                rewards=[float(x) for x in rewards[:steps + 1]],
+                improvements=[float(x) for x in host.improvements[j][:plans]],
+                **self.common, time=time.strftime("%Y-%m-%dT%H:%M:%S%z")))
+        if lines:
+            with open(self.results_path, "a") as f:
+                f.write("".join(json.dumps(line) + "\n" for line in lines))
+                f.flush()
+                os.fsync(f.fileno())
+        self.written.extend(lines)
+        return lines

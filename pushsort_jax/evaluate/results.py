@@ -1,0 +1,98 @@
+"""Results on disk: the trial lines (JSONL, torn last line cut off) and the run directory."""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import json
+import math
+import os
+
+import jax
+import numpy as np
+
+from pushsort_jax import files
+from pushsort_jax.experiment import Experiment, to_jsonable
+
+
+RESULTS_GLOB = "results*.jsonl"
+
+
+def _read_lines(path: str) -> list[dict]:
+    rows = []
+    with open(path) as f:
+        for number, line in enumerate(f, 1):
+            if not line.endswith("\n"):
+                break  # a torn last line: the trial was not finished
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                raise ValueError(f"{path}:{number}: not a JSON line; the results file is damaged") from None
+    return rows
+
+
+def load_results(out_dir: str, digest: str | None = None) -> list[dict]:
+    """Every process's trial lines in ``out_dir``, deduplicated by (task, method, seed).
+
+    With ``digest``, a line of another config raises ValueError (results are never mixed).
+    """
+    seen: dict[tuple, dict] = {}
+    for path in sorted(glob.glob(os.path.join(out_dir, RESULTS_GLOB))):
+        for row in _read_lines(path):
+            if digest is not None and row.get("config_hash") != digest:
+                raise ValueError(f"{path}: holds results of config hash {row.get('config_hash')}, not {digest}; "
+                                 "use another --out directory")
+            seen.setdefault((row["task"], row["method"], row["seed"]), row)
+    return list(seen.values())
+
+
+def _repair_tail(path: str) -> None:
+    """Cut a torn last line (a write interrupted mid-line) so appends start on a new line."""
+    if not os.path.exists(path):
+        return
+    with open(path, "rb+") as f:
+        data = f.read()
+        if data and not data.endswith(b"\n"):
+            f.truncate(data.rfind(b"\n") + 1)
+
+
+def prepare_out_dir(out_dir: str, exp: Experiment, digest: str, engine: str) -> list[dict]:
+    """Create ``out_dir`` or check that it belongs to this config; raises ValueError if not.
+
+    Returns the trial lines already there (`load_results`)."""
+    os.makedirs(out_dir, exist_ok=True)
+    meta_path = os.path.join(out_dir, "experiment.json")
+    if os.path.exists(meta_path):
+        with open(meta_path) as f:
+            meta = json.load(f)
+        if meta.get("config_hash") != digest:
+            raise ValueError(
+                f"{out_dir} holds results of config {meta.get('name')!r} (hash {meta.get('config_hash')}, engine "
+                f"{meta.get('engine')}), not {exp.name!r} (hash {digest}, engine {engine}); use another --out directory")
+    elif jax.process_index() == 0:
+        meta = dict(name=exp.name, config_hash=digest, engine=engine, description=exp.description,
+                    config=to_jsonable(dataclasses.replace(exp, paper={})))
+        files.write_json(meta_path, meta)
+    return load_results(out_dir, digest)
+
+
+def _results_of(out_dir: str) -> tuple[dict, list[dict]]:
+    """``OUT/experiment.json`` ({} if none) and the trial lines of its config hash."""
+    meta_path = os.path.join(out_dir, "experiment.json")
+    meta = {}
+    if os.path.exists(meta_path):
+        with open(meta_path) as f:
+            meta = json.load(f)
+    rows = load_results(out_dir)
+    if "config_hash" in meta:
+        rows = [r for r in rows if r.get("config_hash") == meta["config_hash"]]
+    return meta, rows
+
+
+def _cell_stats(cell: list[dict]) -> dict:
+    steps = np.array([r["steps"] for r in cell if r["success"]], float)
+    return dict(trials=len(cell), success_rate=float(np.mean([r["success"] for r in cell])) if cell else None,
+                steps_mean=float(steps.mean()) if steps.size else None,
+                steps_sem=float(steps.std(ddof=1) / math.sqrt(steps.size)) if steps.size > 1 else None,
+                failures={k: sum(1 for r in cell if not r["success"] and r["failure_reason"] == k)
+                          for k in sorted({r["failure_reason"] for r in cell if not r["success"]})})

@@ -1,0 +1,154 @@
+"""Summaries of a run directory: the table per cell, summary.md, summary.csv and summary.png."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+
+from pushsort_jax import files
+from pushsort_jax.evaluate.results import _cell_stats, _results_of
+from pushsort_jax.evaluate.trap import trap_study
+from pushsort_jax.experiment import Experiment
+
+
+SUMMARY_COLUMNS = ("task", "method", "trials", "success_rate", "steps_mean", "steps_sem",
+                   "paper_success_rate", "paper_steps_mean")
+
+
+def summarize(exp: Experiment, out_dir: str, rows: list[dict] | None = None) -> list[dict]:
+    """Per cell: trials, success rate, mean +- s.e.m. of steps over successes, paper numbers.
+
+    ``rows``: the lines to summarize (default: ``out_dir``'s, of its config hash)."""
+    rows = _results_of(out_dir)[1] if rows is None else rows
+    table = []
+    for task, method in exp.cells():
+        cell = [r for r in rows if r["task"] == task.name and r["method"] == method.name]
+        paper = exp.paper.get((task.name, method.name))
+        table.append(dict(
+            task=task.name, method=method.name, **_cell_stats(cell),
+            paper_success_rate=paper.success_rate if paper else None,
+            paper_steps_mean=paper.steps_mean if paper else None,
+            paper_steps_sem=paper.steps_sem if paper else None,
+            planning_seconds_per_action=float(np.mean([r["planning_seconds_per_action"] for r in cell])) if cell else None,
+            devices=sorted({_device_label(r) for r in cell}),
+        ))
+    return table
+
+
+def _device_label(row: dict) -> str:
+    cpus = row.get("host_cpus")
+    return f"{row['device']} x{row['num_devices']}" + (f", {cpus} host CPU cores" if cpus else "")
+
+
+def _pct(x):
+    return "" if x is None else f"{100 * x:.0f}%"
+
+
+def _steps(mean, sem):
+    if mean is None:
+        return "n/a"
+    return f"{mean:.1f} ± {sem:.1f}" if sem is not None else f"{mean:.1f}"
+
+
+def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None) -> dict[str, str]:
+    """summary.md (the paper's layout, ours beside the paper's), summary.csv and summary.png.
+
+    Returns the paths written; without matplotlib there is no png (said on stderr)."""
+    import csv
+
+    meta, rows = _results_of(out_dir)
+    table = summarize(exp, out_dir, rows) if table is None else table
+    paths = {k: os.path.join(out_dir, f"summary.{k}") for k in ("md", "csv", "png")}
+    with files.atomic_open(paths["csv"], "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(SUMMARY_COLUMNS)
+        for r in table:
+            w.writerow(["" if r[c] is None else r[c] for c in SUMMARY_COLUMNS])
+
+    devices = sorted({_device_label(r) for r in rows})
+    lines = [f"# {exp.name}: {exp.description}", "",
+             f"Config hash {meta.get('config_hash', '?')}, engine {meta.get('engine', '?')}, devices: "
+             f"{', '.join(devices) or 'none'}.",
+             "Each cell: our success rate, then mean ± standard error of steps over the successful trials, "
+             "with the paper's number in brackets, and the trial count. Cells with fewer than 100 trials say so.", ""]
+    methods = [m.name for m in exp.methods]
+    lines.append("| task | " + " | ".join(methods) + " |")
+    lines.append("|---|" + "---|" * len(methods))
+    by = {(r["task"], r["method"]): r for r in table}
+    for task in exp.tasks:
+        cells = []
+        for m in methods:
+            r = by[(task.name, m)]
+            if not r["trials"]:
+                cells.append("not run" + (f" (paper {_pct(r['paper_success_rate'])}, "
+                                          f"{_steps(r['paper_steps_mean'], r['paper_steps_sem'])})"
+                                          if r["paper_success_rate"] is not None else ""))
+                continue
+            ours = f"**{_pct(r['success_rate'])}** {_steps(r['steps_mean'], r['steps_sem'])}"
+            paper = (f" (paper **{_pct(r['paper_success_rate'])}** {_steps(r['paper_steps_mean'], r['paper_steps_sem'])})"
+                     if r["paper_success_rate"] is not None else "")
+            count = f", {'only ' if r['trials'] < 100 else ''}{r['trials']} trials"
+            cells.append(ours + paper + count)
+        lines.append(f"| {task.name} | " + " | ".join(cells) + " |")
+    failures = [f"- {r['task']} | {r['method']}: " + ", ".join(f"{k} {v}" for k, v in r["failures"].items())
+                for r in table if r["failures"]]
+    if failures:
+        lines += ["", "Failure reasons (count):", *failures]
+    timing = [f"- {r['task']} | {r['method']}: {r['planning_seconds_per_action']:.2f} s per action of a batch "
+              f"({'; '.join(r['devices'])})" for r in table if r["planning_seconds_per_action"] is not None]
+    if timing:
+        lines += ["", "Planning time (the lanes plan and execute each action in lock step):", *timing]
+    study = trap_study(exp, out_dir, rows=rows)
+    if study:
+        lines += ["", "IsTrapped's improvement test applied afterwards to the trap-off cells (`evaluate.with_trap_test`; "
+                  "exact: a trial is the same until the test fires). nu = 0.05 is the paper's.", "",
+                  "| task | method | nu | success | steps | failures |", "|---|---|---|---|---|---|"]
+        for r in study:
+            nu = "off (as run)" if r["nu"] is None else f"{r['nu']:g}"
+            fails = ", ".join(f"{k} {v}" for k, v in r["failures"].items())
+            lines.append(f"| {r['task']} | {r['method']} | {nu} | {_pct(r['success_rate'])} of {r['trials']} | "
+                         f"{_steps(r['steps_mean'], r['steps_sem'])} | {fails} |")
+    with files.atomic_open(paths["md"]) as f:
+        f.write("\n".join(lines) + "\n")
+    try:
+        plot_summary(exp, table, paths["png"])
+    except ImportError as err:  # e.g. a GPU host with only the wheels the run needs
+        print(f"summary.png not written: {err}", file=sys.stderr)
+        del paths["png"]
+    return paths
+
+
+def plot_summary(exp: Experiment, table: list[dict], path: str) -> None:
+    """Success and steps per cell, ours as bars, the paper's as black marks (Figs. 5-6 style)."""
+    from pushsort_jax.show import figure
+
+    methods = [m.name for m in exp.methods]
+    tasks = [t.name for t in exp.tasks]
+    by = {(r["task"], r["method"]): r for r in table}
+    fig = figure(max(8, 1.6 * len(tasks) * max(1, len(methods)) / 2), 4.2)
+    axes = fig.subplots(1, 2)
+    width = 0.8 / len(methods)
+    x = np.arange(len(tasks))
+    for j, m in enumerate(methods):
+        offs = x - 0.4 + width * (j + 0.5)
+        rate = [100 * (by[(t, m)]["success_rate"] or 0) for t in tasks]
+        steps = [by[(t, m)]["steps_mean"] or 0 for t in tasks]
+        sem = [by[(t, m)]["steps_sem"] or 0 for t in tasks]
+        axes[0].bar(offs, rate, width, label=m)
+        axes[1].bar(offs, steps, width, yerr=sem, label=m)
+        for ax, key, scale in ((axes[0], "paper_success_rate", 100), (axes[1], "paper_steps_mean", 1)):
+            pts = [(o, by[(t, m)][key] * scale) for o, t in zip(offs, tasks) if by[(t, m)][key] is not None]
+            if pts:
+                ax.scatter(*zip(*pts), marker="_", s=200, color="black", zorder=3,
+                           label="paper" if j == 0 and key == "paper_success_rate" else None)
+    axes[0].set_ylabel("success (%)")
+    axes[1].set_ylabel("steps (successful trials)")
+    for ax in axes:
+        ax.set_xticks(x, tasks, rotation=30, ha="right", fontsize=8)
+    axes[0].set_ylim(0, 105)
+    axes[0].legend(fontsize=7, loc="lower left")
+    fig.suptitle(f"{exp.name}: ours (bars) and the paper (black marks)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)

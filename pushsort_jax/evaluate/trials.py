@@ -1,0 +1,118 @@
+"""Trials of one batch: scenes shared by a task's methods, friction noise, `run_batch`."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import numpy as np
+from jax.sharding import PartitionSpec
+
+from pushsort_jax import engines as engines_lib
+from pushsort_jax import episode as episode_lib
+from pushsort_jax import world as world_lib
+from pushsort_jax.evaluate.programs import TRIAL_AXIS, _global, _program, trial_mesh
+from pushsort_jax.experiment import Method, Task
+from pushsort_jax.pytree import stack
+from pushsort_jax.scene import sample_scene
+
+
+def friction_scale(seed: int, num_objects: int, noise: float) -> np.ndarray:
+    """1 + p z per object (Table III), redrawn while below 0.05; ones when p = 0."""
+    if noise == 0:
+        return np.ones(num_objects, np.float32)
+    rng = np.random.default_rng([seed, 7477])
+    out = 1.0 + noise * rng.standard_normal(num_objects)
+    while np.any(out < 0.05):
+        bad = out < 0.05
+        out[bad] = 1.0 + noise * rng.standard_normal(int(bad.sum()))
+    return out.astype(np.float32)
+
+
+@dataclasses.dataclass
+class _TaskScenes:
+    """Scenes of one task, sampled once and shared by its methods (paired comparisons)."""
+
+    world: world_lib.World
+    specs: dict[int, object]
+
+    @classmethod
+    def build(cls, task: Task, seeds, physics) -> "_TaskScenes":
+        specs = {}
+        for seed in seeds:
+            try:
+                specs[seed] = sample_scene(task.scene, seed=seed)
+            except ValueError as err:
+                raise ValueError(f"task {task.name!r}, seed {seed}: {err}") from None
+        first = next(iter(specs.values()))
+        world = world_lib.cached_world(world_lib.Layout.of(first), physics)
+        for seed, spec in specs.items():
+            if world_lib.Layout.of(spec) != world.layout:
+                raise ValueError(f"task {task.name!r}: scene of seed {seed} has another layout than seed "
+                                 f"{next(iter(specs))} (object shapes or obstacle count differ)")
+        return cls(world=world, specs=specs)
+
+    def batch_arrays(self, seeds: list[int], friction_noise: float = 0.0):
+        """Host arrays of a batch: (arrays, states, key data, execute arrays)."""
+        specs = [self.specs[s] for s in seeds]
+        arrays = [world_lib.scene_arrays(s) for s in specs]
+        execute = [world_lib.scene_arrays(s, friction_scale(seed, s.num_objects, friction_noise))
+                   for s, seed in zip(specs, seeds)]
+        states = [world_lib.initial_state(s) for s in specs]
+        keys = np.stack([np.asarray(jax.random.key_data(jax.random.key(seed))) for seed in seeds])
+        return stack(arrays, np), stack(states, np), keys, stack(execute, np)
+
+
+def method_config(method: Method) -> tuple:
+    """The method's closed-loop config and its policy params: with the learned rollout policy
+    of ``method.policy`` loaded (`policy.load_policy`) if it names one, else as it is and None."""
+    if method.policy is None:
+        return method.planner, None
+    from pushsort_jax import policy as policy_lib
+
+    rollout_policy, params = policy_lib.load_policy(method.policy)
+    return dataclasses.replace(method.planner, rollout_policy=rollout_policy), params
+
+
+def run_batch(specs, config: episode_lib.PlannerConfig, *, seeds=None, engine: str = "auto",
+              physics: world_lib.PhysicsConfig = world_lib.PhysicsConfig(), policy_params=None,
+              friction_noise: float = 0.0, devices=None) -> episode_lib.EpisodeState:
+    """Closed-loop episodes of one batch of scenes (same layout) as ONE sharded program.
+
+    The notebook-sized entry point: ``specs`` (a list of `SceneSpec`), a planner config, and
+    per-trial PRNG seeds (default 0..B-1). Returns the batched `episode.EpisodeState` as host
+    numpy arrays (``out.success[b]``, ``out.step[b]``, ``out.rewards[b, t]``, ...).
+    """
+    specs = list(specs)
+    if not specs:
+        raise ValueError("specs: need at least one scene")
+    seeds = list(range(len(specs))) if seeds is None else list(seeds)
+    if len(seeds) != len(specs):
+        raise ValueError(f"seeds: {len(seeds)} seeds for {len(specs)} scenes")
+    engine_name, push_fn = engines_lib.resolve_engine(engine)
+    world = world_lib.cached_world(world_lib.Layout.of(specs[0]), physics)
+    for i, spec in enumerate(specs):
+        if world_lib.Layout.of(spec) != world.layout:
+            raise ValueError(f"specs[{i}]: another layout than specs[0] (object shapes, obstacle count or workspace)")
+    scenes = _TaskScenes(world=world, specs=dict(zip(seeds, specs)))
+    mesh = trial_mesh(devices)
+    pad = -len(specs) % mesh.devices.size
+    batch = seeds + [seeds[0]] * pad
+    arrays, states, keys, execute = scenes.batch_arrays(batch, friction_noise)
+    problem = episode_lib.Problem(world=world, num_classes=specs[0].num_classes, eps=specs[0].eps, plan_push=push_fn)
+    spec = PartitionSpec(TRIAL_AXIS)
+    out = _program(problem, config, mesh)(
+        _global(arrays, mesh, spec), _global(states, mesh, spec), _global(keys, mesh, spec),
+        _global(execute, mesh, spec), _global(policy_params, mesh, PartitionSpec()))
+    out = out.replace(key=jax.random.key_data(out.key))  # host numpy cannot hold typed keys
+    return jax.tree.map(lambda x: np.asarray(x)[: len(specs)], out)
+
+
+def batch_stats(out: episode_lib.EpisodeState) -> dict:
+    """Success rate and mean +- s.e.m. of steps over the successes, as the paper reports them."""
+    success = np.asarray(out.success)
+    steps = np.asarray(out.step)[success].astype(float)
+    return dict(trials=int(success.size), success_rate=float(success.mean()),
+                steps_mean=float(steps.mean()) if steps.size else None,
+                steps_sem=float(steps.std(ddof=1) / math.sqrt(steps.size)) if steps.size > 1 else None)
