@@ -22,7 +22,7 @@ alpha per object (the sum of its disjoint parts' coverages, so a U-shape has no 
 
 Padding: an object whose class is negative is not drawn, nor is an obstacle whose half
 extents are zero. That lets one compiled renderer draw scenes with fewer objects or
-obstacles than the layout has slots (the autoencoder's training images, `training.py`).
+obstacles than the layout has slots (the autoencoder's training images, `training.images`).
 """
 
 from __future__ import annotations
