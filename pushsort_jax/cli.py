@@ -113,57 +113,25 @@ def cmd_solve(args, parser) -> int:
 
     if args.variant not in mcts_lib.EXPLOITATION_TERMS:
         parser.error(f"--variant must be one of {sorted(mcts_lib.EXPLOITATION_TERMS)}, got {args.variant!r}")
-    import jax
+    from pushsort_jax import episode, solving
 
-    from pushsort_jax import episode, show
-    from pushsort_jax.experiment import to_jsonable
-    from pushsort_jax.scene import sample_scene
-
-    engine, push_fn = _engine(args, parser)
-    rollout, policy_params = episode.uniform_rollout, None
-    if args.policy is not None:
-        from pushsort_jax import policy as policy_lib
-
-        try:
-            rollout, policy_params = policy_lib.load_policy(args.policy)
-        except (ValueError, OSError) as err:
-            parser.error(f"--policy: {err}")
+    engine, _ = _engine(args, parser)
     config = episode.PlannerConfig(
         planner=mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves, rollout_depth=args.depth,
                                  variant=args.variant),
         lam=args.lam,
         use_trap_test=args.trap_test,
         max_steps=args.max_steps,
-        rollout_policy=rollout,
     )
     try:
-        spec = sample_scene(dist, seed=args.seed)
-    except ValueError as err:
-        parser.error(str(err))
-    os.makedirs(args.out, exist_ok=True)
-    print(f"engine: {engine}   device: {jax.devices()[0].platform}   scene: {spec.num_objects} objects, "
-          f"{spec.num_classes} classes, {len(spec.obstacles)} obstacles, seed {args.seed}", flush=True)
-    print(f"planner: n_max {args.iterations}, K {args.leaves}, d_max {args.depth}, variant {args.variant}, "
-          f"lambda {args.lam}, rollout policy {args.policy or 'uniform'}  (the first step includes compilation)",
-          flush=True)
-
-    def line(row):
-        print(f"step {row['step']:3d}  g(x) {row['reward']:+9.4f}  g_hat {row['best_reward']:+9.4f}  "
-              f"action {row['action']}  contact {int(row['contact'])}  {row['seconds']:6.2f}s", flush=True)
-
-    result, carry = episode.solve(spec, config, jax.random.key(args.seed), push_fn=push_fn, on_step=line,
-                                  policy_params=policy_params)
-    result.update(engine=engine, config=to_jsonable(config), scene=to_jsonable(dist), seed=args.seed,
-                  versions=episode.versions())
-    with open(os.path.join(args.out, "result.json"), "w") as f:
-        json.dump(result, f, indent=1)
-    steps = result["steps"]
-    gif = os.path.join(args.out, "episode.gif")
-    show.save_gif(gif, spec, carry.object_poses[: steps + 1], carry.pusher_poses[: steps + 1],
-                  [f"step {t}  g={float(carry.rewards[t]):+.3f}" for t in range(steps + 1)])
+        result = solving.solve_and_save(dist, config, args.out, seed=args.seed, engine=engine, policy=args.policy,
+                                        log=lambda line: print(line, flush=True))
+    except ValueError as err:  # the library names its argument; ``policy`` is the flag --policy
+        message = str(err)
+        parser.error(f"--{message}" if message.startswith("policy: ") else message)
     status = "sorted" if result["success"] else f"failed ({result['failure_reason']})"
-    print(f"{status} after {steps} steps; {result['planning_seconds_per_action']:.2f} s planning per action; "
-          f"wrote {os.path.join(args.out, 'result.json')} and {gif}")
+    print(f"{status} after {result['steps']} steps; {result['planning_seconds_per_action']:.2f} s planning per action; "
+          f"wrote {result['paths']['result']} and {result['paths']['gif']}")
     return 0 if result["success"] else 1
 
 

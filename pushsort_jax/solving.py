@@ -1,0 +1,67 @@
+"""One random scene sorted by the closed loop and saved: what ``pushsort solve`` runs.
+
+`solve_and_save` is the library function; `cli.py` only maps the command's flags onto
+`scene.SceneDistribution` and `episode.PlannerConfig` and turns its ValueError into one line.
+A notebook calls it with the same dataclasses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import jax
+
+from pushsort_jax import engines
+from pushsort_jax import episode as episode_lib
+from pushsort_jax import files
+from pushsort_jax.experiment import to_jsonable
+from pushsort_jax.scene import SceneDistribution, sample_scene
+
+
+def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, out: str, *, seed: int = 0,
+                   engine: str = "auto", policy: str | None = None, log=print) -> dict:
+    """Sort the scene of ``seed`` from ``dist`` with Algorithm 1 (`episode.solve`); write
+    ``OUT/result.json`` and ``OUT/episode.gif``.
+
+    ``config.planner`` is the search (an `mcts.MCTSConfig` for MCTS); ``policy``, a learned
+    rollout policy's checkpoint directory (`policy.load_policy`), replaces
+    ``config.rollout_policy``; ``log`` gets the header and one line per executed action.
+    Returns `episode.solve`'s result dict with engine, config, scene, seed, versions and the
+    ``paths`` written. Raises ValueError naming the engine, the policy or the scene.
+    """
+    from pushsort_jax import show
+
+    engine, push_fn = engines.resolve_engine(engine)
+    policy_params = None
+    if policy is not None:
+        from pushsort_jax import policy as policy_lib
+
+        try:
+            rollout, policy_params = policy_lib.load_policy(policy)
+        except (ValueError, OSError) as err:
+            raise ValueError(f"policy: {err}") from None
+        config = dataclasses.replace(config, rollout_policy=rollout)
+    spec = sample_scene(dist, seed=seed)
+    os.makedirs(out, exist_ok=True)
+    search = config.planner
+    log(f"engine: {engine}   device: {jax.devices()[0].platform}   scene: {spec.num_objects} objects, "
+        f"{spec.num_classes} classes, {len(spec.obstacles)} obstacles, seed {seed}")
+    log(f"planner: n_max {search.max_iterations}, K {search.num_leaves}, d_max {search.rollout_depth}, "
+        f"variant {search.variant}, lambda {config.lam}, rollout policy {policy or 'uniform'}  "
+        "(the first step includes compilation)")
+
+    def line(row):
+        log(f"step {row['step']:3d}  g(x) {row['reward']:+9.4f}  g_hat {row['best_reward']:+9.4f}  "
+            f"action {row['action']}  contact {int(row['contact'])}  {row['seconds']:6.2f}s")
+
+    result, carry = episode_lib.solve(spec, config, jax.random.key(seed), push_fn=push_fn, on_step=line,
+                                      policy_params=policy_params)
+    result.update(engine=engine, config=to_jsonable(config), scene=to_jsonable(dist), seed=seed,
+                  versions=episode_lib.versions())
+    paths = dict(result=os.path.join(out, "result.json"), gif=os.path.join(out, "episode.gif"))
+    files.write_json(paths["result"], result)
+    steps = result["steps"]
+    show.save_gif(paths["gif"], spec, carry.object_poses[: steps + 1], carry.pusher_poses[: steps + 1],
+                  [f"step {t}  g={float(carry.rewards[t]):+.3f}" for t in range(steps + 1)])
+    return dict(result, paths=paths)
