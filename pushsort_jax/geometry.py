@@ -53,6 +53,28 @@ def box_footprint(center_xy: jax.Array, yaw: jax.Array, half_extents: jax.Array)
     return center_xy + local @ rotation.T
 
 
+def polygons_overlap(a, b, gap: float = 0.0, xp=jnp):
+    """Separating-axis test of two convex polygons ``a [K, 2]`` and ``b [L, 2]``: True unless
+    some edge normal of either separates them by more than ``gap`` metres.
+
+    The one overlap test of the package, for host code and jitted code alike: ``xp`` is
+    ``jax.numpy`` (default; jit- and vmap-able, `world.path_blocked`, `training.images`) or
+    ``numpy`` (scene generation and validation on the host, `scene.rects_overlap`, which must
+    not trace: it runs thousands of times per scene, and its arithmetic fixes which scene a
+    seed gives). Both run the same operations in the same order.
+    """
+    separated = []
+    for poly in (a, b):
+        edges = xp.roll(poly, -1, axis=0) - poly
+        normals = xp.stack([edges[:, 1], -edges[:, 0]], 1)
+        normals = normals / xp.linalg.norm(normals, axis=1, keepdims=True)
+        pa, pb = a @ normals.T, b @ normals.T
+        separated.append(xp.any((pa.min(0) - pb.max(0) > gap) | (pb.min(0) - pa.max(0) > gap)))
+        if xp is np and separated[-1]:
+            return False  # on the host the first separating axis decides (the samplers' hot loop)
+    return ~(separated[0] | separated[1])
+
+
 def _cross(a: jax.Array, b: jax.Array) -> jax.Array:
     return a[0] * b[1] - a[1] * b[0]
 

@@ -18,6 +18,8 @@ from typing import Literal, Sequence
 
 import numpy as np
 
+from pushsort_jax.geometry import polygons_overlap
+
 Shape = Literal["cube", "u"]
 SHAPES: tuple[str, ...] = ("cube", "u")
 
@@ -176,21 +178,9 @@ def object_rects(shape: str, pose) -> list[np.ndarray]:
     return out
 
 
-def _separated(a: np.ndarray, b: np.ndarray, gap: float) -> bool:
-    """True if convex polygons a and b are more than ``gap`` apart along some edge normal."""
-    for poly in (a, b):
-        edges = np.roll(poly, -1, axis=0) - poly
-        normals = np.stack([edges[:, 1], -edges[:, 0]], 1)
-        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-        pa, pb = a @ normals.T, b @ normals.T
-        if np.any((pa.min(0) - pb.max(0) > gap) | (pb.min(0) - pa.max(0) > gap)):
-            return True
-    return False
-
-
 def rects_overlap(rects_a: Sequence[np.ndarray], rects_b: Sequence[np.ndarray], gap: float = 0.0) -> bool:
-    """True if any box of a comes within ``gap`` of any box of b (separating-axis test)."""
-    return any(not _separated(ra, rb, gap) for ra in rects_a for rb in rects_b)
+    """True if any box of a comes within ``gap`` of any box of b (`geometry.polygons_overlap`)."""
+    return any(bool(polygons_overlap(ra, rb, gap, xp=np)) for ra in rects_a for rb in rects_b)
 
 
 def inside_workspace(rects: Sequence[np.ndarray], workspace) -> bool:
@@ -347,7 +337,9 @@ def sample_scene(dist: SceneDistribution, seed: int, max_tries: int = 50) -> Sce
     """Draw a valid, unsorted scene. The same ``(dist, seed)`` always gives the same scene.
 
     Raises ValueError (naming ``packing`` / ``num_obstacles``) if the distribution's density
-    cannot be placed in the workspace.
+    cannot be placed in the workspace. Evaluation results depend on which scene a seed
+    gives, so this sampler's draws stay as they are; the autoencoder's images come from
+    another distribution, `training.sample_image_scene` (JAX, on the device).
     """
     rng = np.random.default_rng(seed)
     shapes = dist.shapes

@@ -39,7 +39,7 @@ import mujoco
 import numpy as np
 
 from pushsort_jax import scene as scene_lib
-from pushsort_jax.geometry import box_footprint
+from pushsort_jax.geometry import box_footprint, polygons_overlap
 from pushsort_jax.pytree import pytree_dataclass
 from pushsort_jax.scene import SceneSpec
 
@@ -470,19 +470,6 @@ def obstacle_footprints(arrays: SceneArrays) -> jax.Array:
     return jax.vmap(rect_vertices)(arrays.obstacle_poses, arrays.obstacle_half_extents)
 
 
-def _rects_overlap(a: jax.Array, b: jax.Array) -> jax.Array:
-    """Separating-axis test of two convex quadrilaterals ``[4, 2]``: True if they overlap."""
-
-    def axes(poly):
-        e = jnp.roll(poly, -1, axis=0) - poly
-        return jnp.stack([e[:, 1], -e[:, 0]], 1)
-
-    n = jnp.concatenate([axes(a), axes(b)])  # [8, 2]
-    pa, pb = a @ n.T, b @ n.T  # [4, 8]
-    separated = (pa.min(0) > pb.max(0)) | (pb.min(0) > pa.max(0))
-    return ~jnp.any(separated)
-
-
 def _inside(points: jax.Array, workspace: tuple[float, float]) -> jax.Array:
     w, h = workspace
     return jnp.all((jnp.abs(points[..., 0]) <= w / 2) & (jnp.abs(points[..., 1]) <= h / 2))
@@ -521,7 +508,7 @@ def path_blocked(world: World, arrays: SceneArrays, pusher_pose: jax.Array, acti
     if world.num_obstacles == 0:
         return outside
     obstacles = obstacle_footprints(arrays)
-    hits = jax.vmap(lambda r: jax.vmap(lambda o: _rects_overlap(r, o))(obstacles))(rects)
+    hits = jax.vmap(lambda r: jax.vmap(lambda o: polygons_overlap(r, o))(obstacles))(rects)
     return outside | jnp.any(hits)
 
 

@@ -10,22 +10,15 @@ import jax.numpy as jnp
 from pushsort_jax import render as render_lib
 from pushsort_jax import scene as scene_lib
 from pushsort_jax import world as world_lib
+from pushsort_jax.geometry import box_footprint, polygons_overlap
 from pushsort_jax.training.presets import AutoencoderTrainConfig, ImageDistribution
 from pushsort_jax.world import SceneArrays, WorldState
 
 
 def _boxes_overlap(centre_a, yaw_a, half_a, centre_b, yaw_b, half_b, gap) -> jax.Array:
-    """Separating-axis test of two rotated rectangles: True unless some edge normal separates
-    them by more than ``gap``. (Centres ``[2]``, yaws ``[]``, half extents ``[2]``.)"""
-    def frame(yaw):
-        c, s = jnp.cos(yaw), jnp.sin(yaw)
-        return jnp.array([[c, s], [-s, c]])  # rows: the rectangle's x and y axes
-
-    fa, fb = frame(yaw_a), frame(yaw_b)
-    axes = jnp.concatenate([fa, fb])  # [4, 2]
-    reach_a = jnp.abs(axes @ fa.T) @ half_a  # half-width of a's projection on every axis
-    reach_b = jnp.abs(axes @ fb.T) @ half_b
-    return jnp.all(jnp.abs(axes @ (centre_b - centre_a)) <= reach_a + reach_b + gap)
+    """`geometry.polygons_overlap` of two rotated rectangles given as centres ``[2]``, yaws
+    ``[]`` and half extents ``[2]``."""
+    return polygons_overlap(box_footprint(centre_a, yaw_a, half_a), box_footprint(centre_b, yaw_b, half_b), gap)
 
 
 def _first(ok: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -42,6 +35,12 @@ def sample_image_scene(dist: ImageDistribution, key: jax.Array) -> tuple[SceneAr
     aspect ratio 1-4, Sec. VI-A) 3 cm from cubes and each other, and the pusher (heading a
     multiple of 45 degrees) 1 cm from everything and, where a proposal allows, within 6 cm of
     a cube. A cube with no fitting proposal is left out. For ONE scene; vmap it.
+
+    Not `scene.sample_scene`, on purpose: that is the host (numpy) rejection sampler whose
+    seeds fix the evaluation's scenes, one `SceneDistribution` with fixed counts; this one
+    draws other scenes (counts, classes and packing vary per image; cubes only; padded to
+    fixed slots for one compiled renderer) and runs jitted on the device for every batch, so
+    no image is stored. Both use the one overlap test, `geometry.polygons_overlap`.
     """
     n_slots, m_slots = dist.objects[1], dist.obstacles[1]
     w, h = dist.workspace
