@@ -5,7 +5,8 @@ The public API; implementation modules sit behind it:
 * `scene`     - scene specs and random scene distributions (Sec. II, VI-A)
 * `world`     - MJCF, the actions and their validity (Sec. V-A)
 * `geometry`, `objective` - convex-hull distances, g(x) and Sorted(x) (Eq. 1-7)
-* `tree`, `mcts` - the search tree and batched-leaf MCTS (Sec. IV, V-C, Eq. 8-10)
+* `tree`, `mcts` - the search tree and batched-leaf MCTS (Sec. IV, V-C, Eq. 8-10); `Planner`,
+  the protocol that MCTS and the baselines satisfy
 * `episode`   - the closed loop of Algorithm 1 (Sec. V-B), one trial, vmappable
 * `baselines` - the other planners of Table I (Sec. VI-B)
 * `experiment`, `evaluate` - the experiments of Sec. VI: configs, batched sharded runs, summaries
@@ -19,7 +20,7 @@ from pushsort_jax.engines.mjx import push
 from pushsort_jax.episode import PlannerConfig, Problem, run_episode, solve
 from pushsort_jax.evaluate import batch_stats, run_batch
 from pushsort_jax.experiment import Experiment, Method, PaperResult, Task, load_experiment
-from pushsort_jax.mcts import MCTSConfig
+from pushsort_jax.mcts import MCTSConfig, Planner
 from pushsort_jax.objective import heuristic_reward, is_sorted
 from pushsort_jax.scene import (
     ObjectSpec,
@@ -53,6 +54,7 @@ __all__ = [
     "MCTSConfig",
     "Method",
     "PaperResult",
+    "Planner",
     "PlannerConfig",
     "Problem",
     "Task",

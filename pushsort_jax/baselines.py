@@ -1,6 +1,6 @@
 """The baselines of Sec. VI-B (Table I), as planners of the closed loop of Algorithm 1.
 
-Every planner here follows the protocol of `mcts.Plan`: a frozen dataclass with
+Every planner here satisfies the protocol `mcts.Planner`: a frozen dataclass with
 ``init_memory`` and ``plan(model, key, state, memory, rollout_policy) -> (Plan, memory)``
 for ONE state, so that `episode.run_episode` runs each of them with the same action space,
 physics and termination rules as "Ours", batched over trials by the same ``jax.vmap``.

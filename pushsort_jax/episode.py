@@ -96,7 +96,7 @@ class PlannerConfig:
     Attributes:
       planner: what computes (a*, g_hat) in each step: an `mcts.MCTSConfig` ("Ours",
         "Ours-avg", "MCTS-no-rollout") or a baseline of `baselines` (Sec. VI-B). Anything
-        with the ``init_memory`` and ``plan`` methods that `mcts.Plan` describes works.
+        satisfying the protocol `mcts.Planner` (``init_memory`` and ``plan``) works.
       lam: lambda of the reward (Eq. 3-5).
       trap_threshold: nu of IsTrapped (Sec. V-B); default 0.05, the paper's.
       use_trap_test: whether IsTrapped's (g_hat - g(x)) / |g(x)| < nu test ends an episode.
@@ -115,7 +115,7 @@ class PlannerConfig:
         is always Sorted(x) of Eq. (2). Swap it for a research variant (another term mix).
     """
 
-    planner: Any = mcts_lib.MCTSConfig()
+    planner: mcts_lib.Planner = mcts_lib.MCTSConfig()
     lam: float = DEFAULT_LAMBDA
     trap_threshold: float = 0.05
     use_trap_test: bool = False
@@ -134,7 +134,7 @@ class PlannerConfig:
             raise ValueError(f"use_trap_test: must be True or False, got {self.use_trap_test!r}")
         for name in ("init_memory", "plan"):
             if not callable(getattr(self.planner, name, None)):
-                raise ValueError(f"planner: {type(self.planner).__name__} has no {name}() (see mcts.Plan)")
+                raise ValueError(f"planner: {type(self.planner).__name__} has no {name}() (see mcts.Planner)")
         if not callable(self.reward_fn):
             raise ValueError(f"reward_fn: must be callable, got {self.reward_fn!r}")
         if not callable(self.rollout_policy):
@@ -333,7 +333,7 @@ def run_episode(problem: Problem, config: PlannerConfig, arrays: SceneArrays, st
     """A whole episode of Algorithm 1 for one trial, as one `lax.while_loop`.
 
     Vmap it over trials (``arrays``, ``state``, ``key`` batched; ``policy_params`` not) for a
-    batch evaluation; `evaluate.run_trials` does that and shards the trials over devices.
+    batch evaluation; `evaluate.run_batch` does that and shards the trials over devices.
     """
     execute_arrays = arrays if execute_arrays is None else execute_arrays
     carry = init_episode(problem, config, arrays, state, key)

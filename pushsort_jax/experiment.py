@@ -67,7 +67,9 @@ class Method:
 
     Attributes:
       name: e.g. ``"Ours"``.
-      planner: the closed loop's configuration (planner, lambda, nu, step cap, ...).
+      planner: the closed loop's configuration, an `episode.PlannerConfig` (its own
+        ``planner`` is the search, an `mcts.Planner`; lambda, nu, step cap, ...). The name
+        stays: config hashes are computed from the field names (see `mcts.Planner`).
       policy: path of a learned-policy checkpoint (`policy.load_policy`), or None for the
         uniform rollout policy.
     """

@@ -99,7 +99,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable, Union
+from typing import Any, Callable, Protocol, Union, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -302,7 +302,7 @@ class MCTSConfig:
         elif not callable(self.variant):
             raise ValueError(f"variant must be a name or a callable, got {self.variant!r}")
 
-    # -- the Planner protocol (see `Plan`): how the closed loop calls MCTS ------------------
+    # -- the `Planner` protocol: how the closed loop calls MCTS ------------------------------
 
     def init_memory(self, state: State, num_actions: int):
         """Algorithm 1 re-initialises the tree every step: no memory, unless ``reuse_tree``,
@@ -431,12 +431,7 @@ def relative_improvement(best_reward: jax.Array, root_reward: jax.Array) -> jax.
 class Plan:
     """What a planner hands the closed loop for one state: ``a*, g_hat`` of Algorithm 1.
 
-    Every planner (MCTS here, the baselines of `baselines`) is a frozen dataclass with
-
-    * ``init_memory(state, num_actions) -> memory``, a pytree carried between steps;
-    * ``plan(model, key, state, memory, rollout_policy) -> (Plan, memory)``, for ONE state;
-      the returned memory is what the next step sees if ``Plan.action`` gets executed (the
-      episode ends otherwise).
+    Every `Planner` (MCTS here, the baselines of `baselines`) returns one from ``plan``.
 
     Attributes:
       action: ``i32[]`` the action to execute (-1 if there is none).
@@ -456,6 +451,32 @@ class Plan:
     q_values: jax.Array
     num_iterations: jax.Array
     no_valid_action: jax.Array
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """The planner protocol: what the closed loop (`episode`) calls for ``a*, g_hat`` in each
+    step of Algorithm 1, the one definition of it.
+
+    `MCTSConfig` and every baseline of `baselines` satisfy it structurally (frozen dataclasses
+    with these two methods; none inherits from it); `episode.PlannerConfig` checks it, and
+    tests/test_planner_protocol.py checks every planner of the package.
+
+    "Planner" names three nested things; the fields keep their names because the config
+    hashes of saved results (`experiment.Experiment.digest`) are computed from them:
+
+    * a `Planner` (this protocol): `MCTSConfig` or a baseline, the search of one state;
+    * `episode.PlannerConfig`: the closed loop's config; its field ``planner`` is a Planner;
+    * `experiment.Method`: a column; its field ``planner`` is a PlannerConfig.
+    """
+
+    def init_memory(self, state: State, num_actions: int) -> Any:
+        """The memory before the first step: a pytree carried between steps (``()`` for none)."""
+
+    def plan(self, model: SearchModel, key: jax.Array, state: State, memory: Any,
+             rollout_policy: RolloutPolicy) -> tuple[Plan, Any]:
+        """``(Plan, memory)`` for ONE state; the memory is what the next step sees if
+        ``Plan.action`` gets executed (the episode ends otherwise)."""
 
 
 @pytree_dataclass
