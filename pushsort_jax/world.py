@@ -470,6 +470,11 @@ def obstacle_footprints(arrays: SceneArrays) -> jax.Array:
     return jax.vmap(rect_vertices)(arrays.obstacle_poses, arrays.obstacle_half_extents)
 
 
+# main's `push_touches_nothing` (merged after this branch) still calls it by this name; point it
+# at `polygons_overlap` when the branches meet, then drop the alias.
+_rects_overlap = polygons_overlap
+
+
 def _inside(points: jax.Array, workspace: tuple[float, float]) -> jax.Array:
     w, h = workspace
     return jnp.all((jnp.abs(points[..., 0]) <= w / 2) & (jnp.abs(points[..., 1]) <= h / 2))
