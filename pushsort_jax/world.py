@@ -470,11 +470,6 @@ def obstacle_footprints(arrays: SceneArrays) -> jax.Array:
     return jax.vmap(rect_vertices)(arrays.obstacle_poses, arrays.obstacle_half_extents)
 
 
-# main's `push_touches_nothing` (merged after this branch) still calls it by this name; point it
-# at `polygons_overlap` when the branches meet, then drop the alias.
-_rects_overlap = polygons_overlap
-
-
 def _inside(points: jax.Array, workspace: tuple[float, float]) -> jax.Array:
     w, h = workspace
     return jnp.all((jnp.abs(points[..., 0]) <= w / 2) & (jnp.abs(points[..., 1]) <= h / 2))
@@ -548,7 +543,7 @@ def push_touches_nothing(world: World, state: WorldState, end: jax.Array) -> jax
     half = jnp.asarray(world.layout.pusher_half_extents) + contact_free_margin(world)
     pusher = jax.vmap(rect_vertices, in_axes=(0, None))(poses, half)  # [S, 4, 2]
     objects = object_footprints(world, state)  # [N, 4, 2]
-    hits = jax.vmap(lambda r: jax.vmap(lambda o: _rects_overlap(r, o))(objects))(pusher)
+    hits = jax.vmap(lambda r: jax.vmap(lambda o: polygons_overlap(r, o))(objects))(pusher)
     return ~jnp.any(hits)
 
 
