@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
+import re
 import sys
 import time
 
@@ -23,6 +23,16 @@ def _positive_int(name):
         return value
 
     return parse
+
+
+def _library_error(parser, err: ValueError, flags: dict) -> None:
+    """The library's ValueError names its field first (``field: ...`` or ``field must ...``);
+    one line naming the flag of that field instead (``flags``: field -> flag), exit 2."""
+    message = str(err)
+    field = re.match(r"\w+", message)
+    if field and field.group() in flags:
+        message = flags[field.group()] + message[field.end():]
+    parser.error(message)
 
 
 def _scene_args(p: argparse.ArgumentParser) -> None:
@@ -69,11 +79,13 @@ def cmd_show(args, parser) -> int:
     from pushsort_jax.demo import greedy_pushes
     from pushsort_jax.scene import sample_scene
 
-    os.makedirs(args.out, exist_ok=True)
+    from pushsort_jax import files
+
     try:
+        files.make_dir(args.out)
         spec = sample_scene(dist, seed=args.seed)
     except ValueError as err:
-        parser.error(str(err))
+        _library_error(parser, err, {"out": "--out"})
     png = os.path.join(args.out, "scene.png")
     show.save_png(png, spec, title=f"{spec.num_objects} objects, {spec.num_classes} classes, seed {args.seed}")
     print(f"wrote {png}")
@@ -90,8 +102,7 @@ def cmd_show(args, parser) -> int:
                   [f"step {i}  g={g:+.3f}" for i, g in enumerate(frames["rewards"])])
     summary = {k: frames[k] for k in ("rewards", "sorted", "actions")}
     summary["seconds"] = time.perf_counter() - t0
-    with open(os.path.join(args.out, "pushes.json"), "w") as f:
-        json.dump(summary, f, indent=1)
+    files.write_json(os.path.join(args.out, "pushes.json"), summary)
     print(f"wrote {gif}")
     return 0
 
@@ -126,9 +137,8 @@ def cmd_solve(args, parser) -> int:
     try:
         result = solving.solve_and_save(dist, config, args.out, seed=args.seed, engine=engine, policy=args.policy,
                                         log=lambda line: print(line, flush=True))
-    except ValueError as err:  # the library names its argument; ``policy`` is the flag --policy
-        message = str(err)
-        parser.error(f"--{message}" if message.startswith("policy: ") else message)
+    except ValueError as err:  # the library names its argument; say the flag
+        _library_error(parser, err, {"policy": "--policy", "out": "--out", "max_iterations": "--iterations"})
     status = "sorted" if result["success"] else f"failed ({result['failure_reason']})"
     print(f"{status} after {result['steps']} steps; {result['planning_seconds_per_action']:.2f} s planning per action; "
           f"wrote {result['paths']['result']} and {result['paths']['gif']}")
@@ -185,7 +195,9 @@ def cmd_eval(args, parser) -> int:
         else:
             evaluate.prepare_out_dir(out, exp, exp.digest(engine_name), engine_name)
     except ValueError as err:
-        parser.error(str(err))
+        _library_error(parser, err, {"out": "--out", "batch_size": "--batch-size", "trials": "--trials",
+                                     "seed_offset": "--seed-offset", "segment_actions": "--segment-actions",
+                                     "time_budget": "--time-budget"})
     if jax.process_index() == 0:
         paths = evaluate.write_summary(exp, out)
         with open(paths["md"]) as f:

@@ -13,6 +13,17 @@ import os
 import numpy as np
 
 
+def make_dir(path: str, field: str = "out") -> None:
+    """Create directory ``path`` (and its parents) and check that it is writable; a ValueError
+    naming ``field`` and the path otherwise (the CLI maps ``out`` to ``--out``)."""
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"{field}: cannot create directory {path!r} ({err.strerror or err})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise ValueError(f"{field}: cannot write to directory {path!r}")
+
+
 @contextlib.contextmanager
 def atomic_open(path: str, mode: str = "w", **kwargs):
     """``open(path, mode)`` whose content appears at ``path`` only when the block completes."""

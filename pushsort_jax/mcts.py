@@ -336,6 +336,22 @@ class MCTSConfig:
         """Number of tree nodes: root + one per iteration (+ a reused subtree)."""
         return (2 if self.reuse_tree else 1) * self.max_iterations + 1
 
+    def check_memory(self, root_state: State, num_actions: int, *, lanes: int = 1, device=None,
+                     field: str = "max_iterations") -> int:
+        """The bytes of ``lanes`` search trees (`tree.tree_bytes`: ``capacity`` nodes of
+        ``root_state``'s shape); a ValueError naming ``field`` if they exceed the free memory
+        of ``device`` (`free_memory_bytes`). Call it before allocating: a tree that does not
+        fit otherwise ends in RESOURCE_EXHAUSTED after compiling."""
+        needed = lanes * tree_lib.tree_bytes(root_state, num_actions, self.capacity)
+        free = free_memory_bytes(device)
+        if free is not None and needed > free:
+            per_node = needed / (lanes * self.capacity)
+            raise ValueError(
+                f"{field}: max_iterations {self.max_iterations} needs {_gib(needed)} of search trees "
+                f"({self.capacity} nodes x {per_node:.0f} bytes x {lanes} lane(s)), but the "
+                f"{_device(device).platform} device has {_gib(free)} free")
+        return needed
+
     @property
     def exploitation_fn(self) -> ExploitationFn:
         if isinstance(self.variant, str):
@@ -816,3 +832,30 @@ def search(
         no_valid_action=~jnp.any(exists),
         tree=tree,
     )
+
+
+def _device(device=None):
+    return jax.devices()[0] if device is None else device
+
+
+def _gib(num_bytes: float) -> str:
+    return f"{num_bytes / 2**30:.1f} GiB"
+
+
+def free_memory_bytes(device=None) -> int | None:
+    """Free memory of ``device`` (default: the first): ``bytes_limit - bytes_in_use`` of its
+    ``memory_stats()`` where the backend reports them (GPU, TPU), else the host's available
+    physical memory (CPU); None if neither is known."""
+    import os
+
+    stats = None
+    try:
+        stats = _device(device).memory_stats()
+    except Exception:  # backends without memory statistics
+        stats = None
+    if stats and "bytes_limit" in stats:
+        return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0))
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None

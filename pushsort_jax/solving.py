@@ -15,6 +15,8 @@ import jax
 from pushsort_jax import engines
 from pushsort_jax import episode as episode_lib
 from pushsort_jax import files
+from pushsort_jax import mcts as mcts_lib
+from pushsort_jax import world as world_lib
 from pushsort_jax.experiment import to_jsonable
 from pushsort_jax.scene import SceneDistribution, sample_scene
 
@@ -43,7 +45,9 @@ def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, o
             raise ValueError(f"policy: {err}") from None
         config = dataclasses.replace(config, rollout_policy=rollout)
     spec = sample_scene(dist, seed=seed)
-    os.makedirs(out, exist_ok=True)
+    if isinstance(config.planner, mcts_lib.MCTSConfig):  # before the tree is allocated
+        config.planner.check_memory(world_lib.initial_state(spec), world_lib.NUM_ACTIONS)
+    files.make_dir(out)
     search = config.planner
     log(f"engine: {engine}   device: {jax.devices()[0].platform}   scene: {spec.num_objects} objects, "
         f"{spec.num_classes} classes, {len(spec.obstacles)} obstacles, seed {seed}")

@@ -22,6 +22,7 @@ queries, writing new nodes, the Eq. (8)-(9) backup); the search itself is in
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import jax
@@ -148,6 +149,19 @@ def init_tree(
         ),
         num_nodes=jnp.asarray(1, jnp.int32),
     )
+
+
+def tree_bytes(root_state: State, num_actions: int, capacity: int) -> int:
+    """Bytes of the `Tree` that `init_tree` builds for this state and capacity, from its
+    array shapes (`jax.eval_shape`: nothing is allocated). ``root_state`` may hold
+    `jax.ShapeDtypeStruct`s."""
+    shape = jax.eval_shape(
+        lambda state, reward, mask: init_tree(state, reward, mask, capacity),
+        root_state,
+        jax.ShapeDtypeStruct((), jnp.float32),
+        jax.ShapeDtypeStruct((num_actions,), jnp.bool_),
+    )
+    return sum(math.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(shape))
 
 
 def untried_actions(tree: Tree, node: jax.Array) -> jax.Array:

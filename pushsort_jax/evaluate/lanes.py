@@ -43,6 +43,28 @@ def select(exp: Experiment, tasks=None, methods=None) -> Experiment:
                                       if (not tasks or k[0] in tasks) and (not methods or k[1] in methods)})
 
 
+def check_memory(exp: Experiment, lanes: int, device=None) -> None:
+    """Every MCTS method's ``lanes`` search trees, on every task's scenes, fit the free memory
+    of ``device`` (`mcts.MCTSConfig.check_memory`); a ValueError naming ``batch_size`` and the
+    cell otherwise, before anything is allocated or compiled."""
+    from pushsort_jax import mcts as mcts_lib
+    from pushsort_jax import world as world_lib
+    from pushsort_jax.scene import sample_scene
+
+    for task in exp.tasks:
+        state = None
+        for method in exp.methods:
+            search = method.planner.planner
+            if not isinstance(search, mcts_lib.MCTSConfig):
+                continue
+            if state is None:
+                state = world_lib.initial_state(sample_scene(task.scene, seed=0))
+            try:
+                search.check_memory(state, world_lib.NUM_ACTIONS, lanes=lanes, device=device, field="batch_size")
+            except ValueError as err:
+                raise ValueError(f"{err} (method {method.name!r}, task {task.name!r}; lower the batch size)") from None
+
+
 def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset: int = 0,
         engine: str | None = None, batch_size: int | None = None, devices=None, progress: bool = True,
         tasks=None, methods=None, segment_actions: int = 8, time_budget: float | None = None) -> list[dict]:
@@ -78,6 +100,7 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     mesh = trial_mesh(devices)
     num_devices = mesh.devices.size
     batch_size = -(-batch_size // num_devices) * num_devices  # every device gets the same share
+    check_memory(exp, batch_size // num_devices, mesh.devices.flat[0])
     seeds = list(range(seed_offset, seed_offset + trials))
     done = {(r["task"], r["method"], r["seed"]) for r in existing}
     todo = {(t.name, m.name): [s for s in seeds if (t.name, m.name, s) not in done] for t, m in exp.cells()}

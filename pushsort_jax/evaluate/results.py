@@ -60,7 +60,7 @@ def prepare_out_dir(out_dir: str, exp: Experiment, digest: str, engine: str) -> 
     """Create ``out_dir`` or check that it belongs to this config; raises ValueError if not.
 
     Returns the trial lines already there (`load_results`)."""
-    os.makedirs(out_dir, exist_ok=True)
+    files.make_dir(out_dir)
     meta_path = os.path.join(out_dir, "experiment.json")
     if os.path.exists(meta_path):
         with open(meta_path) as f:
