@@ -1,0 +1,95 @@
+"""Bad flags a new user might type: each ends in one line naming the flag, exit 2, no traceback.
+
+Table-driven and in process (`cli.main`), so the whole table costs seconds: none of these
+inputs may reach the closed loop or a compile (the fixture makes that a failure).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from pushsort_jax import cli
+
+FORBIDDEN = "/proc/forbidden/x"  # a directory nobody can create
+
+# (argv, the flag the message must name)
+BAD = [
+    # pushsort solve
+    (["solve", "--objects", "0"], "--objects"),
+    (["solve", "--objects", "ten"], "--objects"),
+    (["solve", "--classes", "1"], "--classes"),
+    (["solve", "--classes", "11"], "--classes"),
+    (["solve", "--obstacles", "-1"], "--obstacles"),
+    (["solve", "--obstacles", "4"], "--obstacles"),
+    (["solve", "--u-share", "1.5"], "--u-share"),
+    (["solve", "--u-share", "nan"], "--u-share"),
+    (["solve", "--seed", "x"], "--seed"),
+    (["solve", "--iterations", "0"], "--iterations"),
+    (["solve", "--iterations", "abc"], "--iterations"),
+    (["solve", "--iterations", "1000000000000", "--leaves", "1"], "--iterations"),
+    (["solve", "--leaves", "0"], "--leaves"),
+    (["solve", "--leaves", "300", "--iterations", "200"], "--leaves"),
+    (["solve", "--depth", "-1"], "--depth"),
+    (["solve", "--max-steps", "0"], "--max-steps"),
+    (["solve", "--lam", "0"], "--lam"),
+    (["solve", "--lam", "-1"], "--lam"),
+    (["solve", "--variant", "mean"], "--variant"),
+    (["solve", "--engine", "bullet"], "--engine"),
+    (["solve", "--iterations", "8", "--policy", "no/such/checkpoint"], "--policy"),
+    (["solve", "--iterations", "8", "--out", FORBIDDEN], "--out"),
+    # pushsort eval
+    (["eval", "smoke", "--trials", "0"], "--trials"),
+    (["eval", "smoke", "--trials", "many"], "--trials"),
+    (["eval", "smoke", "--seed-offset", "-1"], "--seed-offset"),
+    (["eval", "smoke", "--batch-size", "0"], "--batch-size"),
+    (["eval", "smoke", "--batch-size", "1000000000000"], "--batch-size"),
+    (["eval", "smoke", "--segment-actions", "0"], "--segment-actions"),
+    (["eval", "smoke", "--time-budget", "-1"], "--time-budget"),
+    (["eval", "smoke", "--out", FORBIDDEN], "--out"),
+    (["eval", "smoke", "--coordinator", "localhost:1234"], "--coordinator"),
+    (["eval", "smoke", "--coordinator", "localhost:1", "--num-processes", "2", "--process-id", "5"], "--process-id"),
+    # pushsort show
+    (["show", "--pushes", "-1"], "--pushes"),
+    (["show", "--objects", "0"], "--objects"),
+    (["show", "--classes", "1"], "--classes"),
+    (["show", "--u-share", "-0.5"], "--u-share"),
+    (["show", "--out", FORBIDDEN], "--out"),
+    # pushsort train (flag parsing only)
+    (["train", "autoencoder"], "--out"),
+    (["train", "autoencoder", "--out", "ae", "--epochs", "0"], "--epochs"),
+    (["train", "collect", "--out", "data", "--objects", "1"], "--objects"),
+    (["train", "policy", "--out", "p", "--data", "d", "--encoder", "e", "--lr", "0"], "--lr"),
+]
+
+
+@pytest.fixture
+def no_compile(monkeypatch, tmp_path):
+    """Run in an empty directory; reaching the closed loop or an eval program fails the test."""
+    from pushsort_jax import episode
+    from pushsort_jax.evaluate import lanes
+
+    def reached(*args, **kwargs):
+        raise AssertionError("a bad input reached the closed loop (a compile)")
+
+    monkeypatch.setattr(episode, "solve", reached)
+    monkeypatch.setattr(lanes, "_compiled", reached)
+    monkeypatch.chdir(tmp_path)
+
+
+@pytest.mark.parametrize("argv, flag", BAD, ids=[" ".join(argv) for argv, _ in BAD])
+def test_bad_input_is_one_line_naming_the_flag(argv, flag, no_compile, capsys):
+    try:
+        code = cli.main(argv)
+    except SystemExit as stop:
+        code = stop.code
+    out, err = capsys.readouterr()
+    assert code == 2, (code, out, err)
+    assert "Traceback" not in out + err
+    error_lines = [line for line in err.splitlines() if ": error: " in line]
+    assert len(error_lines) == 1, err
+    assert flag in error_lines[0], err
+
+
+def test_the_table_is_long_enough():
+    assert len(BAD) >= 30
+    assert {argv[0] for argv, _ in BAD} == {"solve", "eval", "show", "train"}
