@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import re
 import sys
@@ -35,29 +36,45 @@ def _library_error(parser, err: ValueError, flags: dict) -> None:
     parser.error(message)
 
 
+def _default(cls, name: str):
+    """The default of field ``name`` of dataclass ``cls``: the CLI's defaults come from there."""
+    (field,) = [f for f in dataclasses.fields(cls) if f.name == name]
+    return field.default
+
+
+CLI_OBJECTS = 10  # fewer than SceneDistribution's 20: `pushsort solve` is a first try
+CLI_ITERATIONS = 200  # fewer than MCTSConfig's (the paper's) 500, for the same reason
+CLI_LEAVES = 8  # more than MCTSConfig's 1: waves of 8 leaves are faster on a GPU
+
+
 def _scene_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--objects", type=_positive_int("--objects"), default=10, help="number of objects (default 10)")
-    p.add_argument("--classes", type=_positive_int("--classes"), default=2, help="number of classes, 2..objects (default 2)")
-    p.add_argument("--obstacles", type=int, default=0, help="number of obstacles (default 0)")
-    p.add_argument("--u-share", type=float, default=0.0, help="fraction of U-shaped objects in [0, 1] (default 0)")
+    from pushsort_jax.scene import SceneDistribution as D
+
+    p.add_argument("--objects", type=_positive_int("--objects"), default=CLI_OBJECTS,
+                   help=f"number of objects (default {CLI_OBJECTS}, the CLI's; SceneDistribution.num_objects is "
+                        f"{_default(D, 'num_objects')})")
+    p.add_argument("--classes", type=_positive_int("--classes"), default=_default(D, "num_classes"),
+                   help="number of classes, 2..objects (default: SceneDistribution.num_classes, %(default)s)")
+    p.add_argument("--obstacles", type=int, default=_default(D, "num_obstacles"),
+                   help="number of obstacles, 0..3 (default: SceneDistribution.num_obstacles, %(default)s)")
+    p.add_argument("--u-share", type=float, default=_default(D, "u_share"),
+                   help="fraction of U-shaped objects in [0, 1] (default: SceneDistribution.u_share, %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
 
 
 def _distribution(args, parser):
+    """The `SceneDistribution` of the scene flags; its own checks, one line naming the flag."""
     from pushsort_jax.scene import SceneDistribution
 
-    if args.classes < 2 or args.classes > args.objects:
-        parser.error(f"--classes must be in [2, --objects={args.objects}], got {args.classes}")
-    if args.obstacles < 0 or args.obstacles > 3:
+    if args.obstacles > 3:  # the CLI's limit (Fig. 5/6 use 1..3), not the dataclass's
         parser.error(f"--obstacles must be in [0, 3], got {args.obstacles}")
-    if not 0.0 <= args.u_share <= 1.0:
-        parser.error(f"--u-share must be in [0, 1], got {args.u_share}")
     try:
         return SceneDistribution(
             num_objects=args.objects, num_classes=args.classes, num_obstacles=args.obstacles, u_share=args.u_share
         )
     except ValueError as err:
-        parser.error(str(err))
+        _library_error(parser, err, {"num_objects": "--objects", "num_classes": "--classes",
+                                     "num_obstacles": "--obstacles", "u_share": "--u-share"})
 
 
 def _engine(args, parser):
@@ -107,38 +124,32 @@ def cmd_show(args, parser) -> int:
     return 0
 
 
+SOLVE_FLAGS = {"max_iterations": "--iterations", "num_leaves": "--leaves", "rollout_depth": "--depth",
+               "variant": "--variant", "lam": "--lam", "max_steps": "--max-steps", "policy": "--policy",
+               "out": "--out"}  # library field -> flag of `pushsort solve`
+
+
 def cmd_solve(args, parser) -> int:
     """Sort one random scene with MCTS (Algorithm 1) and write result.json and episode.gif."""
     dist = _distribution(args, parser)
-    if args.iterations < 1:
-        parser.error(f"--iterations must be at least 1, got {args.iterations}")
-    if not 1 <= args.leaves <= args.iterations:
-        parser.error(f"--leaves must be in [1, --iterations={args.iterations}], got {args.leaves}")
-    if args.depth < 0:
-        parser.error(f"--depth must be non-negative, got {args.depth}")
-    if args.max_steps < 1:
-        parser.error(f"--max-steps must be at least 1, got {args.max_steps}")
-    if not args.lam > 0:
-        parser.error(f"--lam must be positive, got {args.lam}")
-    from pushsort_jax import mcts as mcts_lib
+    from pushsort_jax import episode, mcts as mcts_lib, solving
 
-    if args.variant not in mcts_lib.EXPLOITATION_TERMS:
-        parser.error(f"--variant must be one of {sorted(mcts_lib.EXPLOITATION_TERMS)}, got {args.variant!r}")
-    from pushsort_jax import episode, solving
-
+    try:  # the dataclasses check the values; their field names become the flags
+        config = episode.PlannerConfig(
+            planner=mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves,
+                                        rollout_depth=args.depth, variant=args.variant),
+            lam=args.lam,
+            use_trap_test=args.trap_test,
+            max_steps=args.max_steps,
+        )
+    except ValueError as err:
+        _library_error(parser, err, SOLVE_FLAGS)
     engine, _ = _engine(args, parser)
-    config = episode.PlannerConfig(
-        planner=mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves, rollout_depth=args.depth,
-                                 variant=args.variant),
-        lam=args.lam,
-        use_trap_test=args.trap_test,
-        max_steps=args.max_steps,
-    )
     try:
         result = solving.solve_and_save(dist, config, args.out, seed=args.seed, engine=engine, policy=args.policy,
                                         log=lambda line: print(line, flush=True))
     except ValueError as err:  # the library names its argument; say the flag
-        _library_error(parser, err, {"policy": "--policy", "out": "--out", "max_iterations": "--iterations"})
+        _library_error(parser, err, SOLVE_FLAGS)
     status = "sorted" if result["success"] else f"failed ({result['failure_reason']})"
     print(f"{status} after {result['steps']} steps; {result['planning_seconds_per_action']:.2f} s planning per action; "
           f"wrote {result['paths']['result']} and {result['paths']['gif']}")
@@ -149,16 +160,6 @@ def cmd_eval(args, parser) -> int:
     """Run an experiment config's trials (resumable), then write its summary."""
     from pushsort_jax import evaluate, experiment
 
-    if args.trials is not None and args.trials < 1:
-        parser.error(f"--trials must be at least 1, got {args.trials}")
-    if args.seed_offset < 0:
-        parser.error(f"--seed-offset must be non-negative, got {args.seed_offset}")
-    if args.batch_size is not None and args.batch_size < 1:
-        parser.error(f"--batch-size must be at least 1, got {args.batch_size}")
-    if args.segment_actions < 1:
-        parser.error(f"--segment-actions must be at least 1, got {args.segment_actions}")
-    if args.time_budget is not None and not args.time_budget >= 0:
-        parser.error(f"--time-budget must be non-negative seconds, got {args.time_budget}")
     try:
         exp = experiment.load_experiment(args.config)
     except ValueError as err:
@@ -197,7 +198,7 @@ def cmd_eval(args, parser) -> int:
     except ValueError as err:
         _library_error(parser, err, {"out": "--out", "batch_size": "--batch-size", "trials": "--trials",
                                      "seed_offset": "--seed-offset", "segment_actions": "--segment-actions",
-                                     "time_budget": "--time-budget"})
+                                     "time_budget": "--time-budget"})  # evaluate.run checks the values
     if jax.process_index() == 0:
         paths = evaluate.write_summary(exp, out)
         with open(paths["md"]) as f:
@@ -217,14 +218,26 @@ def main(argv=None) -> int:
     p.set_defaults(func=cmd_show, subparser=p)
     p = sub.add_parser("solve", help="sort one random scene with MCTS (Algorithm 1)")
     _scene_args(p)
-    p.add_argument("--iterations", type=int, default=200, help="MCTS iterations n_max per action (default 200; the paper: 500)")
-    p.add_argument("--leaves", type=int, default=8, help="leaves K expanded per wave (default 8)")
-    p.add_argument("--depth", type=int, default=3, help="rollout depth d_max (default 3)")
-    p.add_argument("--variant", default="max", help="tree policy: max (Ours) or avg (Ours-avg)")
-    p.add_argument("--lam", type=float, default=100.0, help="lambda of the reward (default 100 = episode.DEFAULT_LAMBDA)")
-    p.add_argument("--trap-test", action="store_true",
-                   help="stop when a search improves g by less than nu = 5%% (IsTrapped as in Algorithm 1; off by default)")
-    p.add_argument("--max-steps", type=int, default=150, help="step cap (default 150)")
+    from pushsort_jax import episode, mcts as mcts_lib
+
+    M, P = mcts_lib.MCTSConfig, episode.PlannerConfig
+    p.add_argument("--iterations", type=int, default=CLI_ITERATIONS,
+                   help=f"MCTS iterations n_max per action (default {CLI_ITERATIONS}, the CLI's, for a quick first run; "
+                        f"MCTSConfig.max_iterations, the paper's, is {_default(M, 'max_iterations')})")
+    p.add_argument("--leaves", type=int, default=CLI_LEAVES,
+                   help=f"leaves K expanded per wave (default {CLI_LEAVES}, the CLI's; MCTSConfig.num_leaves is "
+                        f"{_default(M, 'num_leaves')})")
+    p.add_argument("--depth", type=int, default=_default(M, "rollout_depth"),
+                   help="rollout depth d_max (default: MCTSConfig.rollout_depth, %(default)s)")
+    p.add_argument("--variant", default=_default(M, "variant"),
+                   help="tree policy: max (Ours) or avg (Ours-avg) (default: MCTSConfig.variant, %(default)s)")
+    p.add_argument("--lam", type=float, default=_default(P, "lam"),
+                   help="lambda of the reward (default: PlannerConfig.lam, %(default)s)")
+    p.add_argument("--trap-test", action="store_true", default=_default(P, "use_trap_test"),
+                   help="stop when a search improves g by less than nu = 5%% (IsTrapped as in Algorithm 1; "
+                        "default: PlannerConfig.use_trap_test, off)")
+    p.add_argument("--max-steps", type=int, default=_default(P, "max_steps"),
+                   help="step cap (default: PlannerConfig.max_steps, %(default)s)")
     p.add_argument("--engine", default="auto", help=ENGINE_HELP)
     p.add_argument("--policy", default=None, metavar="PATH",
                    help="learned rollout policy checkpoint (pushsort train policy); default: uniform random")

@@ -154,14 +154,22 @@ def init_tree(
 def tree_bytes(root_state: State, num_actions: int, capacity: int) -> int:
     """Bytes of the `Tree` that `init_tree` builds for this state and capacity, from its
     array shapes (`jax.eval_shape`: nothing is allocated). ``root_state`` may hold
-    `jax.ShapeDtypeStruct`s."""
-    shape = jax.eval_shape(
-        lambda state, reward, mask: init_tree(state, reward, mask, capacity),
-        root_state,
-        jax.ShapeDtypeStruct((), jnp.float32),
-        jax.ShapeDtypeStruct((num_actions,), jnp.bool_),
-    )
-    return sum(math.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(shape))
+    `jax.ShapeDtypeStruct`s. Every array but ``num_nodes`` has a leading node axis, so the
+    bytes are affine in the capacity: measured at capacities 1 and 2 (a huge capacity would
+    not fit jax's int32 indices)."""
+
+    def measure(c):
+        shape = jax.eval_shape(
+            lambda state, reward, mask: init_tree(state, reward, mask, c),
+            root_state,
+            jax.ShapeDtypeStruct((), jnp.float32),
+            jax.ShapeDtypeStruct((num_actions,), jnp.bool_),
+        )
+        return sum(math.prod(x.shape) * x.dtype.itemsize for x in jax.tree.leaves(shape))
+
+    one, two = measure(1), measure(2)
+    per_node = two - one
+    return one + per_node * (capacity - 1)
 
 
 def untried_actions(tree: Tree, node: jax.Array) -> jax.Array:

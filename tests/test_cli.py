@@ -13,14 +13,14 @@ from pushsort_jax import cli
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["solve", "--classes", "1"], "--classes must be in [2, --objects=10], got 1"),
-        (["solve", "--objects", "4", "--classes", "5"], "--classes must be in [2, --objects=4], got 5"),
-        (["solve", "--iterations", "0"], "--iterations must be at least 1, got 0"),
-        (["solve", "--leaves", "300"], "--leaves must be in [1, --iterations=200], got 300"),
-        (["solve", "--variant", "best"], "--variant must be one of ['avg', 'max'], got 'best'"),
+        (["solve", "--classes", "1"], "--classes: sorting needs at least 2 classes, got 1"),
+        (["solve", "--objects", "4", "--classes", "5"], "--classes: 5 classes need at least as many objects, got num_objects=4"),
+        (["solve", "--iterations", "0"], "--iterations must be >= 1, got 0"),
+        (["solve", "--leaves", "300"], "--leaves (300) exceeds the iteration budget per block (min_iterations=200)"),
+        (["solve", "--variant", "best"], "--variant must be one of ['avg', 'max'] or a callable, got 'best'"),
         (["solve", "--engine", "box2d"], "--engine must be one of"),
-        (["solve", "--depth", "-1"], "--depth must be non-negative, got -1"),
-        (["show", "--u-share", "2"], "--u-share must be in [0, 1], got 2.0"),
+        (["solve", "--depth", "-1"], "--depth must be >= 0, got -1"),
+        (["show", "--u-share", "2"], "--u-share: must be in [0, 1], got 2.0"),
         (["show", "--objects", "zero"], "--objects must be an integer"),
     ],
 )
