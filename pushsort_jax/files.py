@@ -1,7 +1,7 @@
 """Files a reader never sees half-written: a temporary file, fsync, then `os.replace`.
 
-Results, summaries, in-flight trials, checkpoints' metadata and training data all go through
-here, so an interrupted job leaves either the old file or the new one, never a torn one.
+Results, summaries, in-flight trials, checkpoints' metadata, training data, figures and GIFs all
+go through here, so an interrupted job leaves either the old file or the new one, never a torn one.
 """
 
 from __future__ import annotations
@@ -37,6 +37,28 @@ def atomic_open(path: str, mode: str = "w", **kwargs):
     finally:
         if os.path.exists(tmp):
             os.remove(tmp)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str):
+    """A temporary path, with ``path``'s extension, for writers that take a file name
+    (matplotlib, Pillow infer the format from it); renamed to ``path`` when the block completes."""
+    root, ext = os.path.splitext(path)
+    tmp = f"{root}.tmp-{os.getpid()}{ext}"
+    try:
+        yield tmp
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def save_figure(path: str, fig, **savefig_kwargs) -> None:
+    """``fig.savefig(path, **savefig_kwargs)``, atomically (the format from the extension)."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, **savefig_kwargs)
 
 
 def write_json(path: str, data) -> None:

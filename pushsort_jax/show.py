@@ -9,6 +9,7 @@ import numpy as np
 from matplotlib import animation, patches
 from matplotlib.figure import Figure
 
+from pushsort_jax import files
 from pushsort_jax import scene as scene_lib
 
 CLASS_COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf")
@@ -65,7 +66,7 @@ def save_png(path, spec, object_poses=None, pusher_pose=None, title=None, size: 
     ax = fig.add_subplot()
     draw_state(ax, spec, object_poses, pusher_pose, title)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    files.save_figure(path, fig, dpi=100)
 
 
 def save_gif(path, spec, object_poses: Sequence, pusher_poses: Sequence, titles: Sequence[str] | None = None,
@@ -85,4 +86,5 @@ def save_gif(path, spec, object_poses: Sequence, pusher_poses: Sequence, titles:
         draw_state(ax, spec, object_poses[t], pusher_poses[t], titles[t] if titles else f"step {t}")
 
     anim = animation.FuncAnimation(fig, frame, frames=len(object_poses))
-    anim.save(path, writer=animation.PillowWriter(fps=fps))
+    with files.atomic_path(path) as tmp:
+        anim.save(tmp, writer=animation.PillowWriter(fps=fps))

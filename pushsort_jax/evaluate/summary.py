@@ -151,4 +151,4 @@ def plot_summary(exp: Experiment, table: list[dict], path: str) -> None:
     axes[0].legend(fontsize=7, loc="lower left")
     fig.suptitle(f"{exp.name}: ours (bars) and the paper (black marks)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    files.save_figure(path, fig, dpi=110)

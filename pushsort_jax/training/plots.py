@@ -24,5 +24,4 @@ def plot_history(path: str, history: list[dict], title: str, keys=("train_loss",
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    with files.atomic_open(path, "wb") as f:
-        fig.savefig(f, format="png", dpi=100)
+    files.save_figure(path, fig, format="png", dpi=100)
