@@ -32,15 +32,9 @@ import jax.numpy as jnp
 
 from pushsort_jax import mcts as mcts_lib
 from pushsort_jax.mcts import Plan, SearchModel, masked_categorical, relative_improvement, where_tree
+from pushsort_jax.pytree import check_positive
 
 NEG_INF = -jnp.inf
-
-
-def _check_positive(obj, *names):
-    for name in names:
-        value = getattr(obj, name)
-        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-            raise ValueError(f"{name}: must be a positive int, got {value!r}")
 
 
 def _broadcast(state, n: int):
@@ -112,7 +106,7 @@ class GreedyRollout:
     num_leaves: int = 8
 
     def __post_init__(self):
-        _check_positive(self, "num_rollouts", "rollout_depth", "num_leaves")
+        check_positive(self, "num_rollouts", "rollout_depth", "num_leaves", integer=True)
         if self.num_leaves > self.num_rollouts:
             raise ValueError(f"num_leaves: {self.num_leaves} exceeds num_rollouts={self.num_rollouts}")
 
@@ -178,7 +172,7 @@ class IteratedLocalSearch:
     num_leaves: int = 8
 
     def __post_init__(self):
-        _check_positive(self, "num_iterations", "depth", "num_leaves")
+        check_positive(self, "num_iterations", "depth", "num_leaves", integer=True)
         if self.num_leaves > self.num_iterations:
             raise ValueError(f"num_leaves: {self.num_leaves} exceeds num_iterations={self.num_iterations}")
 

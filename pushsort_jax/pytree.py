@@ -1,4 +1,5 @@
-"""Frozen dataclasses that are JAX pytrees (every field an array or a pytree)."""
+"""Frozen dataclasses that are JAX pytrees (every field an array or a pytree), and the
+checks and stacking they share."""
 
 from __future__ import annotations
 
@@ -20,6 +21,18 @@ def assert_shape(x, shape: tuple, name: str = "array") -> None:
     """Static shape check at trace time (shapes are static, so this costs nothing at run time)."""
     if tuple(x.shape) != tuple(shape):
         raise ValueError(f"{name}: expected shape {tuple(shape)}, got {tuple(x.shape)}")
+
+
+def check_positive(obj, *names: str, integer: bool = False) -> None:
+    """A ValueError naming the first field of ``names`` of dataclass ``obj`` that is not
+    positive (with ``integer``: not a positive Python int; bools are not ints here)."""
+    for name in names:
+        value = getattr(obj, name)
+        if integer:
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name}: must be a positive int, got {value!r}")
+        elif not value > 0:
+            raise ValueError(f"{name}: must be positive, got {value}")
 
 
 def stack(trees, xp=jax.numpy):

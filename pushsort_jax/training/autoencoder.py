@@ -15,8 +15,9 @@ import optax
 from pushsort_jax import policy as policy_lib
 from pushsort_jax import render as render_lib
 from pushsort_jax.policy import AutoencoderConfig, CheckpointError, Checkpointer
+from pushsort_jax.pytree import check_positive
 from pushsort_jax.training.images import sample_images
-from pushsort_jax.training.loop import _check_positive, _epoch_loop, _log, _progress
+from pushsort_jax.training.loop import _epoch_loop, _log, _progress
 from pushsort_jax.training.presets import _RESUMABLE, KEY_IMPL, AutoencoderTrainConfig, _identity
 
 
@@ -57,7 +58,7 @@ def train_autoencoder(config: AutoencoderTrainConfig, out: str, time_budget: flo
     image indices, then the validation MSE over ``val_images`` held-out images. The first
     line also reports the validation MSE of a blank-floor image (the trivial baseline).
     """
-    _check_positive(config, ("num_images", "val_images", "batch_size", "learning_rate", "epochs"))
+    check_positive(config, "num_images", "val_images", "batch_size", "learning_rate", "epochs")
     if config.num_images < config.batch_size:
         raise ValueError(f"num_images: must be at least batch_size ({config.batch_size}), got {config.num_images}")
     store = Checkpointer(out, "autoencoder", dict(model=policy_lib.config_to_dict(config.model),

@@ -71,10 +71,3 @@ def _epoch_loop(store: Checkpointer, state: dict, epochs: int, run_epoch: Callab
     store.close()
     return dict(history=history, start_epoch=start, epochs_done=last, stopped_early=stopped, out=store.directory,
                 state=state)
-
-
-def _check_positive(config, names):
-    for name in names:
-        value = getattr(config, name)
-        if not value > 0:
-            raise ValueError(f"{name}: must be positive, got {value}")

@@ -18,9 +18,10 @@ from pushsort_jax import policy as policy_lib
 from pushsort_jax import render as render_lib
 from pushsort_jax import world as world_lib
 from pushsort_jax.policy import CheckpointError, Checkpointer, PolicyConfig
+from pushsort_jax.pytree import check_positive
 from pushsort_jax.training.autoencoder import load_encoder
 from pushsort_jax.training.data import TransitionData, load_transitions
-from pushsort_jax.training.loop import _check_positive, _epoch_loop, _log, _progress
+from pushsort_jax.training.loop import _epoch_loop, _log, _progress
 from pushsort_jax.training.presets import _RESUMABLE, KEY_IMPL, PolicyTrainConfig, _identity
 from pushsort_jax.world import SceneArrays, WorldState
 
@@ -112,7 +113,7 @@ def train_policy(config: PolicyTrainConfig, data_dir: str, encoder_dir: str, out
     the validation agreement of the policy's and Q's argmax, and (as baseline) the
     validation cross-entropy of the uniform policy over the valid actions.
     """
-    _check_positive(config, ("batch_size", "learning_rate", "epochs"))
+    check_positive(config, "batch_size", "learning_rate", "epochs")
     if not 0 <= config.val_fraction < 1:
         raise ValueError(f"val_fraction: must be in [0, 1), got {config.val_fraction}")
     if config.model.num_actions != world_lib.NUM_ACTIONS:
