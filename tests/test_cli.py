@@ -1,36 +1,11 @@
-"""The `pushsort` command line: clear one-line errors, and a tiny real solve."""
+"""The `pushsort` command line: a picture and a tiny real solve (bad flags: test_cli_bad_input.py)."""
 
 import importlib.metadata
 import json
 import subprocess
 import sys
 
-import pytest
-
 from pushsort_jax import cli
-
-
-@pytest.mark.parametrize(
-    "argv, message",
-    [
-        (["solve", "--classes", "1"], "--classes: sorting needs at least 2 classes, got 1"),
-        (["solve", "--objects", "4", "--classes", "5"], "--classes: 5 classes need at least as many objects, got num_objects=4"),
-        (["solve", "--iterations", "0"], "--iterations must be >= 1, got 0"),
-        (["solve", "--leaves", "300"], "--leaves (300) exceeds the iteration budget per block (min_iterations=200)"),
-        (["solve", "--variant", "best"], "--variant must be one of ['avg', 'max'] or a callable, got 'best'"),
-        (["solve", "--engine", "box2d"], "--engine must be one of"),
-        (["solve", "--depth", "-1"], "--depth must be >= 0, got -1"),
-        (["show", "--u-share", "2"], "--u-share: must be in [0, 1], got 2.0"),
-        (["show", "--objects", "zero"], "--objects must be an integer"),
-    ],
-)
-def test_bad_flags_fail_with_one_line_naming_the_flag(argv, message, capsys):
-    with pytest.raises(SystemExit) as exit_:
-        cli.main(argv)
-    assert exit_.value.code == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert message in err[-1]
-    assert not any("Traceback" in line for line in err)
 
 
 def test_show_writes_a_picture(tmp_path):

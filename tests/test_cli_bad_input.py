@@ -12,29 +12,30 @@ from pushsort_jax import cli
 
 FORBIDDEN = "/proc/forbidden/x"  # a directory nobody can create
 
-# (argv, the flag the message must name)
+# (argv, what the error line must contain: the flag, or the whole message where it is pinned)
 BAD = [
     # pushsort solve
     (["solve", "--objects", "0"], "--objects"),
     (["solve", "--objects", "ten"], "--objects"),
-    (["solve", "--classes", "1"], "--classes"),
+    (["solve", "--classes", "1"], "--classes: sorting needs at least 2 classes, got 1"),
     (["solve", "--classes", "11"], "--classes"),
+    (["solve", "--objects", "4", "--classes", "5"], "--classes: 5 classes need at least as many objects, got num_objects=4"),
     (["solve", "--obstacles", "-1"], "--obstacles"),
     (["solve", "--obstacles", "4"], "--obstacles"),
     (["solve", "--u-share", "1.5"], "--u-share"),
     (["solve", "--u-share", "nan"], "--u-share"),
     (["solve", "--seed", "x"], "--seed"),
-    (["solve", "--iterations", "0"], "--iterations"),
+    (["solve", "--iterations", "0"], "--iterations must be >= 1, got 0"),
     (["solve", "--iterations", "abc"], "--iterations"),
     (["solve", "--iterations", "1000000000000", "--leaves", "1"], "--iterations"),
     (["solve", "--leaves", "0"], "--leaves"),
-    (["solve", "--leaves", "300", "--iterations", "200"], "--leaves"),
-    (["solve", "--depth", "-1"], "--depth"),
+    (["solve", "--leaves", "300"], "--leaves (300) exceeds the iteration budget per block (min_iterations=200)"),
+    (["solve", "--depth", "-1"], "--depth must be >= 0, got -1"),
     (["solve", "--max-steps", "0"], "--max-steps"),
     (["solve", "--lam", "0"], "--lam"),
     (["solve", "--lam", "-1"], "--lam"),
-    (["solve", "--variant", "mean"], "--variant"),
-    (["solve", "--engine", "bullet"], "--engine"),
+    (["solve", "--variant", "best"], "--variant must be one of ['avg', 'max'] or a callable, got 'best'"),
+    (["solve", "--engine", "box2d"], "--engine must be one of"),
     (["solve", "--iterations", "8", "--policy", "no/such/checkpoint"], "--policy"),
     (["solve", "--iterations", "8", "--out", FORBIDDEN], "--out"),
     # pushsort eval
@@ -51,8 +52,10 @@ BAD = [
     # pushsort show
     (["show", "--pushes", "-1"], "--pushes"),
     (["show", "--objects", "0"], "--objects"),
+    (["show", "--objects", "zero"], "--objects must be an integer"),
     (["show", "--classes", "1"], "--classes"),
     (["show", "--u-share", "-0.5"], "--u-share"),
+    (["show", "--u-share", "2"], "--u-share: must be in [0, 1], got 2.0"),
     (["show", "--out", FORBIDDEN], "--out"),
     # pushsort train (flag parsing only)
     (["train", "autoencoder"], "--out"),
@@ -76,8 +79,8 @@ def no_compile(monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)
 
 
-@pytest.mark.parametrize("argv, flag", BAD, ids=[" ".join(argv) for argv, _ in BAD])
-def test_bad_input_is_one_line_naming_the_flag(argv, flag, no_compile, capsys):
+@pytest.mark.parametrize("argv, expected", BAD, ids=[" ".join(argv) for argv, _ in BAD])
+def test_bad_input_is_one_line_naming_the_flag(argv, expected, no_compile, capsys):
     try:
         code = cli.main(argv)
     except SystemExit as stop:
@@ -87,9 +90,9 @@ def test_bad_input_is_one_line_naming_the_flag(argv, flag, no_compile, capsys):
     assert "Traceback" not in out + err
     error_lines = [line for line in err.splitlines() if ": error: " in line]
     assert len(error_lines) == 1, err
-    assert flag in error_lines[0], err
+    assert expected.startswith("--") and expected in error_lines[0], err
 
 
 def test_the_table_is_long_enough():
-    assert len(BAD) >= 30
+    assert len(BAD) >= 30 and len({tuple(argv) for argv, _ in BAD}) == len(BAD)
     assert {argv[0] for argv, _ in BAD} == {"solve", "eval", "show", "train"}
