@@ -35,6 +35,13 @@ def check_positive(obj, *names: str, integer: bool = False) -> None:
             raise ValueError(f"{name}: must be positive, got {value}")
 
 
+def pad_batch(items, width: int) -> list:
+    """``items`` (a non-empty sequence) filled up to ``width`` with copies of its last item:
+    a batch of fixed width runs one compiled program; the caller drops the filled rows."""
+    items = list(items)
+    return items + [items[-1]] * (width - len(items))
+
+
 def stack(trees, xp=jax.numpy):
     """Stack a list of same-structure pytrees along a new leading axis (a batch of trials).
 

@@ -14,7 +14,7 @@ from pushsort_jax import episode as episode_lib
 from pushsort_jax import world as world_lib
 from pushsort_jax.evaluate.programs import TRIAL_AXIS, _global, _program, trial_mesh
 from pushsort_jax.experiment import Method, Task
-from pushsort_jax.pytree import stack
+from pushsort_jax.pytree import pad_batch, stack
 from pushsort_jax.scene import sample_scene
 
 
@@ -97,8 +97,7 @@ def run_batch(specs, config: episode_lib.PlannerConfig, *, seeds=None, engine: s
             raise ValueError(f"specs[{i}]: another layout than specs[0] (object shapes, obstacle count or workspace)")
     scenes = _TaskScenes(world=world, specs=dict(zip(seeds, specs)))
     mesh = trial_mesh(devices)
-    pad = -len(specs) % mesh.devices.size
-    batch = seeds + [seeds[0]] * pad
+    batch = pad_batch(seeds, len(seeds) + -len(seeds) % mesh.devices.size)  # every device the same share
     arrays, states, keys, execute = scenes.batch_arrays(batch, friction_noise)
     problem = episode_lib.Problem(world=world, num_classes=specs[0].num_classes, eps=specs[0].eps, plan_push=push_fn)
     spec = PartitionSpec(TRIAL_AXIS)

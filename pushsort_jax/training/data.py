@@ -20,7 +20,7 @@ from pushsort_jax import policy as policy_lib
 from pushsort_jax import scene as scene_lib
 from pushsort_jax import world as world_lib
 from pushsort_jax.policy import CheckpointError
-from pushsort_jax.pytree import stack
+from pushsort_jax.pytree import pad_batch, stack
 from pushsort_jax.training.loop import _log
 from pushsort_jax.training.presets import _EXTENDABLE, CollectConfig, _identity
 from pushsort_jax.world import WorldState
@@ -123,13 +123,13 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
             seeds = missing[start:start + config.batch_trials]
             specs = _sample_scenes(dist, seeds, config.scene_workers)
             # Pad the batch to a fixed width (one compiled program); padded rows are dropped.
-            padded = specs + [specs[-1]] * (config.batch_trials - len(specs))
+            padded = pad_batch(specs, config.batch_trials)
             world = world_lib.cached_world(world_lib.Layout.of(specs[0]))
             problem = episode_lib.Problem(world=world, num_classes=config.num_classes, eps=specs[0].eps, plan_push=push_fn)
             arrays = stack([world_lib.scene_arrays(s) for s in padded])
             states = stack([world_lib.initial_state(s) for s in padded])
             keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.key(s), num_objects))(
-                jnp.asarray([s for s in seeds] + [seeds[-1]] * (len(padded) - len(seeds))))
+                jnp.asarray(pad_batch(seeds, config.batch_trials)))
             result = jax.device_get(_runner(problem, planner)(arrays, states, keys))
             shard = _transitions(config, world, result, arrays, len(seeds))
             shard["seeds"] = np.asarray(seeds, np.int64)
