@@ -93,8 +93,8 @@ def test_the_config_hash_ignores_trials_and_batch_size_but_not_the_setting():
 def test_cli_errors_name_the_flag_before_any_work(capsys):
     for argv, message in ((["eval", "nope"], "unknown config 'nope'"), (["eval", "smoke", "--trials", "0"], "--trials"),
                           (["eval", "smoke", "--tasks", "99 objs"], "unknown task '99 objs'"),
-                          (["eval", "smoke", "--segment-actions", "0"], "--segment-actions must be at least 1"),
-                          (["eval", "smoke", "--time-budget", "-5"], "--time-budget must be non-negative")):
+                          (["eval", "smoke", "--segment-actions", "0"], "--segment-actions: must be a positive int, got 0"),
+                          (["eval", "smoke", "--time-budget", "-5"], "--time-budget: must be non-negative seconds, got -5.0")):
         with pytest.raises(SystemExit) as err:
             cli.main(argv + ["--out", "/nonexistent/never"])
         assert err.value.code == 2
