@@ -79,8 +79,10 @@ class PhysicsConfig:
       settle_steps: substeps after the pusher stopped, so that contacts relax.
       solver_iterations: Newton iterations of the constraint solver (an upper bound: it stops
         at convergence). Dense pushes need ~10-20; with 6, one push in ten of a 20-cube
-        scene diverged in our sweep (benchmarks/physics_tuning.py).
-      ls_iterations: line-search iterations per Newton iteration (also ~20 for stability).
+        scene diverged in an earlier sweep; 10 gives the default's divergences but deeper
+        penetration (benchmarks/results/physics_tuning_cpu.txt).
+      ls_iterations: line-search iterations per Newton iteration; 6 and 10 cost the same as
+        20 here and give the same error statistics (same file).
       condim: contact dimensionality between bodies (1 = frictionless, 3 = sliding friction).
       contact_friction: sliding friction coefficient between objects and with the pusher.
       ground_friction: Coulomb deceleration of a sliding object by the ground (m/s^2),
