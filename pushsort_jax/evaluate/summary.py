@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import sys
+import textwrap
 
 import numpy as np
 
@@ -120,35 +121,54 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
     return paths
 
 
-def plot_summary(exp: Experiment, table: list[dict], path: str) -> None:
-    """Success and steps per cell, ours as bars, the paper's as black marks (Figs. 5-6 style)."""
+def plot_summary(exp: Experiment, table: list[dict], path: str, columns: int = 3) -> None:
+    """One small panel per task, like the paper's Figs. 5-7: success rate above, steps of the
+    successful trials below, one bar per method with its trial count, the paper's numbers as
+    black marks. ``columns`` tasks per row; about 1600 px wide at 3."""
     from pushsort_jax.show import figure
 
     methods = [m.name for m in exp.methods]
     tasks = [t.name for t in exp.tasks]
     by = {(r["task"], r["method"]): r for r in table}
-    fig = figure(max(8, 1.6 * len(tasks) * max(1, len(methods)) / 2), 4.2)
-    axes = fig.subplots(1, 2)
-    width = 0.8 / len(methods)
-    x = np.arange(len(tasks))
-    for j, m in enumerate(methods):
-        offs = x - 0.4 + width * (j + 0.5)
-        rate = [100 * (by[(t, m)]["success_rate"] or 0) for t in tasks]
-        steps = [by[(t, m)]["steps_mean"] or 0 for t in tasks]
-        sem = [by[(t, m)]["steps_sem"] or 0 for t in tasks]
-        axes[0].bar(offs, rate, width, label=m)
-        axes[1].bar(offs, steps, width, yerr=sem, label=m)
-        for ax, key, scale in ((axes[0], "paper_success_rate", 100), (axes[1], "paper_steps_mean", 1)):
-            pts = [(o, by[(t, m)][key] * scale) for o, t in zip(offs, tasks) if by[(t, m)][key] is not None]
+    columns = max(1, min(columns, len(tasks)))
+    rows = -(-len(tasks) // columns)
+    panel_w, panel_h = 14.5 / 3, 4.0  # inches: 3 panels span about 1600 px at 110 dpi
+    fig = figure(panel_w * columns, panel_h * rows + 0.5)
+    head, body = fig.subfigures(2, 1, height_ratios=(0.4 if columns > 1 else 0.6, panel_h * rows))
+    cells = body.subfigures(rows, columns, squeeze=False).ravel()
+    colors = [f"C{j % 10}" for j in range(len(methods))]
+    x = np.arange(len(methods))
+    steps_max = max([r[k] or 0 for r in table for k in ("steps_mean", "paper_steps_mean")] + [1.0])
+    for cell, task in zip(cells, tasks):
+        top, bottom = cell.subplots(2, 1, sharex=True, gridspec_kw=dict(hspace=0.08))
+        cell.subplots_adjust(left=0.14, right=0.98, top=0.9, bottom=0.24)
+        rs = [by[(task, m)] for m in methods]
+        ran = [bool(r["trials"]) for r in rs]
+        rate = [100 * (r["success_rate"] or 0) for r in rs]
+        steps = [r["steps_mean"] or 0 for r in rs]
+        sem = [r["steps_sem"] or 0 for r in rs]
+        top.bar(x, rate, 0.7, color=colors)
+        bottom.bar(x, steps, 0.7, yerr=sem, color=colors, capsize=2)
+        for ax, key, scale in ((top, "paper_success_rate", 100), (bottom, "paper_steps_mean", 1)):
+            pts = [(j, r[key] * scale) for j, r in enumerate(rs) if r[key] is not None]
             if pts:
-                ax.scatter(*zip(*pts), marker="_", s=200, color="black", zorder=3,
-                           label="paper" if j == 0 and key == "paper_success_rate" else None)
-    axes[0].set_ylabel("success (%)")
-    axes[1].set_ylabel("steps (successful trials)")
-    for ax in axes:
-        ax.set_xticks(x, tasks, rotation=30, ha="right", fontsize=8)
-    axes[0].set_ylim(0, 105)
-    axes[0].legend(fontsize=7, loc="lower left")
-    fig.suptitle(f"{exp.name}: ours (bars) and the paper (black marks)")
-    fig.tight_layout()
+                ax.scatter(*zip(*pts), marker="_", s=300, linewidths=2, color="black", zorder=3)
+        for j, r in enumerate(rs):
+            # The trial count on every bar: a cell of 4 trials must not read like one of 100.
+            label = f"n={r['trials']}" if ran[j] else "not run"
+            top.text(j, 2, label, ha="center", va="bottom", fontsize=7, rotation=90,
+                     color="white" if ran[j] and rate[j] > 25 else "0.45")
+        top.set_ylim(0, 105)
+        bottom.set_ylim(0, 1.15 * steps_max)
+        top.set_ylabel("success (%)", fontsize=8)
+        bottom.set_ylabel("steps", fontsize=8)
+        top.set_title(task, fontsize=10)
+        bottom.set_xticks(x, methods, rotation=35, ha="right", fontsize=7)
+        for ax in (top, bottom):
+            ax.tick_params(labelsize=7)
+            ax.grid(axis="y", alpha=0.3)
+    for cell in cells[len(tasks):]:
+        cell.set_facecolor("none")
+    title = f"{exp.name}: ours (bars, n = trials) and the paper (black marks); steps over successful trials"
+    head.suptitle("\n".join(textwrap.wrap(title, 55 * columns)), fontsize=10 if columns == 1 else 11, y=0.5, va="center")
     files.save_figure(path, fig, dpi=110)
