@@ -239,8 +239,10 @@ def main(argv=None) -> int:
     p.add_argument("--max-steps", type=int, default=_default(P, "max_steps"),
                    help="step cap (default: PlannerConfig.max_steps, %(default)s)")
     p.add_argument("--engine", default="auto", help=ENGINE_HELP)
-    p.add_argument("--policy", default=None, metavar="PATH",
-                   help="learned rollout policy checkpoint (pushsort train policy); default: uniform random")
+    p.add_argument("--policy", default=None, metavar="NAME_OR_PATH",
+                   help="learned rollout policy (Sec. V-D): 'learned' (the one shipped with the package, where one "
+                        "ships), a file of `pushsort train export` or a run directory of `pushsort train policy`; "
+                        "default: uniform random")
     p.add_argument("--out", default="out", help="output directory (default out/)")
     p.set_defaults(func=cmd_solve, subparser=p)
     p = sub.add_parser("eval", help="run an experiment config (configs/NAME.py): batched, sharded, resumable")

@@ -70,8 +70,10 @@ class Method:
       planner: the closed loop's configuration, an `episode.PlannerConfig` (its own
         ``planner`` is the search, an `mcts.Planner`; lambda, nu, step cap, ...). The name
         stays: config hashes are computed from the field names (see `mcts.Planner`).
-      policy: path of a learned-policy checkpoint (`policy.load_policy`), or None for the
-        uniform rollout policy.
+      policy: a learned rollout policy (Sec. V-D) by what `policy.load_policy` takes: the
+        shipped name ``"learned"``, an exported file (`policy.export_policy`) or a training
+        run directory; None for the uniform rollout policy. The config hash covers this
+        string, not the weights it names.
     """
 
     name: str

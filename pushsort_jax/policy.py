@@ -28,12 +28,21 @@ Pipeline of one state x (Fig. 3, Fig. 4)::
   orbax (atomic: a step directory appears only once complete). Every load checks the config
   and every array's shape against what the expected architecture implies, and fails with a
   `CheckpointError` naming the file and the mismatch.
+* Exported policies (`export_policy`, ``pushsort train export``): ONE msgpack file of the
+  weights a planner needs (`PolicyParams`, no optimiser state) in bfloat16, float16 or
+  float32, with the architecture and a format version; `load_policy` reads it back as
+  float32 with the same checks. A shipped policy is such a file in the package
+  (`SHIPPED_POLICIES`: ``"learned"`` is ``pushsort_jax/policies/learned.msgpack``), so
+  ``load_policy("learned")``, ``pushsort solve --policy learned`` and
+  ``Method(..., policy="learned")`` find it in an installed wheel. This version ships none:
+  the paper-scale training run needs a GPU host; `no_shipped_policy_message` says how to make one.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib.resources
 import json
 import math
 import os
@@ -50,6 +59,7 @@ from pushsort_jax import files
 from pushsort_jax import mcts as mcts_lib
 from pushsort_jax import render as render_lib
 from pushsort_jax import world as world_lib
+from pushsort_jax.policies import SHIPPED_POLICIES
 from pushsort_jax.pytree import pytree_dataclass
 from pushsort_jax.world import Layout, SceneArrays, World, WorldState
 
@@ -399,6 +409,34 @@ def config_mismatches(expected: dict, found: dict, prefix: str = "") -> list[str
     return out
 
 
+def _fill(where: str, target, arrays: dict, only: Sequence[str] | None = None):
+    """``target`` with its leaves replaced by ``arrays`` (``{"a/b/c": array}``), each cast to
+    the leaf's dtype; `CheckpointError` naming ``where`` and the first array that is missing,
+    unexpected or of another shape than the architecture of ``target`` needs. ``only``: the
+    top-level keys of ``target`` to fill (the others are neither read nor checked)."""
+    flat_target = _flat(target)
+    selected = lambda name: only is None or name.split("/")[0] in only
+    filled = {}
+    for name, leaf in flat_target.items():
+        if _is_empty(leaf) or not selected(name):
+            continue
+        if name not in arrays:
+            raise CheckpointError(f"{where}: mismatched checkpoint: array {name} is missing "
+                                  f"(saved by a different architecture?)")
+        value = np.asarray(arrays[name])
+        if tuple(value.shape) != tuple(leaf.shape):
+            raise CheckpointError(f"{where}: mismatched checkpoint: array {name} has shape {tuple(value.shape)}, "
+                                  f"the expected architecture needs {tuple(leaf.shape)}")
+        filled[name] = jnp.asarray(value, dtype=leaf.dtype)
+    extra = {name for name in arrays if selected(name)} - set(flat_target)
+    if extra:
+        raise CheckpointError(f"{where}: mismatched checkpoint: unexpected arrays {sorted(extra)[:3]} "
+                              f"(saved by a different architecture?)")
+    state_dict = flax.traverse_util.unflatten_dict(
+        {tuple(k.split("/")): v for k, v in {**flat_target, **filled}.items()})
+    return flax.serialization.from_state_dict(target, state_dict)
+
+
 class Checkpointer:
     """A training run directory: ``config.json`` plus orbax checkpoints, one step per epoch.
 
@@ -503,27 +541,7 @@ class Checkpointer:
         except Exception as err:  # orbax raises many types for damaged files
             reason = str(err).splitlines()[0][:300] if str(err) else type(err).__name__
             raise CheckpointError(f"{step_dir}: unreadable or truncated checkpoint ({type(err).__name__}: {reason})") from None
-        flat_target = _flat(target)
-        selected = lambda name: only is None or name.split("/")[0] in only
-        filled = {}
-        for name, leaf in flat_target.items():
-            if _is_empty(leaf) or not selected(name):
-                continue
-            if name not in arrays:
-                raise CheckpointError(f"{step_dir}: mismatched checkpoint: array {name} is missing "
-                                      f"(saved by a different architecture?)")
-            value = np.asarray(arrays[name])
-            if tuple(value.shape) != tuple(leaf.shape):
-                raise CheckpointError(f"{step_dir}: mismatched checkpoint: array {name} has shape {tuple(value.shape)}, "
-                                      f"the expected architecture needs {tuple(leaf.shape)}")
-            filled[name] = jnp.asarray(value, dtype=leaf.dtype)
-        extra = {name for name in arrays if selected(name)} - set(flat_target)
-        if extra:
-            raise CheckpointError(f"{step_dir}: mismatched checkpoint: unexpected arrays {sorted(extra)[:3]} "
-                                  f"(saved by a different architecture?)")
-        state_dict = flax.traverse_util.unflatten_dict(
-            {tuple(k.split("/")): v for k, v in {**flat_target, **filled}.items()})
-        return flax.serialization.from_state_dict(target, state_dict), meta
+        return _fill(step_dir, target, arrays, only), meta
 
     def close(self):
         if self._manager is not None:
@@ -540,32 +558,220 @@ def policy_checkpoint_target(config: PolicyConfig, with_optimizer=None) -> dict:
     return tree
 
 
-def load_policy(path: str, expect: PolicyConfig | None = None) -> tuple[LearnedRollout, PolicyParams]:
-    """Load a trained policy run directory (``pushsort train policy --out PATH``).
-
-    Returns ``(rollout_policy, params)``: use them as ``PlannerConfig(rollout_policy=...)``
-    and ``run_episode(..., policy_params=params)``. ``expect``, if given, is the architecture
-    the caller needs (image size, action count, ...); any difference is a `CheckpointError`
-    naming ``config.json`` and the field. The action count is always checked against the
-    world's `world.NUM_ACTIONS`, and every array's shape against the stored architecture.
-    """
-    store = Checkpointer(path, "policy")
-    stored = store.read_config()
-    try:
-        config = policy_config_from_dict(stored["model"])
-    except (KeyError, TypeError, ValueError) as err:
-        raise CheckpointError(f"{store.config_path}: not a valid policy config ({err})") from None
+def _check_config(where: str, config: PolicyConfig, expect: PolicyConfig | None) -> None:
+    """The stored architecture against the world's action count and against ``expect``;
+    `CheckpointError` naming ``where`` and every differing field."""
     if config.num_actions != world_lib.NUM_ACTIONS:
-        raise CheckpointError(f"{store.config_path}: mismatched checkpoint: num_actions is {config.num_actions}, "
+        raise CheckpointError(f"{where}: mismatched checkpoint: num_actions is {config.num_actions}, "
                               f"the world has {world_lib.NUM_ACTIONS} actions")
     if expect is not None:
         mismatches = config_mismatches(config_to_dict(expect), config_to_dict(config))
         if mismatches:
-            raise CheckpointError(f"{store.config_path}: mismatched checkpoint: " + "; ".join(mismatches))
-    target = policy_checkpoint_target(config)
+            raise CheckpointError(f"{where}: mismatched checkpoint: " + "; ".join(mismatches))
+
+
+def _parse_config(where: str, data) -> PolicyConfig:
     try:
-        state, _ = store.restore(target, only=("encoder", "network", "batch_stats"))
+        return policy_config_from_dict(data)
+    except (KeyError, TypeError, ValueError) as err:
+        raise CheckpointError(f"{where}: not a valid policy config ({err})") from None
+
+
+def _load_run(path: str, expect: PolicyConfig | None) -> tuple[PolicyConfig, PolicyParams, dict]:
+    """A training run directory: its config, the last checkpoint's weights, and where they came from."""
+    store = Checkpointer(path, "policy")
+    stored = store.read_config()
+    config = _parse_config(store.config_path, stored.get("model") if isinstance(stored, dict) else None)
+    _check_config(store.config_path, config, expect)
+    try:
+        state, meta = store.restore(policy_checkpoint_target(config), only=POLICY_PARTS)
     finally:
         store.close()
-    return LearnedRollout(config), PolicyParams(encoder=state["encoder"], network=state["network"],
-                                                batch_stats=state["batch_stats"])
+    meta = meta if isinstance(meta, dict) else {}
+    # Provenance for an export: which run and epoch, and that epoch's losses (history.json's last row).
+    source = dict(run=store.directory, epoch=meta.get("epoch"), last_epoch=(meta.get("history") or [None])[-1])
+    return config, PolicyParams(**{part: state[part] for part in POLICY_PARTS}), source
+
+
+def load_policy(name_or_path: str | os.PathLike,
+                expect: PolicyConfig | None = None) -> tuple[LearnedRollout, PolicyParams]:
+    """Load a learned rollout policy pi_roll (Sec. V-D) by shipped name, exported file or run directory.
+
+    ``name_or_path`` is one of (`resolve_policy`):
+
+    * a shipped name, ``"learned"``: the package's ``pushsort_jax/policies/learned.msgpack``
+      (`SHIPPED_POLICIES`). Where this version ships no trained policy (today), a
+      `CheckpointError` says so and gives the commands that train and export one;
+    * a file written by `export_policy` (``pushsort train export``), whatever its storage
+      dtype: the weights come back as float32, the dtype the networks compute in;
+    * a training run directory (``pushsort train policy --out PATH``): its last checkpoint.
+
+    Returns ``(rollout_policy, params)``: use them as ``PlannerConfig(rollout_policy=...)``
+    and ``run_episode(..., policy_params=params)``. ``expect``, if given, is the architecture
+    the caller needs (image size, action count, ...); any difference is a `CheckpointError`
+    naming the file and the field. The action count is always checked against the world's
+    `world.NUM_ACTIONS`, and every array's shape against the stored architecture.
+    """
+    config, params, _ = _read_policy(name_or_path, expect)
+    return LearnedRollout(config), params
+
+
+# ----------------------------------------------------------------------------------------
+# Exported and shipped policies
+
+
+EXPORT_FORMAT = 1
+"""Version of the file layout written by `export_policy`; `load_policy` reads this one only."""
+
+EXPORT_KIND = "pushsort_jax policy"
+"""The ``kind`` field of an exported file, so that another msgpack file is named as such."""
+
+EXPORT_DTYPES = {"float32": np.dtype(np.float32), "bfloat16": np.dtype(jnp.bfloat16), "float16": np.dtype(np.float16)}
+"""Storage dtypes of `export_policy`; loaded weights are float32 whatever the file holds."""
+
+POLICY_PARTS = ("encoder", "network", "batch_stats")
+"""What the planner needs of a policy run: the optimiser state stays in the run directory."""
+
+SHIPPED_PACKAGE = "pushsort_jax.policies"
+"""Where shipped policies live; its `SHIPPED_POLICIES` maps names `load_policy` resolves to its files."""
+
+
+def shipped_policy_dir() -> str:
+    """The directory of the installed `SHIPPED_PACKAGE`, where shipped policies live."""
+    return os.fspath(importlib.resources.files(SHIPPED_PACKAGE))
+
+
+def no_shipped_policy_message(name: str, path: str) -> str:
+    """Why ``name`` cannot be loaded, and the commands that would make it loadable."""
+    import pushsort_jax
+
+    source_path = f"pushsort_jax/policies/{SHIPPED_POLICIES[name]}"
+    return (f"{name!r}: no trained policy ships with pushsort_jax {pushsort_jax.__version__} (there is no {path}). "
+            f"Train one (the paper's scale: hours on a GPU host, see training/README.md) with "
+            f"`pushsort train all --preset full --out runs/full`, then plan with the run directory "
+            f"(--policy runs/full/policy) or export it into the package, from the repository root: "
+            f"`pushsort train export --run runs/full/policy --out {source_path}`")
+
+
+def resolve_policy(name_or_path: str | os.PathLike) -> tuple[str, str]:
+    """``(kind, path)`` of what `load_policy` would read: kind ``"file"`` (an exported or
+    shipped file) or ``"run"`` (a training run directory). Reads nothing but the file system's
+    entries, so callers check a policy before they compile a planner.
+
+    A shipped name wins over a directory of the same name in the working directory, so that
+    ``"learned"`` in a config means the same weights wherever it runs (say ``./learned`` for
+    the directory). Raises `CheckpointError` if nothing of the name exists.
+    """
+    name = os.fspath(name_or_path)
+    if name in SHIPPED_POLICIES:
+        path = os.path.join(shipped_policy_dir(), SHIPPED_POLICIES[name])
+        if not os.path.isfile(path):
+            raise CheckpointError(no_shipped_policy_message(name, path))
+        return "file", path
+    if os.path.isdir(name):
+        return "run", name
+    if os.path.isfile(name):
+        return "file", name
+    raise CheckpointError(f"{name}: no such checkpoint directory, exported policy file or shipped policy "
+                          f"name ({', '.join(sorted(SHIPPED_POLICIES))})")
+
+
+def _read_policy(name_or_path, expect: PolicyConfig | None) -> tuple[PolicyConfig, PolicyParams, dict]:
+    kind, path = resolve_policy(name_or_path)
+    return _POLICY_READERS[kind](path, expect)
+
+
+def _load_file(path: str, expect: PolicyConfig | None) -> tuple[PolicyConfig, PolicyParams, dict]:
+    """An exported file: its config, its weights as float32, and the ``source`` it records."""
+    try:
+        with open(path, "rb") as f:
+            stored = flax.serialization.msgpack_restore(f.read())
+    except Exception as err:  # msgpack raises several types for damaged bytes
+        raise CheckpointError(f"{path}: unreadable or truncated policy file ({type(err).__name__})") from None
+    if not isinstance(stored, dict) or stored.get("kind") != EXPORT_KIND:
+        raise CheckpointError(f"{path}: not a policy file (policy.export_policy, `pushsort train export`)")
+    if stored.get("format") != EXPORT_FORMAT:
+        raise CheckpointError(f"{path}: format {stored.get('format')!r}, this code reads {EXPORT_FORMAT}")
+    dtype = stored.get("dtype")
+    if dtype not in EXPORT_DTYPES:
+        raise CheckpointError(f"{path}: dtype {dtype!r}, expected one of {sorted(EXPORT_DTYPES)}")
+    config = _parse_config(path, stored.get("config"))
+    _check_config(path, config, expect)
+    params = stored.get("params")
+    if not isinstance(params, dict):
+        raise CheckpointError(f"{path}: holds no params")
+    arrays = flax.traverse_util.flatten_dict(params, sep="/")
+    for name, value in arrays.items():
+        if not isinstance(value, np.ndarray) or value.dtype != EXPORT_DTYPES[dtype]:
+            found = value.dtype if isinstance(value, np.ndarray) else type(value).__name__
+            raise CheckpointError(f"{path}: array {name} is {found}, the file says {dtype}")
+    # The target is float32: every stored dtype widens to it exactly.
+    state = _fill(path, policy_checkpoint_target(config), arrays, only=POLICY_PARTS)
+    extra = sorted(set(params) - set(POLICY_PARTS))
+    if extra:
+        raise CheckpointError(f"{path}: unexpected parts {extra}, a policy file holds {list(POLICY_PARTS)}")
+    return config, PolicyParams(**{part: state[part] for part in POLICY_PARTS}), stored.get("source") or {}
+
+
+_POLICY_READERS = {"run": _load_run, "file": _load_file}
+
+
+def _rounded(name: str, value, dtype: np.dtype) -> np.ndarray:
+    """``value`` in the storage ``dtype``; ValueError naming the array where that is not finite."""
+    value = np.asarray(value, np.float32)
+    if not np.isfinite(value).all():
+        raise ValueError(f"policy: array {name} holds NaN or inf (a diverged run?); nothing exported")
+    with np.errstate(over="ignore"):  # detected next, with the array's name
+        stored = value.astype(dtype)
+    if not np.isfinite(stored.astype(np.float32)).all():  # float16 stops at 65504
+        raise ValueError(f"dtype: array {name} reaches {np.abs(value).max():.4g}, beyond {dtype.name}; "
+                         "export as bfloat16 or float32")
+    return stored
+
+
+def export_policy(policy, path: str, dtype: str = "bfloat16") -> dict:
+    """Write a learned rollout policy's weights to ONE file, the form in which a policy ships (Sec. V-D).
+
+    The file (flax msgpack: arrays and plain values, no pickle) holds the encoder f, the
+    ResNet's params and its batch-norm statistics (`PolicyParams`), all in ``dtype``, and
+    beside them the architecture (`PolicyConfig`: image size, action count, widths, blocks,
+    stem), the `EXPORT_FORMAT` and where the weights came from. A run's optimiser state is
+    not read: it is needed to resume training only (twice the weights for Adam).
+
+    Args:
+      policy: what `load_policy` takes (a run directory, an exported file, a shipped name),
+        or the ``(LearnedRollout, PolicyParams)`` pair it returns.
+      path: the file to write (atomically); ``.msgpack`` by convention, and
+        ``pushsort_jax/policies/learned.msgpack`` of a source checkout to ship it as ``"learned"``.
+      dtype: ``"bfloat16"`` (half of float32's bytes with float32's range), ``"float16"``
+        (the same bytes, 3 more mantissa bits, but at most 65504: a larger weight is a
+        ValueError naming the array) or ``"float32"`` (lossless).
+
+    Returns ``dict(path, dtype, bytes, parameters, config, source)``.
+    """
+    if dtype not in EXPORT_DTYPES:
+        raise ValueError(f"dtype: expected one of {', '.join(EXPORT_DTYPES)}, got {dtype!r}")
+    if isinstance(policy, tuple):
+        rollout, params = policy
+        if not isinstance(rollout, LearnedRollout) or not isinstance(params, PolicyParams):
+            raise ValueError("policy: expected load_policy's (LearnedRollout, PolicyParams) pair, a path or a name")
+        config, source = rollout.config, {}
+        # The same checks a load makes, so that a file never disagrees with its own config.
+        _fill("policy", policy_checkpoint_target(config), _flat({part: getattr(params, part) for part in POLICY_PARTS}))
+    else:
+        config, params, source = _read_policy(policy, None)
+    storage = EXPORT_DTYPES[dtype]
+    arrays = {name: _rounded(name, value, storage)
+              for name, value in _flat({part: getattr(params, part) for part in POLICY_PARTS}).items()
+              if not _is_empty(value)}
+    import pushsort_jax
+
+    payload = dict(kind=EXPORT_KIND, format=EXPORT_FORMAT, dtype=dtype, config=config_to_dict(config),
+                   version=pushsort_jax.__version__, source=json.loads(json.dumps(source)),
+                   params=flax.traverse_util.unflatten_dict(arrays, sep="/"))
+    directory = os.path.dirname(os.path.abspath(path))
+    files.make_dir(directory, field="path")
+    with files.atomic_open(path, "wb") as f:
+        f.write(flax.serialization.msgpack_serialize(payload))
+    return dict(path=path, dtype=dtype, bytes=os.path.getsize(path), parameters=count_parameters(list(arrays.values())),
+                config=payload["config"], source=payload["source"])

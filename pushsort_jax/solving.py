@@ -27,7 +27,8 @@ def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, o
     ``OUT/result.json`` and ``OUT/episode.gif``.
 
     ``config.planner`` is the search (an `mcts.MCTSConfig` for MCTS); ``policy``, a learned
-    rollout policy's checkpoint directory (`policy.load_policy`), replaces
+    rollout policy (Sec. V-D) by what `policy.load_policy` takes (the shipped name
+    ``"learned"``, an exported file or a training run directory), replaces
     ``config.rollout_policy``; ``log`` gets the header and one line per executed action.
     Returns `episode.solve`'s result dict with engine, config, scene, seed, versions and the
     ``paths`` written. Raises ValueError naming the engine, the policy or the scene.

@@ -1,8 +1,9 @@
-"""``pushsort train autoencoder|collect|policy``: the CLI of `training` (Sec. V-D).
+"""``pushsort train autoencoder|collect|policy|all|export``: the CLI of `training` (Sec. V-D).
 
-`add_parsers(subparsers)` registers ``train`` with its three commands on the ``pushsort``
-parser of `cli.py`. Each command takes ``--preset tiny|full`` (`training.PRESETS`) and
-``--out DIR``; flags override single fields of the preset. Rerunning a command with the same
+`add_parsers(subparsers)` registers ``train`` with its commands on the ``pushsort`` parser of
+`cli.py`. Each training command takes ``--preset tiny|full`` (`training.PRESETS`) and
+``--out DIR``; flags override single fields of the preset. ``export`` writes a trained run's
+weights to the one file a policy ships as (`policy.export_policy`). Rerunning a command with the same
 ``--out`` resumes it (training) or extends it (collection). Errors in flag values are one
 line naming the flag; a bad checkpoint or data set is one line naming the file.
 `run_recipe` is the entry of the repository's training/ recipes: one stage with a given config.
@@ -146,7 +147,7 @@ def _policy(config, args) -> int:
 
     result = training.train_policy(config, args.data, args.encoder, args.out, time_budget=args.time_budget)
     print(f"wrote {args.out} (epochs {result['epochs_done']}, {result['transitions']} transitions); "
-          f"plan with it: policy.load_policy({args.out!r})")
+          f"plan with it: policy.load_policy({args.out!r}); ship it: pushsort train export --run {args.out} --out FILE")
     return 0
 
 
@@ -198,12 +199,34 @@ def cmd_all(args, parser) -> int:
             return 0
     result = training.train_policy(presets.policy, data, ae, pol, time_budget=left())
     print(f"wrote {ae}, {data} and {pol} (policy epochs {result['epochs_done']}); "
-          f"plan with it: pushsort solve --policy {pol}")
+          f"plan with it: pushsort solve --policy {pol}; ship it: pushsort train export --run {pol} --out FILE")
     return 0
 
 
+@_one_line_errors
+def cmd_export(args, parser) -> int:
+    """Write a trained policy's weights to one file (`policy.export_policy`)."""
+    from pushsort_jax import policy as policy_lib
+
+    try:
+        info = policy_lib.export_policy(args.run, args.out, dtype=args.dtype)
+    except policy_lib.CheckpointError as err:
+        return _fail(parser, f"--run: {err}")
+    except ValueError as err:  # the library names its argument; say the flag
+        field, _, reason = str(err).partition(": ")
+        return _fail(parser, f"{EXPORT_FLAGS.get(field, field)}: {reason}")
+    epoch = info["source"].get("epoch")
+    print(f"wrote {args.out}: {info['parameters']:,} parameters as {info['dtype']}, {info['bytes'] / 1e6:.1f} MB"
+          f"{f' (epoch {epoch} of {args.run})' if epoch is not None else ''}; plan with it: "
+          f"pushsort solve --policy {args.out}")
+    return 0
+
+
+EXPORT_FLAGS = {"dtype": "--dtype", "path": "--out", "policy": "--run"}  # export_policy's argument -> flag
+
+
 def add_parsers(subparsers) -> None:
-    """Register ``train autoencoder|collect|policy`` on the ``pushsort`` sub-command set."""
+    """Register ``train autoencoder|collect|policy|all|export`` on the ``pushsort`` sub-command set."""
     train = subparsers.add_parser("train", help="train the learned rollout policy (Sec. V-D)")
     stages = train.add_subparsers(dest="stage", required=True)
 
@@ -242,6 +265,22 @@ def add_parsers(subparsers) -> None:
     p = stages.add_parser("all", help="autoencoder, collect and policy in one command (into OUT/ae, OUT/data, OUT/policy)")
     _common(p)
     p.set_defaults(func=cmd_all, subparser=p)
+
+    from pushsort_jax.policies import SHIPPED_POLICIES  # not policy.py: it imports flax, seconds per command
+
+    shipped = SHIPPED_POLICIES["learned"]
+    p = stages.add_parser("export", help="write a trained policy's weights (no optimiser state) to one file to ship",
+                          description="Write the encoder, ResNet weights and batch-norm statistics of a policy run "
+                                      "(its last checkpoint), with the architecture, to one msgpack file. To ship it "
+                                      f"as 'learned' (pushsort solve --policy learned), write it to "
+                                      f"pushsort_jax/policies/{shipped} of the source checkout.")
+    p.add_argument("--run", required=True, metavar="DIR",
+                   help="run directory of `pushsort train policy` (or an exported file, to change its dtype)")
+    p.add_argument("--out", required=True, metavar="FILE", help=f"the file to write (e.g. pushsort_jax/policies/{shipped})")
+    p.add_argument("--dtype", default="bfloat16",
+                   help="storage dtype: bfloat16 (default; half the bytes of float32, with its range), float16 or "
+                        "float32 (policy.EXPORT_DTYPES); loaded weights are float32 again")
+    p.set_defaults(func=cmd_export, subparser=p)
 
 
 def main(argv=None) -> int:

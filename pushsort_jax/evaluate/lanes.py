@@ -94,8 +94,13 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     existing = prepare_out_dir(out_dir, exp, digest, engine_name)
     exp = subset
     for method in exp.methods:
-        if method.policy is not None and not os.path.exists(method.policy):
-            raise ValueError(f"method {method.name!r}: policy checkpoint {method.policy!r} does not exist")
+        if method.policy is not None:  # before anything compiles; the weights load per method later
+            from pushsort_jax import policy as policy_lib
+
+            try:
+                policy_lib.resolve_policy(method.policy)
+            except policy_lib.CheckpointError as err:
+                raise ValueError(f"method {method.name!r}: policy: {err}") from None
 
     mesh = trial_mesh(devices)
     num_devices = mesh.devices.size

@@ -66,7 +66,8 @@ class _TaskScenes:
 
 def method_config(method: Method) -> tuple:
     """The method's closed-loop config and its policy params: with the learned rollout policy
-    of ``method.policy`` loaded (`policy.load_policy`) if it names one, else as it is and None."""
+    of ``method.policy`` loaded (`policy.load_policy`: a shipped name, an exported file or a run
+    directory) if it names one, else as it is and None."""
     if method.policy is None:
         return method.planner, None
     from pushsort_jax import policy as policy_lib
