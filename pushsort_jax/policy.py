@@ -69,6 +69,9 @@ CHECKPOINT_FORMAT = 1
 POSE_FEATURES = 4
 """x_R as ``(x / (w/2), y / (h/2), cos yaw, sin yaw)``."""
 
+BATCH_NORM_MOMENTUM = 0.9
+"""Training updates a running statistic as ``m * running + (1 - m) * batch``."""
+
 
 # ----------------------------------------------------------------------------------------
 # Configs
@@ -212,7 +215,8 @@ class BasicBlock(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        norm = functools.partial(nn.BatchNorm, use_running_average=not self.train, momentum=0.9, epsilon=1e-5)
+        norm = functools.partial(nn.BatchNorm, use_running_average=not self.train, momentum=BATCH_NORM_MOMENTUM,
+                                 epsilon=1e-5)
         residual = x
         y = nn.Conv(self.filters, (3, 3), (self.strides, self.strides), padding=((1, 1), (1, 1)), use_bias=False)(x)
         y = nn.relu(norm()(y))
@@ -247,7 +251,7 @@ class ResNetPolicy(nn.Module):
     @nn.compact
     def __call__(self, latents: jax.Array, pose: jax.Array, train: bool = False) -> jax.Array:
         cfg = self.config
-        norm = functools.partial(nn.BatchNorm, use_running_average=not train, momentum=0.9, epsilon=1e-5)
+        norm = functools.partial(nn.BatchNorm, use_running_average=not train, momentum=BATCH_NORM_MOMENTUM, epsilon=1e-5)
         planes = jnp.broadcast_to(pose[:, None, None, :], latents.shape[:3] + (pose.shape[-1],))
         x = jnp.concatenate([latents, planes], axis=-1)
         x = STEMS[cfg.stem](x, cfg.width, norm)
