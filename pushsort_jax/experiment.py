@@ -5,7 +5,8 @@ One `Experiment` per table or figure of the paper lives in the repository's ``co
 finds it by name, or a user's own config file by path. `evaluate` runs one.
 
 The config hash (`Experiment.digest`) covers everything that changes a trial's result:
-tasks, methods, physics and the resolved engine; not the trial count, the batch size or the
+tasks, methods, physics, the resolved engine and the bytes of every exported policy file a
+method plans with (so a new ``"learned"`` file starts new results); not the trial count, the batch size or the
 device count, so a run can be extended with more trials, resumed on another batch size, or
 sharded differently, and still append to the same results.
 """
@@ -142,8 +143,34 @@ class Experiment:
         """sha256 (16 hex digits) of what determines the results; see the module docstring."""
         payload = dict(tasks=to_jsonable(self.tasks), methods=to_jsonable(self.methods),
                        physics=to_jsonable(self.physics), engine=engine)
+        weights = _policy_file_hashes(self.methods)
+        if weights:  # only then: configs without such a policy keep their hash
+            payload["policy_weights"] = weights
         text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _policy_file_hashes(methods) -> dict[str, str]:
+    """``{method: sha256 of its policy file}`` for the methods whose policy is an exported or
+    shipped file (a name like ``"learned"`` says nothing of the weights behind it)."""
+    named = [m for m in methods if m.policy is not None]
+    if not named:
+        return {}
+    from pushsort_jax import policy as policy_lib  # flax: only for configs with a learned policy
+
+    hashes = {}
+    for m in named:
+        try:
+            kind, path = policy_lib.resolve_policy(m.policy)
+        except policy_lib.CheckpointError:
+            # Not there (yet): such a method cannot run (`evaluate.run` says so), the others can,
+            # and they keep this hash until the file appears.
+            hashes[m.name] = "missing"
+            continue
+        if kind == "file":
+            with open(path, "rb") as f:
+                hashes[m.name] = hashlib.sha256(f.read()).hexdigest()
+    return hashes
 
 
 def to_jsonable(obj: Any):

@@ -733,7 +733,7 @@ def _rounded(name: str, value, dtype: np.dtype) -> np.ndarray:
     return stored
 
 
-def export_policy(policy, path: str, dtype: str = "bfloat16") -> dict:
+def export_policy(policy, path: str, dtype: str = "float16") -> dict:
     """Write a learned rollout policy's weights to ONE file, the form in which a policy ships (Sec. V-D).
 
     The file (flax msgpack: arrays and plain values, no pickle) holds the encoder f, the
@@ -747,9 +747,11 @@ def export_policy(policy, path: str, dtype: str = "bfloat16") -> dict:
         or the ``(LearnedRollout, PolicyParams)`` pair it returns.
       path: the file to write (atomically); ``.msgpack`` by convention, and
         ``pushsort_jax/policies/learned.msgpack`` of a source checkout to ship it as ``"learned"``.
-      dtype: ``"bfloat16"`` (half of float32's bytes with float32's range), ``"float16"``
-        (the same bytes, 3 more mantissa bits, but at most 65504: a larger weight is a
-        ValueError naming the array) or ``"float32"`` (lossless).
+      dtype: ``"float16"`` (half of float32's bytes; at most 65504: a larger weight is a
+        ValueError naming the array), ``"bfloat16"`` (the same bytes with float32's range,
+        3 fewer mantissa bits) or ``"float32"`` (lossless). float16 is the default: on the
+        paper-sized network its logits moved 10x less than bfloat16's (max 0.018 against
+        0.18; argmax 64 of 64 states against 63; benchmarks/policy_export.py).
 
     Returns ``dict(path, dtype, bytes, parameters, config, source)``.
     """

@@ -277,9 +277,9 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--run", required=True, metavar="DIR",
                    help="run directory of `pushsort train policy` (or an exported file, to change its dtype)")
     p.add_argument("--out", required=True, metavar="FILE", help=f"the file to write (e.g. pushsort_jax/policies/{shipped})")
-    p.add_argument("--dtype", default="bfloat16",
-                   help="storage dtype: bfloat16 (default; half the bytes of float32, with its range), float16 or "
-                        "float32 (policy.EXPORT_DTYPES); loaded weights are float32 again")
+    p.add_argument("--dtype", default="float16",
+                   help="storage dtype: float16 (default; half the bytes of float32, refused if a weight exceeds its "
+                        "range), bfloat16 or float32 (policy.EXPORT_DTYPES); loaded weights are float32 again")
     p.set_defaults(func=cmd_export, subparser=p)
 
 

@@ -158,7 +158,7 @@ def test_cli_exports_a_run_without_its_optimizer_state(tmp_path, params, capsys)
     out = str(tmp_path / "ship" / "learned.msgpack")
     assert train_cli.main(["train", "export", "--run", run, "--out", out]) == 0
     printed = capsys.readouterr().out
-    assert f"wrote {out}" in printed and "bfloat16" in printed and "epoch 3" in printed
+    assert f"wrote {out}" in printed and "float16" in printed and "epoch 3" in printed
     raw = read_raw(out)
     assert set(raw["params"]) == set(Pl.POLICY_PARTS)
     names = flax.traverse_util.flatten_dict(raw["params"], sep="/")
@@ -167,7 +167,7 @@ def test_cli_exports_a_run_without_its_optimizer_state(tmp_path, params, capsys)
     assert raw["source"]["epoch"] == 3 and raw["source"]["last_epoch"]["val_loss"] == 1.25
     _, loaded = Pl.load_policy(out)
     for got, original in zip(jax.tree.leaves(loaded), jax.tree.leaves(params)):
-        np.testing.assert_array_equal(np.asarray(got), np.asarray(original).astype(jnp.bfloat16).astype(np.float32))
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(original).astype(np.float16).astype(np.float32))
     # An exported file exports again, at another dtype.
     again = str(tmp_path / "again.msgpack")
     assert train_cli.main(["train", "export", "--run", out, "--out", again, "--dtype", "float32"]) == 0
@@ -344,3 +344,22 @@ def test_wheel_ships_a_policy_file_put_in_the_package(tmp_path, exported):
         names = set(archive.namelist())
         assert {"pushsort_jax/policies/__init__.py", "pushsort_jax/policies/learned.msgpack"} <= names
         assert archive.read("pushsort_jax/policies/learned.msgpack") == open(exported["bfloat16"], "rb").read()
+
+
+def test_config_hash_covers_the_policy_files_bytes(exported, tmp_path):
+    """A method planning with "learned" or a file gets new results when the weights change."""
+    path = tmp_path / "policy.msgpack"
+    task = experiment.Task("4 objs", S.SceneDistribution(num_objects=4, num_classes=2))
+
+    def digest(policy):
+        method = experiment.Method("Ours-learned", E.PlannerConfig(), policy=policy)
+        return experiment.Experiment("h", "hash", tasks=(task,), methods=(method,), trials=1).digest("mujoco")
+
+    shutil.copy(exported["float16"], path)
+    first = digest(str(path))
+    assert digest(str(path)) == first
+    shutil.copy(exported["float32"], path)  # same path and config, other bytes
+    assert digest(str(path)) != first
+    # Without a policy file the payload has no weights entry: configs keep their old hash.
+    assert "policy_weights" not in json.dumps(experiment._policy_file_hashes(
+        (experiment.Method("Ours", E.PlannerConfig()),)))

@@ -89,18 +89,18 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     if time_budget is not None and not time_budget >= 0:
         raise ValueError(f"time_budget: must be non-negative seconds, got {time_budget!r}")
     engine_name, push_fn = engines_lib.resolve_engine(engine or exp.engine)
-    digest = exp.digest(engine_name)
     subset = select(exp, tasks, methods)
-    existing = prepare_out_dir(out_dir, exp, digest, engine_name)
-    exp = subset
-    for method in exp.methods:
-        if method.policy is not None:  # before anything compiles; the weights load per method later
+    for method in subset.methods:
+        if method.policy is not None:  # before anything compiles or is written; the weights load per method later
             from pushsort_jax import policy as policy_lib
 
             try:
                 policy_lib.resolve_policy(method.policy)
             except policy_lib.CheckpointError as err:
                 raise ValueError(f"method {method.name!r}: policy: {err}") from None
+    digest = exp.digest(engine_name)
+    existing = prepare_out_dir(out_dir, exp, digest, engine_name)
+    exp = subset
 
     mesh = trial_mesh(devices)
     num_devices = mesh.devices.size
