@@ -196,7 +196,7 @@ def cmd_eval(args, parser) -> int:
         else:
             evaluate.prepare_out_dir(out, exp, exp.digest(engine_name), engine_name)
     except ValueError as err:
-        _library_error(parser, err, {"out": "--out", "batch_size": "--batch-size", "trials": "--trials",
+        _library_error(parser, err, {"out": "--out", "engine": "--engine", "batch_size": "--batch-size", "trials": "--trials",
                                      "seed_offset": "--seed-offset", "segment_actions": "--segment-actions",
                                      "time_budget": "--time-budget"})  # evaluate.run checks the values
     if jax.process_index() == 0:

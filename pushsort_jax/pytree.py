@@ -4,6 +4,7 @@ checks and stacking they share."""
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy
@@ -24,21 +25,24 @@ def assert_shape(x, shape: tuple, name: str = "array") -> None:
 
 
 def check_positive(obj, *names: str, integer: bool = False) -> None:
-    """A ValueError naming the first field of ``names`` of dataclass ``obj`` that is not
-    positive (with ``integer``: not a positive Python int; bools are not ints here)."""
+    """A ValueError naming the first field of ``names`` of dataclass ``obj`` that is not a
+    positive finite number (with ``integer``: not a positive Python int; bools are neither)."""
     for name in names:
         value = getattr(obj, name)
         if integer:
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name}: must be a positive int, got {value!r}")
-        elif not value > 0:
-            raise ValueError(f"{name}: must be positive, got {value}")
+        elif not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+                  and value > 0):
+            raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
 
 
 def pad_batch(items, width: int) -> list:
     """``items`` (a non-empty sequence) filled up to ``width`` with copies of its last item:
     a batch of fixed width runs one compiled program; the caller drops the filled rows."""
     items = list(items)
+    if not items or width < len(items):
+        raise ValueError(f"width: must be at least the number of items ({len(items)}, at least 1), got {width}")
     return items + [items[-1]] * (width - len(items))
 
 

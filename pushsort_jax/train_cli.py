@@ -108,8 +108,6 @@ def cmd_collect(args, parser) -> int:
     error = engines.flag_error(args.engine) if args.engine is not None else None
     if error:
         parser.error(error)
-    if args.objects is not None and any(n < 2 for n in args.objects):
-        parser.error(f"--objects must be at least 2, got {args.objects}")
     planner = preset.planner
     try:
         planner = _override(planner, max_iterations=args.iterations, rollout_depth=args.depth, num_leaves=args.leaves)
@@ -212,6 +210,8 @@ def cmd_export(args, parser) -> int:
         info = policy_lib.export_policy(args.run, args.out, dtype=args.dtype)
     except policy_lib.CheckpointError as err:
         return _fail(parser, f"--run: {err}")
+    except OSError as err:  # e.g. --out names a directory, or one that cannot be created
+        return _fail(parser, f"--out: cannot write {args.out!r} ({err.strerror or err})")
     except ValueError as err:  # the library names its argument; say the flag
         field, _, reason = str(err).partition(": ")
         return _fail(parser, f"{EXPORT_FLAGS.get(field, field)}: {reason}")
@@ -284,7 +284,7 @@ def add_parsers(subparsers) -> None:
 
 
 def main(argv=None) -> int:
-    """Stand-alone entry (``python -m pushsort_jax.train_cli train ...``) until cli.py wires it in."""
+    """Stand-alone entry (``python -m pushsort_jax.train_cli train ...``); ``pushsort train`` is the same."""
     parser = argparse.ArgumentParser(prog="pushsort")
     sub = parser.add_subparsers(dest="command", required=True)
     add_parsers(sub)

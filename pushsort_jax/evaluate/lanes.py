@@ -105,7 +105,8 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     mesh = trial_mesh(devices)
     num_devices = mesh.devices.size
     batch_size = -(-batch_size // num_devices) * num_devices  # every device gets the same share
-    check_memory(exp, batch_size // num_devices, mesh.devices.flat[0])
+    # This process's own device: another process's cannot report its memory here.
+    check_memory(exp, batch_size // num_devices, mesh.local_devices[0])
     seeds = list(range(seed_offset, seed_offset + trials))
     done = {(r["task"], r["method"], r["seed"]) for r in existing}
     todo = {(t.name, m.name): [s for s in seeds if (t.name, m.name, s) not in done] for t, m in exp.cells()}
@@ -225,6 +226,10 @@ class _CellRun:
                 lanes[i] = None
             if self.bar is not None and finished:
                 self.bar.update(label, len(finished), len(lines), sum(r["success"] for r in lines))
+            if all(s is None for s in lanes) and not queue:  # the cell is done: nothing in flight to save
+                if os.path.exists(path):
+                    os.remove(path)
+                return True
             _save_inflight(path, dict(meta, lanes=lanes, array_seeds=array_seeds, clock=clock.tolist()), index, host)
             if self.deadline is not None and bool(np.any(_gather(np.asarray([time.perf_counter() > self.deadline])))):
                 return False

@@ -91,6 +91,9 @@ def run_batch(specs, config: episode_lib.PlannerConfig, *, seeds=None, engine: s
     seeds = list(range(len(specs))) if seeds is None else list(seeds)
     if len(seeds) != len(specs):
         raise ValueError(f"seeds: {len(seeds)} seeds for {len(specs)} scenes")
+    if len(set(seeds)) != len(seeds):  # scenes are keyed by seed: a repeat would run one scene twice
+        repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+        raise ValueError(f"seeds: each scene needs its own seed, got {repeated} more than once")
     engine_name, push_fn = engines_lib.resolve_engine(engine)
     world = world_lib.cached_world(world_lib.Layout.of(specs[0]), physics)
     for i, spec in enumerate(specs):

@@ -58,7 +58,8 @@ def train_autoencoder(config: AutoencoderTrainConfig, out: str, time_budget: flo
     image indices, then the validation MSE over ``val_images`` held-out images. The first
     line also reports the validation MSE of a blank-floor image (the trivial baseline).
     """
-    check_positive(config, "num_images", "val_images", "batch_size", "learning_rate", "epochs")
+    check_positive(config, "num_images", "val_images", "batch_size", "epochs", integer=True)
+    check_positive(config, "learning_rate")
     if config.num_images < config.batch_size:
         raise ValueError(f"num_images: must be at least batch_size ({config.batch_size}), got {config.num_images}")
     store = Checkpointer(out, "autoencoder", dict(model=policy_lib.config_to_dict(config.model),

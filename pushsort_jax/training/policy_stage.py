@@ -113,7 +113,8 @@ def train_policy(config: PolicyTrainConfig, data_dir: str, encoder_dir: str, out
     the validation agreement of the policy's and Q's argmax, and (as baseline) the
     validation cross-entropy of the uniform policy over the valid actions.
     """
-    check_positive(config, "batch_size", "learning_rate", "epochs")
+    check_positive(config, "batch_size", "epochs", integer=True)
+    check_positive(config, "learning_rate")
     if not 0 <= config.val_fraction < 1:
         raise ValueError(f"val_fraction: must be in [0, 1), got {config.val_fraction}")
     if config.model.num_actions != world_lib.NUM_ACTIONS:
