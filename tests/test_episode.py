@@ -22,6 +22,13 @@ _, C_PUSH = engines.resolve_engine("mujoco")
 
 SMALL = E.PlannerConfig(planner=M.MCTSConfig(max_iterations=24, num_leaves=4, rollout_depth=2), max_steps=6,
                         use_trap_test=True)  # Algorithm 1 as written, so that every rule can fire
+# The module's two loop programs (each compiles once; see `_runner`):
+# IsTrapped with nu so high that no search can satisfy it: it fires wherever it is evaluated.
+ALWAYS_TRAPPED = dataclasses.replace(SMALL, trap_threshold=1e6)
+# No trap test, and at most 2 actions in a row without contact; SMALL's 24 iterations trap at once,
+# so the tests that need whole episodes (step cap, no contact, determinism, batching, segments)
+# run without it.
+NO_TRAP = dataclasses.replace(SMALL, use_trap_test=False, max_no_contact=2)
 
 
 def _problem(spec):
@@ -54,21 +61,22 @@ def test_an_already_sorted_scene_succeeds_without_acting(problem, spec):
         for i, o in enumerate(spec.objects)
     )
     sorted_spec = dataclasses.replace(spec, objects=objects, pusher=S.PusherSpec((0.0, 0.0, 0.0)))
-    out = _run(problem, SMALL, sorted_spec)
+    # With the trap test on and certain to fire: Sorted(x) is tested first.
+    out = _run(problem, ALWAYS_TRAPPED, sorted_spec)
     assert bool(out.success) and int(out.step) == 0 and int(out.failure) == E.FailureReason.NONE
 
 
 @pytest.mark.parametrize(
-    "overrides, reason, steps",
+    "config, reason, steps",
     [
         # nu so high that no search can satisfy it: IsTrapped before the first action.
-        (dict(trap_threshold=1e6), E.FailureReason.NO_IMPROVEMENT, 0),
+        (ALWAYS_TRAPPED, E.FailureReason.NO_IMPROVEMENT, 0),
         # No trap test and a 6-step cap.
-        (dict(use_trap_test=False), None, 6),
+        (NO_TRAP, None, 6),
     ],
+    ids=["always_trapped", "no_trap"],
 )
-def test_termination_rules(problem, spec, overrides, reason, steps):
-    config = dataclasses.replace(SMALL, **overrides)
+def test_termination_rules(problem, spec, config, reason, steps):
     out = _run(problem, config, spec)
     assert bool(out.done) and not bool(out.success)
     if reason is not None:
@@ -78,13 +86,12 @@ def test_termination_rules(problem, spec, overrides, reason, steps):
     assert int(out.step) == steps or reason is None
 
 
-def test_no_contact_trap():
+def test_no_contact_trap(problem, spec):
     # The pusher starts in a far corner; with the trap test off and a 2-action allowance,
     # the episode ends because it never touches an object.
-    spec = S.sample_scene(S.SceneDistribution(num_objects=6, num_classes=2), seed=3)
-    spec = dataclasses.replace(spec, pusher=S.PusherSpec((0.2, 0.2, 0.0)))
-    config = dataclasses.replace(SMALL, use_trap_test=False, max_no_contact=2)
-    out = _run(_problem(spec), config, spec)
+    assert NO_TRAP.max_no_contact == 2 and not NO_TRAP.trap_test
+    spec = dataclasses.replace(spec, pusher=S.PusherSpec((0.2, 0.2, 0.0)))  # the same layout: the same program
+    out = _run(problem, NO_TRAP, spec)
     assert int(out.failure) == E.FailureReason.NO_CONTACT
     assert int(out.step) == 3
     assert not bool(jnp.any(out.contacts))
@@ -100,14 +107,15 @@ def test_batched_trials_equal_single_runs_and_compile_once(problem):
 
     def counted(a, s, k):
         traces.append(1)
-        return E.run_episode(problem, SMALL, a, s, k)
+        return E.run_episode(problem, NO_TRAP, a, s, k)
 
     batched = jax.jit(jax.vmap(counted))
     out = batched(arrays, states, keys)
     # A second batch of new trials of the same shape: no retrace.
     batched(arrays, states, jax.random.split(jax.random.key(1), 3))
     assert len(traces) == 1
-    single = _runner(problem, SMALL)
+    assert int(np.max(out.step)) > 0  # whole episodes are compared, not just their first state
+    single = _runner(problem, NO_TRAP)
     for i, s in enumerate(specs):
         one = single(P.scene_arrays(s), P.initial_state(s), keys[i])
         assert int(one.step) == int(out.step[i])
@@ -116,15 +124,15 @@ def test_batched_trials_equal_single_runs_and_compile_once(problem):
 
 
 def test_same_seed_same_episode(problem, spec):
-    a = _run(problem, SMALL, spec, seed=7)
-    b = _run(problem, SMALL, spec, seed=7)
+    a = _run(problem, NO_TRAP, spec, seed=7)
+    b = _run(problem, NO_TRAP, spec, seed=7)
     np.testing.assert_array_equal(np.asarray(a.actions), np.asarray(b.actions))
     np.testing.assert_array_equal(np.asarray(a.object_poses), np.asarray(b.object_poses))
 
 
 def test_an_episode_cut_into_segments_is_the_whole_episode(problem, spec):
     """`continue_episode` in segments of 2 actions until done == `run_episode` (all fields)."""
-    config = dataclasses.replace(SMALL, use_trap_test=False)  # SMALL's 24 iterations trap at once
+    config = NO_TRAP
     whole = _run(problem, config, spec, seed=7)
     arrays = P.scene_arrays(spec)
     carry = E.init_episode(problem, config, arrays, P.initial_state(spec), jax.random.key(7))
