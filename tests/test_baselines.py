@@ -20,22 +20,26 @@ from pushsort_jax import baselines as B
 from pushsort_jax import engines, episode as E, mcts
 
 from conftest import aimed_scene
-from test_mcts import always_action_1, bin_root, make_binary_model
+from test_mcts import always_action_1, bin_root, binary_model, binary_tables
 
 KEYS = jax.random.split(jax.random.key(0), 32)
 
 # Max-along-the-rollout favours the first step (code 1: reward 0); the best *final* state
 # after two actions is code 5 (= actions 1, 0) with -3. Code 4 is invalid.
 REWARDS = {0: -10, 1: 0, 2: -9.5, 3: -9, 4: -9, 5: -3, 6: -8}
-MODEL = make_binary_model(REWARDS, invalid=(4,), max_depth=2)
+DEPTH = 2  # every model of this module: two actions deep
+TABLES = binary_tables(REWARDS, invalid=(4,), max_depth=DEPTH)
 ROOT = bin_root()
 
 
-def plan_fn(planner, model=MODEL, policy=mcts.uniform_rollout_policy):
-    def plan(key, memory):
-        return planner.plan(model, key, ROOT, memory, policy)
+def plan_fn(planner, policy=mcts.uniform_rollout_policy):
+    """``(keys [B], memory, tables=TABLES) -> vmapped plan`` on the binary model of ``tables``
+    (`binary_tables`): the tables are traced, so one program serves every model of the module."""
+    def plan(key, memory, tables):
+        return planner.plan(binary_model(*tables, max_depth=DEPTH), key, ROOT, memory, policy)
 
-    return jax.jit(jax.vmap(plan, in_axes=(0, None)))
+    jitted = jax.jit(jax.vmap(plan, in_axes=(0, None, None)))
+    return lambda keys, memory, tables=TABLES: jitted(keys, memory, tables)
 
 
 def paths(depth):
@@ -52,8 +56,7 @@ def paths(depth):
 # -- Greedy-one-step ---------------------------------------------------------------------
 
 ONE_STEP = plan_fn(B.GreedyOneStep())
-TIES = make_binary_model({0: -10, 1: -5, 2: -5})
-ONE_STEP_TIES = plan_fn(B.GreedyOneStep(), model=TIES)
+TIES = binary_tables({0: -10, 1: -5, 2: -5}, max_depth=DEPTH)
 
 
 def test_greedy_one_step_takes_the_best_single_push():
@@ -65,7 +68,7 @@ def test_greedy_one_step_takes_the_best_single_push():
 
 
 def test_greedy_one_step_breaks_ties_at_random():
-    plan, _ = ONE_STEP_TIES(KEYS, ())
+    plan, _ = ONE_STEP(KEYS, (), TIES)
     assert set(np.asarray(plan.action).tolist()) == {0, 1}
 
 
@@ -124,13 +127,12 @@ def test_ils_meta_algorithm_keeps_the_old_trajectory_unless_the_new_is_better():
     assert np.all(np.asarray(plan.action) == 1)
 
 
-TIE_MODEL = make_binary_model({**REWARDS, 3: -3}, invalid=(4,), max_depth=2)
-ILS_TIE = plan_fn(ILS, model=TIE_MODEL)
+TIE_TABLES = binary_tables({**REWARDS, 3: -3}, invalid=(4,), max_depth=DEPTH)
 
 
 def test_ils_meta_algorithm_keeps_an_equally_good_old_trajectory():
     # (0, 0) -> code 3 is now as good as (1, 0) -> code 5: "switch only if better" keeps it.
-    plan, (rest, remaining) = ILS_TIE(KEYS, (jnp.array([0, 0], jnp.int32), jnp.int32(2)))
+    plan, (rest, remaining) = ILS_PLAN(KEYS, (jnp.array([0, 0], jnp.int32), jnp.int32(2)), TIE_TABLES)
     assert np.all(np.asarray(plan.action) == 0)
     np.testing.assert_allclose(plan.best_reward, -3.0)
     assert np.all(np.asarray(remaining) == 1)

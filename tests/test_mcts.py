@@ -53,15 +53,25 @@ class BinState:
     depth: jax.Array  # i32[]
 
 
-def make_binary_model(rewards: dict[int, float], invalid=(), max_depth=3, default=-20.0):
-    """Codes of depth >= max_depth have no valid action (dead ends)."""
+def binary_tables(rewards: dict[int, float], invalid=(), max_depth=3, default=-20.0):
+    """The reward and invalidity tables ``(f32[S], bool[S])`` of a binary model, by node code."""
     size = 2 ** (max_depth + 2)
     table = np.full(size, default, np.float32)
     for code, r in rewards.items():
         table[code] = r
     bad = np.zeros(size, bool)
     bad[list(invalid)] = True
-    table, bad = jnp.asarray(table), jnp.asarray(bad)
+    return jnp.asarray(table), jnp.asarray(bad)
+
+
+def make_binary_model(rewards: dict[int, float], invalid=(), max_depth=3, default=-20.0):
+    """Codes of depth >= max_depth have no valid action (dead ends)."""
+    return binary_model(*binary_tables(rewards, invalid, max_depth, default), max_depth=max_depth)
+
+
+def binary_model(table, bad, max_depth):
+    """The binary model of `binary_tables`; the tables may be traced arguments of a jitted
+    search, so that one compiled program serves models with tables of the same size."""
 
     def reward(s):
         return table[s.code]
