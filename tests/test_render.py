@@ -172,11 +172,15 @@ def test_vmapped_render_equals_single_renders(mixed_scene, render_fn):
         np.testing.assert_allclose(batched[k], np.asarray(one), atol=1e-6)
 
 
+# One program per layout and size (op-by-op dispatch would compile each operation on its own).
+render_jit = jax.jit(R.render_layout, static_argnums=(0, 3))
+
+
 def test_padding_slots_are_not_drawn():
     """A padded cube layout (class -1, zero obstacle extents) draws the same as the exact layout."""
     spec = grid_scene(("cube",) * 5, (0, 1, 0, 1, 1), (S.ObstacleSpec((0.18, 0.17), (0.03, 0.01), 0.4),), seed=2)
     arrays, state = P.scene_arrays(spec), P.initial_state(spec)
-    exact = R.render_layout(P.world.Layout.of(spec), arrays, state, SIZE)
+    exact = render_jit(P.world.Layout.of(spec), arrays, state, SIZE)
     padded_arrays = P.SceneArrays(
         classes=jnp.concatenate([arrays.classes, -jnp.ones(3, jnp.int32)]),
         obstacle_poses=jnp.concatenate([arrays.obstacle_poses, jnp.array([[0.1, 0.1, 0.3]])]),
@@ -184,13 +188,13 @@ def test_padding_slots_are_not_drawn():
         friction_scale=jnp.ones(8))
     padded_state = P.WorldState(object_poses=jnp.concatenate([state.object_poses, jnp.zeros((3, 3))]),
                                 pusher_pose=state.pusher_pose)
-    padded = R.render_layout(R.padded_layout(8, 2, spec.workspace), padded_arrays, padded_state, SIZE)
+    padded = render_jit(R.padded_layout(8, 2, spec.workspace), padded_arrays, padded_state, SIZE)
     np.testing.assert_allclose(np.asarray(padded), np.asarray(exact), atol=1e-6)
 
 
 def test_non_square_workspace_marks_outside():
     spec = grid_scene(("cube",) * 4, (0, 1, 0, 1), workspace=(0.5, 0.3))
-    image = np.asarray(R.render_layout(P.world.Layout.of(spec), P.scene_arrays(spec), P.initial_state(spec), 50))
+    image = np.asarray(render_jit(P.world.Layout.of(spec), P.scene_arrays(spec), P.initial_state(spec), 50))
     # Rows outside |y| <= 0.15 (of 0.5 m drawn over 50 px: 10 rows at the top and bottom).
     np.testing.assert_allclose(image[:9], np.broadcast_to(R.OUTSIDE_COLOR, image[:9].shape), atol=1e-6)
     np.testing.assert_allclose(image[-9:], np.broadcast_to(R.OUTSIDE_COLOR, image[-9:].shape), atol=1e-6)

@@ -152,6 +152,9 @@ def test_no_divergence_over_random_dense_pushes():
     dist = S.SceneDistribution(num_objects=20, num_classes=2, num_obstacles=1)
     specs = [S.sample_scene(dist, seed=s) for s in range(3)]
     world = P.make_world(specs[0])
+    # Jitted once (the action traced): eager dispatch ran every operation on its own, 90 times.
+    path_blocked = jax.jit(functools.partial(W.path_blocked, world))
+    target_pose = jax.jit(functools.partial(W.target_pose, world))
     worst = 0.0
     for spec in specs:
         arrays = P.scene_arrays(spec)
@@ -165,9 +168,9 @@ def test_no_divergence_over_random_dense_pushes():
             if k < 6:
                 pusher[2] = to_center
             action = 0 if k < 6 else int(rng.integers(0, P.NUM_ACTIONS))
-            if bool(W.path_blocked(world, arrays, jnp.asarray(pusher, jnp.float32), action)):
+            if bool(path_blocked(arrays, jnp.asarray(pusher, jnp.float32), action)):
                 continue
-            end = np.asarray(W.target_pose(world, jnp.asarray(pusher, jnp.float32), action), np.float64)
+            end = np.asarray(target_pose(jnp.asarray(pusher, jnp.float32), action), np.float64)
             out, _, pen, speed = mujoco_c.simulate_c(world, m, d, poses, pusher, end)
             assert np.all(np.isfinite(out)) and speed < world.physics.divergence_speed
             worst = max(worst, pen)
