@@ -196,8 +196,9 @@ def test_lanes_refill_and_a_time_budgeted_run_continues_its_trials_exactly(tmp_p
     first = evaluate.run(SMOKE, str(tmp_path), time_budget=0, **kw)
     saved = evaluate.inflight_path(str(tmp_path), "8 objs, 2 classes", "Ours")
     assert os.path.exists(saved) and len(first) < 2
-    # A run of another cell leaves this cell's trials in flight alone.
-    evaluate.run(SMOKE, str(tmp_path), **dict(kw, methods=["Greedy-one-step"]))
+    # A run of another cell leaves this cell's trials in flight alone (the smoke config's batch
+    # size and the default segments: the program the resumed run compiled for that cell).
+    evaluate.run(SMOKE, str(tmp_path), tasks=kw["tasks"], methods=["Greedy-one-step"], progress=False)
     assert os.path.exists(saved)
     rest = evaluate.run(SMOKE, str(tmp_path), **kw)
     assert not os.path.exists(saved)
