@@ -85,6 +85,20 @@ def test_autoencoder_learns_and_resumes(runs):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_autoencoder_images_come_from_the_runs_compiled_generator(runs):
+    """`autoencoder_images` (the notebook's reconstructions) compiles nothing new after a run:
+    two batches of 32, the last one padded, of distinct, deterministic images."""
+    from pushsort_jax.training import autoencoder
+
+    config = TINY.autoencoder
+    misses = autoencoder._autoencoder_program.cache_info().misses
+    many = np.asarray(T.autoencoder_images(config, np.arange(40)))
+    assert autoencoder._autoencoder_program.cache_info().misses == misses
+    assert many.shape == (40, config.model.image_size, config.model.image_size, 3)
+    assert many.min() >= 0 and many.max() <= 1 and np.abs(many[0] - many[1]).max() > 0.1
+    np.testing.assert_array_equal(np.asarray(T.autoencoder_images(config, np.arange(40))), many)
+
+
 def test_autoencoder_rerun_with_other_settings_names_the_field(runs):
     other = dataclasses.replace(TINY.autoencoder, learning_rate=1e-4, epochs=5)
     with pytest.raises(Pl.CheckpointError, match=r"config.json: mismatched checkpoint: train.learning_rate: "

@@ -37,12 +37,12 @@ Modules (the runnable recipes are the repository's top-level ``training/``, not 
 * `images`       - `sample_image_scene` and the autoencoder's images
 * `loop`         - the epoch loop both trainers share (resume, checkpoint, log)
 * `plots`        - the loss curves (``loss.png``)
-* `autoencoder`  - stage 1, `train_autoencoder`, `load_encoder`
+* `autoencoder`  - stage 1, `train_autoencoder`, `load_encoder`, `autoencoder_images`
 * `data`         - stage 2, `collect`, `load_transitions`
 * `policy_stage` - stage 3, `train_policy`
 """
 
-from pushsort_jax.training.autoencoder import load_encoder, train_autoencoder
+from pushsort_jax.training.autoencoder import autoencoder_images, load_encoder, train_autoencoder
 from pushsort_jax.training.data import TransitionData, collect, load_transitions, shard_seeds
 from pushsort_jax.training.images import image_layout, sample_image_scene, sample_images
 from pushsort_jax.training.plots import plot_history
@@ -68,6 +68,7 @@ __all__ = [
     "PolicyTrainConfig",
     "Preset",
     "TransitionData",
+    "autoencoder_images",
     "collect",
     "encode_transitions",
     "image_layout",

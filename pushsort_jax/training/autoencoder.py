@@ -51,6 +51,19 @@ def _autoencoder_program(config: AutoencoderTrainConfig):
                                  val_step=jax.jit(val_step))
 
 
+def autoencoder_images(config: AutoencoderTrainConfig, indices) -> jax.Array:
+    """Images ``[len(indices), S, S, 3]`` of the autoencoder's data set for ``indices``, drawn
+    by the run's own compiled generator (`train_autoencoder`'s, cached per config): in the
+    process of a run, this compiles nothing new. Drawn in batches of ``config.batch_size``,
+    the last one padded. (With RBG keys an image depends on its place in the batch too, so
+    these are images of the distribution, not necessarily the run's image ``i``.)"""
+    program = _autoencoder_program(dataclasses.replace(config, epochs=1))
+    indices = np.asarray(indices)
+    size = config.batch_size
+    batches = [np.resize(indices[s:s + size], size) for s in range(0, len(indices), size)]
+    return jnp.concatenate([program.image_batch(jnp.asarray(b)) for b in batches])[: len(indices)]
+
+
 def train_autoencoder(config: AutoencoderTrainConfig, out: str, time_budget: float | None = None) -> dict:
     """Train f (Fig. 3) with MSE reconstruction loss; resumable. Returns `_epoch_loop`'s summary.
 
