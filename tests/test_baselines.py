@@ -182,7 +182,7 @@ def test_greedy_one_step_episode_matches_pushes_simulated_one_by_one():
     config = E.PlannerConfig(planner=B.GreedyOneStep(), max_steps=2)
     out = jax.jit(functools.partial(E.run_episode, PROBLEM, config))(ARRAYS, STATE, jax.random.key(1))
     push = jax.jit(functools.partial(C_PUSH, WORLD, ARRAYS))
-    g = functools.partial(E.reward, WORLD, ARRAYS, num_classes=2, lam=config.lam)
+    g = jax.jit(functools.partial(E.reward, WORLD, ARRAYS, num_classes=2, lam=config.lam))  # one program, 10 calls
     mask = np.asarray(P.action_mask(WORLD, ARRAYS, STATE))
     oracle = []
     for a in range(P.NUM_ACTIONS):
