@@ -7,9 +7,13 @@ Three stages, each a library function behind ``pushsort train ...`` (`train_cli.
    20-30 cubes). The scenes come from `sample_image_scene`, a JAX rejection sampler of the
    same kind of scene as `scene.sample_scene` (non-overlapping cubes of 2-4 classes in a
    central square, 0-3 obstacles of at most two cube areas, the pusher beside the clump),
-   drawn on the device for each batch from a fixed key per image index: no image is stored,
-   and image i is the same in every epoch and after a resume. The packing density is drawn
-   from ``packing`` per image, so that spread-out (partly sorted) states are covered too.
+   drawn on the device for each batch from a fixed key per image index: no image is stored.
+   With RBG keys (`KEY_IMPL`) under vmap an image also depends on its place in the batch, so
+   the same batch of indices gives the same images (every validation batch in every epoch,
+   and a resumed epoch, whose permutation is seeded by the epoch), while a training index
+   that the shuffle puts elsewhere gives another image of the distribution. The packing
+   density is drawn from ``packing`` per image, so that spread-out (partly sorted) states
+   are covered too.
 2. `collect`: Algorithm 1 with the uniform rollout policy pi_roll^0 on 16, 20 and 24 cubes
    with one random obstacle, ``batch_trials`` trials per vmapped `episode.run_episode`. For
    every executed transition of every solved episode it records the state before the action
