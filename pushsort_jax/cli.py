@@ -204,6 +204,14 @@ def cmd_eval(args, parser) -> int:
         with open(paths["md"]) as f:
             print(f.read())
         print(f"wrote {', '.join(paths.values())}")
+    if args.summary_only:
+        return 0
+    done = {(r["task"], r["method"], r["seed"]) for r in evaluate.load_results(out)}
+    seeds = range(args.seed_offset, args.seed_offset + (args.trials or exp.trials))
+    left = sum((t.name, m.name, s) not in done for t, m in subset.cells() for s in seeds)
+    if left:  # stopped by --time-budget: a script can tell an unfinished run from a finished one
+        print(f"{left} trials of this command still to run; the same command continues them", file=sys.stderr)
+        return 3
     return 0
 
 
@@ -256,7 +264,8 @@ def main(argv=None) -> int:
     p.add_argument("--segment-actions", type=int, default=8,
                    help="actions between checkpoints of the trials in flight (default 8; results do not depend on it)")
     p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
-                   help="stop after the first segment past SECONDS, trials in flight saved; the same command continues")
+                   help="stop after the first segment past SECONDS, trials in flight saved; the same command "
+                        "continues (exit status 3 while trials remain, so `until pushsort eval ...; do :; done` runs to the end)")
     p.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                    help='only these tasks, in this order (quote each: --tasks "20 objs, 2 classes")')
     p.add_argument("--methods", nargs="+", default=None, metavar="METHOD", help="only these methods, in this order")

@@ -158,7 +158,7 @@ def test_a_killed_run_resumes_without_losing_or_repeating_a_trial(resumed):
 
 
 def test_the_summary_has_the_papers_columns_and_counts(resumed):
-    out, _ = resumed
+    out, before = resumed
     with open(os.path.join(out, "summary.csv")) as f:
         rows = list(csv.DictReader(f))
     assert tuple(rows[0]) == evaluate.SUMMARY_COLUMNS
@@ -174,6 +174,12 @@ def test_the_summary_has_the_papers_columns_and_counts(resumed):
         assert r["paper_success_rate"] == ""  # the smoke config has no paper numbers
     md = open(os.path.join(out, "summary.md")).read()
     assert "only 3 trials" in md
+    # Wall time per cell (cells.jsonl, cumulative after every segment): the resumed run recorded
+    # every trial it finished; the killed one at most those it wrote before the kill.
+    walls = [r for r in rows if r["wall_seconds"]]
+    assert len(walls) >= 3 and all(float(r["wall_seconds"]) > 0 for r in walls)
+    assert 12 - len(before) <= sum(int(r["wall_trials"]) for r in walls) <= 12
+    assert "trials per hour" in md
     assert os.path.getsize(os.path.join(out, "summary.png")) > 1000
 
 
@@ -316,3 +322,12 @@ def test_run_batch_reproduces_the_evaluation_and_reuses_its_program(resumed):
     _compare(rows, lines(os.path.join(out, "results.jsonl")))
     stats = evaluate.batch_stats(first)
     assert stats["trials"] == 3 and stats["success_rate"] == pytest.approx(np.mean(first.success))
+
+
+def test_eval_exits_3_while_a_time_budget_leaves_trials(tmp_path, resumed, capsys):
+    """A script can tell a stopped run from a finished one (the smoke program is compiled already)."""
+    argv = ["eval", "smoke", "--tasks", "8 objs, 2 classes", "--methods", "Ours", "--time-budget", "0"]
+    assert cli.main(argv + ["--out", str(tmp_path)]) == 3
+    assert "trials of this command still to run" in capsys.readouterr().err
+    out, _ = resumed  # every trial done: the same command has nothing left
+    assert cli.main(argv + ["--out", out]) == 0

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import sys
 import time
@@ -17,7 +16,7 @@ from pushsort_jax import episode as episode_lib
 from pushsort_jax.evaluate.inflight import _load_inflight, _save_inflight, inflight_path
 from pushsort_jax.evaluate.programs import TRIAL_AXIS, _compiled, _gather, _global, _local_lanes, _refill, trial_mesh
 from pushsort_jax.evaluate.progress import _Progress
-from pushsort_jax.evaluate.results import _repair_tail, prepare_out_dir
+from pushsort_jax.evaluate.results import _repair_tail, append_lines, prepare_out_dir
 from pushsort_jax.evaluate.trials import _TaskScenes, method_config
 from pushsort_jax.experiment import Experiment, Method, Task
 
@@ -117,7 +116,8 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
         multihost_utils.sync_global_devices("pushsort_eval_start")
     name = "results.jsonl" if jax.process_count() == 1 else f"results.p{jax.process_index()}.jsonl"
     cell_run = _CellRun(
-        results_path=os.path.join(out_dir, name), out_dir=out_dir, mesh=mesh,
+        results_path=os.path.join(out_dir, name), cells_path=os.path.join(out_dir, name.replace("results", "cells", 1)),
+        run_id=_run_id(), out_dir=out_dir, mesh=mesh,
         batch_size=batch_size, segment_actions=segment_actions,
         common=dict(config_hash=digest, engine=engine_name, device=getattr(mesh.devices.flat[0], "device_kind",
                                                                           mesh.devices.flat[0].platform),
@@ -146,11 +146,23 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     return cell_run.written
 
 
+def _run_id() -> str:
+    """One id per `run` call, the same in every process (its cells lines are grouped by it)."""
+    stamp = np.int64(time.time_ns() // 1000)
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        stamp = multihost_utils.broadcast_one_to_all(stamp)
+    return f"run-{int(stamp)}"
+
+
 @dataclasses.dataclass
 class _CellRun:
     """The lane loop of `run`, one (task, method) cell at a time (state shared across cells)."""
 
     results_path: str
+    cells_path: str  # this process's wall-time record (`results.CELL_RUNS_GLOB`)
+    run_id: str
     out_dir: str
     mesh: Mesh
     batch_size: int
@@ -163,6 +175,7 @@ class _CellRun:
     def cell(self, task: Task, method: Method, scenes: _TaskScenes, problem: episode_lib.Problem,
              remaining: list[int]) -> bool:
         """Run the cell's ``remaining`` seeds; False if the time budget stopped it."""
+        started, finished_here = time.perf_counter(), 0
         config, params = method_config(method)
         mesh, batch = self.mesh, self.batch_size
         spec = PartitionSpec(TRIAL_AXIS)
@@ -222,6 +235,14 @@ class _CellRun:
             finished = {i: lanes[i] for i in range(batch) if lanes[i] is not None and ended[i]}
             index, host = _local_lanes(carry)  # one copy to the host for the lines and the checkpoint
             lines = self._write(task, method, index, host, finished, clock, compile_seconds)
+            finished_here += len(lines)
+            # Cumulative, after every segment: a killed run loses at most one segment's record.
+            append_lines(self.cells_path, [dict(
+                task=task.name, method=method.name, config_hash=self.common["config_hash"], run=self.run_id,
+                process=jax.process_index(), wall_seconds=time.perf_counter() - started,
+                trials_finished=finished_here, batch_size=batch, engine=self.common["engine"],
+                device=self.common["device"], num_devices=mesh.devices.size,
+                time=time.strftime("%Y-%m-%dT%H:%M:%S%z"))])
             for i in finished:
                 lanes[i] = None
             if self.bar is not None and finished:
@@ -258,10 +279,6 @@ class _CellRun:
                 rewards=[float(x) for x in rewards[:steps + 1]],
                 improvements=[float(x) for x in host.improvements[j][:plans]],
                 **self.common, time=time.strftime("%Y-%m-%dT%H:%M:%S%z")))
-        if lines:
-            with open(self.results_path, "a") as f:
-                f.write("".join(json.dumps(line) + "\n" for line in lines))
-                f.flush()
-                os.fsync(f.fileno())
+        append_lines(self.results_path, lines)
         self.written.extend(lines)
         return lines

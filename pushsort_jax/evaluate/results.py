@@ -16,6 +16,10 @@ from pushsort_jax.experiment import Experiment, to_jsonable
 
 
 RESULTS_GLOB = "results*.jsonl"
+CELL_RUNS_GLOB = "cells*.jsonl"
+"""After every segment, one line per process: the wall seconds its cell has taken in this
+`evaluate.run` call so far (compilation included) and the trials it finished, cumulative;
+so a summary gives each cell's wall time and a table's trials per hour across resumed runs."""
 
 
 def _read_lines(path: str) -> list[dict]:
@@ -44,6 +48,40 @@ def load_results(out_dir: str, digest: str | None = None) -> list[dict]:
                                  "use another --out directory")
             seen.setdefault((row["task"], row["method"], row["seed"]), row)
     return list(seen.values())
+
+
+def append_lines(path: str, lines: list[dict]) -> None:
+    """Append JSON lines, flushed and fsynced: a killed run keeps every line it wrote."""
+    if lines:
+        with open(path, "a") as f:
+            f.write("".join(json.dumps(line) + "\n" for line in lines))
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def load_cell_runs(out_dir: str, digest: str | None) -> list[dict]:
+    """The `CELL_RUNS_GLOB` lines of ``out_dir`` of config hash ``digest`` (torn last lines dropped)."""
+    rows = []
+    for path in sorted(glob.glob(os.path.join(out_dir, CELL_RUNS_GLOB))):
+        rows += [r for r in _read_lines(path) if r.get("config_hash") == digest]
+    return rows
+
+
+def cell_wall_time(runs: list[dict], task: str, method: str) -> tuple[float, int] | None:
+    """``(wall seconds, trials finished)`` of one cell over its recorded runs, None if none.
+
+    Lines are cumulative per (run, process): the last one counts. Processes of one run work in
+    lock step: a run's wall time is its slowest process's, its trials the sum over processes."""
+    last: dict[tuple[str, int], dict] = {}
+    for r in runs:
+        if r["task"] == task and r["method"] == method:
+            last[(r["run"], r["process"])] = r
+    if not last:
+        return None
+    wall: dict[str, float] = {}
+    for (run, _), r in last.items():
+        wall[run] = max(wall.get(run, 0.0), r["wall_seconds"])
+    return sum(wall.values()), sum(r["trials_finished"] for r in last.values())
 
 
 def _repair_tail(path: str) -> None:

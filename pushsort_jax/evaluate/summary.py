@@ -9,20 +9,24 @@ import textwrap
 import numpy as np
 
 from pushsort_jax import files
-from pushsort_jax.evaluate.results import _cell_stats, _results_of
+from pushsort_jax.evaluate.results import _cell_stats, _results_of, cell_wall_time, load_cell_runs
 from pushsort_jax.evaluate.trap import trap_study
 from pushsort_jax.experiment import Experiment
 
 
 SUMMARY_COLUMNS = ("task", "method", "trials", "success_rate", "steps_mean", "steps_sem",
-                   "paper_success_rate", "paper_steps_mean")
+                   "paper_success_rate", "paper_steps_mean", "wall_seconds", "wall_trials")
 
 
 def summarize(exp: Experiment, out_dir: str, rows: list[dict] | None = None) -> list[dict]:
-    """Per cell: trials, success rate, mean +- s.e.m. of steps over successes, paper numbers.
+    """Per cell: trials, success rate, mean +- s.e.m. of steps over successes, paper numbers,
+    and the wall seconds of the recorded runs with the trials they finished (`cell_wall_time`;
+    None where no run recorded one, e.g. results older than the record).
 
     ``rows``: the lines to summarize (default: ``out_dir``'s, of its config hash)."""
-    rows = _results_of(out_dir)[1] if rows is None else rows
+    meta, own = _results_of(out_dir)
+    rows = own if rows is None else rows
+    runs = load_cell_runs(out_dir, meta.get("config_hash"))
     table = []
     for task, method in exp.cells():
         cell = [r for r in rows if r["task"] == task.name and r["method"] == method.name]
@@ -34,6 +38,7 @@ def summarize(exp: Experiment, out_dir: str, rows: list[dict] | None = None) -> 
             paper_steps_sem=paper.steps_sem if paper else None,
             planning_seconds_per_action=float(np.mean([r["planning_seconds_per_action"] for r in cell])) if cell else None,
             devices=sorted({_device_label(r) for r in cell}),
+            **dict(zip(("wall_seconds", "wall_trials"), cell_wall_time(runs, task.name, method.name) or (None, None))),
         ))
     return table
 
@@ -101,6 +106,14 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
               f"({'; '.join(r['devices'])})" for r in table if r["planning_seconds_per_action"] is not None]
     if timing:
         lines += ["", "Planning time (the lanes plan and execute each action in lock step):", *timing]
+    walls = [r for r in table if r["wall_seconds"] is not None]
+    if walls:
+        seconds, finished = sum(r["wall_seconds"] for r in walls), sum(r["wall_trials"] for r in walls)
+        lines += ["", "Wall time per cell, summed over the runs that recorded it (compilation included):",
+                  *[f"- {r['task']} | {r['method']}: {r['wall_seconds'] / 60:.1f} min for {r['wall_trials']} trials"
+                    for r in walls],
+                  f"- all of them: {seconds / 60:.1f} min for {finished} trials, "
+                  f"{3600 * finished / seconds:.0f} trials per hour"]
     study = trap_study(exp, out_dir, rows=rows)
     if study:
         lines += ["", "IsTrapped's improvement test applied afterwards to the trap-off cells (`evaluate.with_trap_test`; "
