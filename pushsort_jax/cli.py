@@ -102,7 +102,7 @@ def cmd_show(args, parser) -> int:
         files.make_dir(args.out)
         spec = sample_scene(dist, seed=args.seed)
     except ValueError as err:
-        _library_error(parser, err, {"out": "--out"})
+        _library_error(parser, err, {"out": "--out", "seed": "--seed"})
     png = os.path.join(args.out, "scene.png")
     show.save_png(png, spec, title=f"{spec.num_objects} objects, {spec.num_classes} classes, seed {args.seed}")
     print(f"wrote {png}")
@@ -126,7 +126,7 @@ def cmd_show(args, parser) -> int:
 
 SOLVE_FLAGS = {"max_iterations": "--iterations", "num_leaves": "--leaves", "rollout_depth": "--depth",
                "variant": "--variant", "lam": "--lam", "max_steps": "--max-steps", "policy": "--policy",
-               "out": "--out"}  # library field -> flag of `pushsort solve`
+               "out": "--out", "seed": "--seed"}  # library field -> flag of `pushsort solve`
 
 
 def cmd_solve(args, parser) -> int:
@@ -241,7 +241,7 @@ def main(argv=None) -> int:
                    help="tree policy: max (Ours) or avg (Ours-avg) (default: MCTSConfig.variant, %(default)s)")
     p.add_argument("--lam", type=float, default=_default(P, "lam"),
                    help="lambda of the reward (default: PlannerConfig.lam, %(default)s)")
-    p.add_argument("--trap-test", action="store_true", default=_default(P, "use_trap_test"),
+    p.add_argument("--trap-test", action=argparse.BooleanOptionalAction, default=_default(P, "use_trap_test"),
                    help="stop when a search improves g by less than nu = 5%% (IsTrapped as in Algorithm 1; "
                         "default: PlannerConfig.use_trap_test, off)")
     p.add_argument("--max-steps", type=int, default=_default(P, "max_steps"),

@@ -341,6 +341,8 @@ def sample_scene(dist: SceneDistribution, seed: int, max_tries: int = 50) -> Sce
     gives, so this sampler's draws stay as they are; the autoencoder's images come from
     another distribution, `training.sample_image_scene` (JAX, on the device).
     """
+    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
+        raise ValueError(f"seed: must be a non-negative int, got {seed!r}")
     rng = np.random.default_rng(seed)
     shapes = dist.shapes
     total_area = sum(shape_area(s) for s in shapes)

@@ -36,6 +36,8 @@ BAD = [
     (["solve", "--lam", "-1"], "--lam"),
     (["solve", "--variant", "best"], "--variant must be one of ['avg', 'max'] or a callable, got 'best'"),
     (["solve", "--engine", "box2d"], "--engine must be one of"),
+    (["solve", "--seed", "-1"], "--seed: must be a non-negative int, got -1"),
+    (["show", "--seed", "-2"], "--seed: must be a non-negative int, got -2"),
     (["solve", "--iterations", "8", "--policy", "no/such/checkpoint"], "--policy"),
     (["solve", "--iterations", "8", "--out", FORBIDDEN], "--out"),
     # pushsort eval
