@@ -52,14 +52,9 @@ VARIANTS = {
     "hinge_armature_ratio=30": dict(hinge_armature_ratio=30.0),
     "contact_timeconst=3": dict(contact_timeconst=3.0),
     "ls_iterations=6,cone=elliptic": dict(ls_iterations=6, cone="elliptic"),
-    # Ground friction as viscous damping instead of frictionloss rows (see GROUND_DAMPING).
+    # Ground friction as viscous damping instead of frictionloss rows (`ground_damping`).
     "ground=damping": dict(),
 }
-# The variants whose C model is edited after compilation (not a PhysicsConfig field).
-MODEL_EDITS = {"ground=damping"}
-# Viscous ground: the damping that gives the frictionloss force at the pusher's mean speed
-# (5 cm over the push), c = m * ground_friction / v. It removes the 3 frictionloss rows per
-# object from the solver; a slower object is braked less than by Coulomb friction.
 REFERENCE = dict(timestep=0.001, push_steps=120, settle_steps=20, solver_iterations=50, ls_iterations=50)
 
 
@@ -68,13 +63,20 @@ def action_plan(spec, count, rng):
 
 
 def ground_damping(world, m):
-    """``m`` with its objects' ground friction turned into viscous damping (`MODEL_EDITS`)."""
+    """``m`` with its objects' ground friction turned into viscous damping: the damping that
+    gives the frictionloss force at the pusher's mean speed (5 cm over the push),
+    c = m * ground_friction / v. It removes the 3 frictionloss rows per object from the
+    solver; a slower object is braked less than by Coulomb friction."""
     p = world.physics
     speed = W.PUSH_DISTANCE / (p.push_steps * p.timestep)
     objects = slice(3, m.nv)  # the pusher's 3 dofs come first
     m.dof_damping[objects] += m.dof_frictionloss[objects] / speed
     m.dof_frictionloss[objects] = 0.0
     return m
+
+
+MODEL_EDITS = {"ground=damping": ground_damping}
+"""Variants whose C model is edited after compilation (not a PhysicsConfig field)."""
 
 
 def replay(spec, physics, actions, reference_world=None, edit=None):
@@ -151,7 +153,7 @@ def main():
     results = {}
     for name in names:
         physics = P.PhysicsConfig(**VARIANTS[name])
-        edit = ground_damping if name == "ground=damping" else None
+        edit = MODEL_EDITS.get(name)
         results[name] = (physics, [replay(s, physics, plan, ref_world, edit) for s, plan in zip(specs, plans)])
     # Timing after the accuracy pass, the variants interleaved round by round, so that a
     # change of machine load or clock biases no variant against another.

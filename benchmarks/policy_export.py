@@ -22,7 +22,6 @@ make them exercise what a trained network would (rounding is measured, not learn
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import tempfile
 import time
@@ -35,6 +34,10 @@ import pushsort_jax as P
 from pushsort_jax import policy as Pl
 from pushsort_jax import render as R
 from pushsort_jax import scene as S
+from pushsort_jax.pytree import stack
+from pushsort_jax.training import KEY_IMPL
+
+from gpu_engines import device_name, write_json
 
 
 def calibrated_params(config: Pl.PolicyConfig, params: Pl.PolicyParams, latents, poses) -> Pl.PolicyParams:
@@ -66,7 +69,6 @@ def rendered_batch(objects: int, scenes: int, states_per_scene: int):
             arrays.append(P.scene_arrays(spec))
             states.append(P.WorldState(object_poses=jnp.asarray(poses, jnp.float32),
                                        pusher_pose=jnp.asarray(pusher, jnp.float32)))
-    stack = lambda trees: jax.tree.map(lambda *x: jnp.stack(x), *trees)
     return layout, stack(arrays), stack(states)
 
 
@@ -81,11 +83,12 @@ def main():
     for flag in ("objects", "scenes", "states"):
         if getattr(args, flag) < 1:
             p.error(f"--{flag} must be at least 1, got {getattr(args, flag)}")
-    device = jax.devices()[0]
-    device_name = (f"CPU, {os.cpu_count()} cores" if device.platform == "cpu"
-                   else getattr(device, "device_kind", device.platform))
+    if args.scenes * args.states < 16:  # 2 states gave |dlogit| ~1e3 at every reduced dtype
+        p.error(f"--scenes x --states must be at least 16 (the batch-norm statistics are this batch's), "
+                f"got {args.scenes * args.states}")
+    device = device_name()
     config = Pl.PolicyConfig()
-    key = jax.random.key(args.seed, impl="rbg")  # RBG: XLA:CPU compiles threefry initialisers slowly
+    key = jax.random.key(args.seed, impl=KEY_IMPL)  # as training initialises (XLA:CPU compiles threefry slowly)
     network, stats = jax.jit(Pl.init_policy_network, static_argnums=0)(config, key)
     encoder = jax.jit(Pl.init_autoencoder, static_argnums=0)(config.autoencoder, key)["encoder"]
     params = Pl.PolicyParams(encoder=encoder, network=network, batch_stats=stats)
@@ -101,7 +104,7 @@ def main():
 
     counts = dict(total=Pl.count_parameters(params), network=Pl.count_parameters(params.network),
                   encoder=Pl.count_parameters(params.encoder), batch_norm_statistics=Pl.count_parameters(params.batch_stats))
-    print(f"device: {device_name}   jax {jax.__version__}   paper-sized PolicyConfig(): image {config.image_size}, "
+    print(f"device: {device}   jax {jax.__version__}   paper-sized PolicyConfig(): image {config.image_size}, "
           f"code {config.autoencoder.latent_size}x{config.autoencoder.latent_size}x{config.autoencoder.latent_channels}, "
           f"ResNet stages {config.stage_sizes} width {config.width}, {config.num_actions} actions")
     print(f"parameters: {counts['total']:,} in the file (ResNet {counts['network']:,}, encoder {counts['encoder']:,}, "
@@ -135,15 +138,14 @@ def main():
                   f"{row['argmax_agreement']:.4f} ({round(row['argmax_agreement'] * batch)}/{batch})   "
                   f"export {row['export_s']:.2f} s, load {row['load_s']:.2f} s", flush=True)
     if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "w") as f:
-            json.dump(dict(device=device_name, platform=device.platform, cpu_cores=os.cpu_count(), jax=jax.__version__,
-                           config=Pl.config_to_dict(config), parameters=counts, batch=batch, objects=args.objects,
-                           scenes=args.scenes, states_per_scene=args.states, seed=args.seed,
-                           weights="fresh initialisation, residual scales one, batch-norm statistics of the batch",
-                           reference_logits=dict(std=float(reference.std()), max_abs=float(np.abs(reference).max()),
-                                                 min_top2_gap=float(np.min(top2[:, 1] - top2[:, 0]))),
-                           rows=rows), f, indent=1)
+        write_json(args.json, dict(
+            device=device, platform=jax.devices()[0].platform, cpu_cores=os.cpu_count(), jax=jax.__version__,
+            config=Pl.config_to_dict(config), parameters=counts, batch=batch, objects=args.objects,
+            scenes=args.scenes, states_per_scene=args.states, seed=args.seed,
+            weights="fresh initialisation, residual scales one, batch-norm statistics of the batch",
+            reference_logits=dict(std=float(reference.std()), max_abs=float(np.abs(reference).max()),
+                                  min_top2_gap=float(np.min(top2[:, 1] - top2[:, 0]))),
+            rows=rows))
         print(f"wrote {args.json}")
 
 

@@ -206,9 +206,8 @@ def cmd_eval(args, parser) -> int:
         print(f"wrote {', '.join(paths.values())}")
     if args.summary_only:
         return 0
-    done = {(r["task"], r["method"], r["seed"]) for r in evaluate.load_results(out)}
     seeds = range(args.seed_offset, args.seed_offset + (args.trials or exp.trials))
-    left = sum((t.name, m.name, s) not in done for t, m in subset.cells() for s in seeds)
+    left = sum(map(len, evaluate.pending_trials(subset, evaluate.load_results(out), seeds).values()))
     if left:  # stopped by --time-budget: a script can tell an unfinished run from a finished one
         print(f"{left} trials of this command still to run; the same command continues them", file=sys.stderr)
         return 3

@@ -6,9 +6,9 @@ finds it by name, or a user's own config file by path. `evaluate` runs one.
 
 The config hash (`Experiment.digest`) covers everything that changes a trial's result:
 tasks, methods, physics, the resolved engine and the bytes of every exported policy file a
-method plans with (so a new ``"learned"`` file starts new results); not the trial count, the batch size or the
-device count, so a run can be extended with more trials, resumed on another batch size, or
-sharded differently, and still append to the same results.
+method plans with (so a new ``"learned"`` file starts new results); not the trial count, the
+batch size or the device count, so a run can be extended with more trials, resumed on another
+batch size, or sharded differently, and still append to the same results.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ class Method:
       policy: a learned rollout policy (Sec. V-D) by what `policy.load_policy` takes: the
         shipped name ``"learned"``, an exported file (`policy.export_policy`) or a training
         run directory; None for the uniform rollout policy. The config hash covers this
-        string, not the weights it names.
+        string and, where it names a file, the file's bytes (`Experiment.digest`).
     """
 
     name: str

@@ -29,8 +29,8 @@ Pipeline of one state x (Fig. 3, Fig. 4)::
   and every array's shape against what the expected architecture implies, and fails with a
   `CheckpointError` naming the file and the mismatch.
 * Exported policies (`export_policy`, ``pushsort train export``): ONE msgpack file of the
-  weights a planner needs (`PolicyParams`, no optimiser state) in bfloat16, float16 or
-  float32, with the architecture and a format version; `load_policy` reads it back as
+  weights a planner needs (`PolicyParams`, no optimiser state) in float16 (the default),
+  bfloat16 or float32, with the architecture and a format version; `load_policy` reads it back as
   float32 with the same checks. A shipped policy is such a file in the package
   (`SHIPPED_POLICIES`: ``"learned"`` is ``pushsort_jax/policies/learned.msgpack``), so
   ``load_policy("learned")``, ``pushsort solve --policy learned`` and
@@ -762,14 +762,13 @@ def export_policy(policy, path: str, dtype: str = "float16") -> dict:
         if not isinstance(rollout, LearnedRollout) or not isinstance(params, PolicyParams):
             raise ValueError("policy: expected load_policy's (LearnedRollout, PolicyParams) pair, a path or a name")
         config, source = rollout.config, {}
-        # The same checks a load makes, so that a file never disagrees with its own config.
-        _fill("policy", policy_checkpoint_target(config), _flat({part: getattr(params, part) for part in POLICY_PARTS}))
     else:
         config, params, source = _read_policy(policy, None)
+    weights = _flat({part: getattr(params, part) for part in POLICY_PARTS})
+    if isinstance(policy, tuple):  # the same checks a load makes, so that a file never disagrees with its config
+        _fill("policy", policy_checkpoint_target(config), weights)
     storage = EXPORT_DTYPES[dtype]
-    arrays = {name: _rounded(name, value, storage)
-              for name, value in _flat({part: getattr(params, part) for part in POLICY_PARTS}).items()
-              if not _is_empty(value)}
+    arrays = {name: _rounded(name, value, storage) for name, value in weights.items() if not _is_empty(value)}
     import pushsort_jax
 
     payload = dict(kind=EXPORT_KIND, format=EXPORT_FORMAT, dtype=dtype, config=config_to_dict(config),

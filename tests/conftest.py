@@ -28,6 +28,16 @@ def aimed_scene(seed: int, num_objects: int = 8, num_obstacles: int = 0, num_cla
 
 
 NUM_OBJECTS = 8
+
+
+def grid_scene(num_objects: int = 6, seed: int = 0) -> scene_lib.SceneSpec:
+    """Cubes of 2 classes on a 6 cm grid (random yaws), the pusher to the left, one obstacle:
+    the scene of the learned-policy tests (one layout for any seed)."""
+    rng = np.random.default_rng(seed)
+    objects = tuple(scene_lib.ObjectSpec("cube", i % 2, ((i % 3 - 1) * 0.06, (i // 3) * 0.06, float(rng.uniform(-3, 3))))
+                    for i in range(num_objects))
+    return scene_lib.SceneSpec(objects=objects, pusher=scene_lib.PusherSpec((-0.12, 0.0, 0.0)), num_classes=2,
+                               obstacles=(scene_lib.ObstacleSpec((0.15, -0.15), (0.02, 0.01), 0.3),))
 BACK = 4  # straight back: away from the object an aimed push faces
 
 

@@ -11,7 +11,8 @@ import pytest
 import pushsort_jax as P
 from pushsort_jax import files
 from pushsort_jax import policy as Pl
-from pushsort_jax import scene as S
+
+from conftest import grid_scene
 
 TINY_AE = Pl.AutoencoderConfig(image_size=64, latent_size=16, widths=(8, 16))
 TINY = Pl.PolicyConfig(autoencoder=TINY_AE, stage_sizes=(1, 1), width=8)
@@ -85,14 +86,6 @@ def test_batch_norm_runs_on_running_averages(params):
         {"params": params.network, "batch_stats": params.batch_stats}, l, p, train=True, mutable=["batch_stats"]))(
         latents, poses)
     assert float(jnp.max(jnp.abs(train_mode - batch))) > 1e-3
-
-
-def grid_scene(num_objects=6, seed=0):
-    rng = np.random.default_rng(seed)
-    objects = tuple(S.ObjectSpec("cube", i % 2, ((i % 3 - 1) * 0.06, (i // 3) * 0.06, float(rng.uniform(-3, 3))))
-                    for i in range(num_objects))
-    return S.SceneSpec(objects=objects, pusher=S.PusherSpec((-0.12, 0.0, 0.0)), num_classes=2,
-                       obstacles=(S.ObstacleSpec((0.15, -0.15), (0.02, 0.01), 0.3),))
 
 
 @pytest.fixture(scope="module")

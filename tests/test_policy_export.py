@@ -28,20 +28,14 @@ from pushsort_jax import policy as Pl
 from pushsort_jax import scene as S
 from pushsort_jax.evaluate import trials as trials_lib
 
+from conftest import grid_scene
+
 TINY_AE = Pl.AutoencoderConfig(image_size=64, latent_size=16, widths=(8, 16))
 TINY = Pl.PolicyConfig(autoencoder=TINY_AE, stage_sizes=(1, 1), width=8)
 # Unit roundoff of each storage dtype: a weight comes back within this relative error.
 ROUNDOFF = {"float32": 0.0, "bfloat16": 2.0**-8, "float16": 2.0**-11}
 
 key = lambda seed: jax.random.key(seed, impl="rbg")  # RBG: XLA:CPU compiles threefry initialisers slowly
-
-
-def grid_scene(seed=0, num_objects=6):
-    rng = np.random.default_rng(seed)
-    objects = tuple(S.ObjectSpec("cube", i % 2, ((i % 3 - 1) * 0.06, (i // 3) * 0.06, float(rng.uniform(-3, 3))))
-                    for i in range(num_objects))
-    return S.SceneSpec(objects=objects, pusher=S.PusherSpec((-0.12, 0.0, 0.0)), num_classes=2,
-                       obstacles=(S.ObstacleSpec((0.15, -0.15), (0.02, 0.01), 0.3),))
 
 
 LAYOUT = P.world.Layout.of(grid_scene())

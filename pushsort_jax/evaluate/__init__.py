@@ -40,7 +40,7 @@ Modules:
 """
 
 from pushsort_jax.evaluate.inflight import inflight_path
-from pushsort_jax.evaluate.lanes import run, select
+from pushsort_jax.evaluate.lanes import pending_trials, run, select
 from pushsort_jax.evaluate.programs import (
     TRIAL_AXIS,
     _program,  # tests read its cache_info()
@@ -67,6 +67,7 @@ __all__ = [
     "inflight_path",
     "load_results",
     "method_config",
+    "pending_trials",
     "plot_summary",
     "prepare_out_dir",
     "run",

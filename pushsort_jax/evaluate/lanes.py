@@ -42,6 +42,12 @@ def select(exp: Experiment, tasks=None, methods=None) -> Experiment:
                                       if (not tasks or k[0] in tasks) and (not methods or k[1] in methods)})
 
 
+def pending_trials(exp: Experiment, rows: list[dict], seeds) -> dict[tuple[str, str], list[int]]:
+    """``{(task, method): seeds}`` of each cell of ``exp`` that the result ``rows`` lack."""
+    done = {(r["task"], r["method"], r["seed"]) for r in rows}
+    return {(t.name, m.name): [s for s in seeds if (t.name, m.name, s) not in done] for t, m in exp.cells()}
+
+
 def check_memory(exp: Experiment, lanes: int, device=None) -> None:
     """Every MCTS method's ``lanes`` search trees, on every task's scenes, fit the free memory
     of ``device`` (`mcts.MCTSConfig.check_memory`); a ValueError naming ``batch_size`` and the
@@ -106,9 +112,7 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     batch_size = -(-batch_size // num_devices) * num_devices  # every device gets the same share
     # This process's own device: another process's cannot report its memory here.
     check_memory(exp, batch_size // num_devices, mesh.local_devices[0])
-    seeds = list(range(seed_offset, seed_offset + trials))
-    done = {(r["task"], r["method"], r["seed"]) for r in existing}
-    todo = {(t.name, m.name): [s for s in seeds if (t.name, m.name, s) not in done] for t, m in exp.cells()}
+    todo = pending_trials(exp, existing, range(seed_offset, seed_offset + trials))
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
 
@@ -247,10 +251,8 @@ class _CellRun:
                 lanes[i] = None
             if self.bar is not None and finished:
                 self.bar.update(label, len(finished), len(lines), sum(r["success"] for r in lines))
-            if all(s is None for s in lanes) and not queue:  # the cell is done: nothing in flight to save
-                if os.path.exists(path):
-                    os.remove(path)
-                return True
+            if not queue and all(s is None for s in lanes):
+                continue  # the cell is done: the loop's top removes the in-flight file, nothing to save
             _save_inflight(path, dict(meta, lanes=lanes, array_seeds=array_seeds, clock=clock.tolist()), index, host)
             if self.deadline is not None and bool(np.any(_gather(np.asarray([time.perf_counter() > self.deadline])))):
                 return False

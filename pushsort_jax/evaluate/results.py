@@ -114,13 +114,18 @@ def prepare_out_dir(out_dir: str, exp: Experiment, digest: str, engine: str) -> 
     return load_results(out_dir, digest)
 
 
+def _meta_of(out_dir: str) -> dict:
+    """``OUT/experiment.json``, {} if none."""
+    meta_path = os.path.join(out_dir, "experiment.json")
+    if not os.path.exists(meta_path):
+        return {}
+    with open(meta_path) as f:
+        return json.load(f)
+
+
 def _results_of(out_dir: str) -> tuple[dict, list[dict]]:
     """``OUT/experiment.json`` ({} if none) and the trial lines of its config hash."""
-    meta_path = os.path.join(out_dir, "experiment.json")
-    meta = {}
-    if os.path.exists(meta_path):
-        with open(meta_path) as f:
-            meta = json.load(f)
+    meta = _meta_of(out_dir)
     rows = load_results(out_dir)
     if "config_hash" in meta:
         rows = [r for r in rows if r.get("config_hash") == meta["config_hash"]]

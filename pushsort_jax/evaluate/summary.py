@@ -9,7 +9,7 @@ import textwrap
 import numpy as np
 
 from pushsort_jax import files
-from pushsort_jax.evaluate.results import _cell_stats, _results_of, cell_wall_time, load_cell_runs
+from pushsort_jax.evaluate.results import _cell_stats, _meta_of, _results_of, cell_wall_time, load_cell_runs
 from pushsort_jax.evaluate.trap import trap_study
 from pushsort_jax.experiment import Experiment
 
@@ -24,8 +24,7 @@ def summarize(exp: Experiment, out_dir: str, rows: list[dict] | None = None) -> 
     None where no run recorded one, e.g. results older than the record).
 
     ``rows``: the lines to summarize (default: ``out_dir``'s, of its config hash)."""
-    meta, own = _results_of(out_dir)
-    rows = own if rows is None else rows
+    meta, rows = _results_of(out_dir) if rows is None else (_meta_of(out_dir), rows)
     runs = load_cell_runs(out_dir, meta.get("config_hash"))
     table = []
     for task, method in exp.cells():
@@ -180,8 +179,6 @@ def plot_summary(exp: Experiment, table: list[dict], path: str, columns: int = 3
         for ax in (top, bottom):
             ax.tick_params(labelsize=7)
             ax.grid(axis="y", alpha=0.3)
-    for cell in cells[len(tasks):]:
-        cell.set_facecolor("none")
     title = f"{exp.name}: ours (bars, n = trials) and the paper (black marks); steps over successful trials"
     head.suptitle("\n".join(textwrap.wrap(title, 55 * columns)), fontsize=10 if columns == 1 else 11, y=0.5, va="center")
     files.save_figure(path, fig, dpi=110)

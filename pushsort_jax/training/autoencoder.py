@@ -15,7 +15,7 @@ import optax
 from pushsort_jax import policy as policy_lib
 from pushsort_jax import render as render_lib
 from pushsort_jax.policy import AutoencoderConfig, CheckpointError, Checkpointer
-from pushsort_jax.pytree import check_positive
+from pushsort_jax.pytree import check_positive, pad_batch
 from pushsort_jax.training.images import sample_images
 from pushsort_jax.training.loop import _epoch_loop, _log, _progress
 from pushsort_jax.training.presets import _RESUMABLE, KEY_IMPL, AutoencoderTrainConfig, _identity
@@ -60,7 +60,7 @@ def autoencoder_images(config: AutoencoderTrainConfig, indices) -> jax.Array:
     program = _autoencoder_program(dataclasses.replace(config, epochs=1))
     indices = np.asarray(indices)
     size = config.batch_size
-    batches = [np.resize(indices[s:s + size], size) for s in range(0, len(indices), size)]
+    batches = [pad_batch(indices[s:s + size], size) for s in range(0, len(indices), size)]
     return jnp.concatenate([program.image_batch(jnp.asarray(b)) for b in batches])[: len(indices)]
 
 
