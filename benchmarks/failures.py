@@ -1,0 +1,214 @@
+"""Why trials of one cell fail: trajectories, final-state pictures, and deeper searches at the stuck state.
+
+Runs the trials of one (task, method) cell of a config as one `evaluate.run_batch` program
+(the eval harness's own scenes and keys, so seed s here is trial s of `pushsort eval`), keeps
+the whole trajectories in ``OUT/trajectories.npz`` (a rerun with the same arguments loads
+them instead of simulating again), and prints per trial:
+
+* success, steps, the failure reason, the final reward g(x) (Eq. 7);
+* the longest run of actions without contact (the paper's limit is 15, Sec. VI-A) and the
+  share of actions that touched an object;
+* how many searches found less than 1 % and less than 5 % relative improvement
+  (g_hat - g(x)) / |g(x)|, the quantity of IsTrapped (Sec. V-B): a stuck trial shows long
+  runs of them at its end.
+
+For each failed trial it also moves the object farthest from its class mean towards that mean
+(teleported) and prints g(x) and Sorted(x) along the way: whether the reward points out the
+remedy. It draws every trial's final state to ``OUT/final_seed<S>.png``. For each failed trial it
+then repeats the search from the state where the trial ended with bigger budgets
+(``--probe NxD``: n_max N, d_max D) and prints the improvement each finds. A budget that
+finds a clear improvement where n_max 500 found none says more search would free the trial;
+one that finds none says the state is a trap beyond the horizon.
+
+    python benchmarks/failures.py table1 --task "30 objs, 4 classes" --method Ours --seeds 0 1 2 3 \\
+        --engine mujoco --probe 500x3 2000x3 8000x3 500x6 --out benchmarks/results/failures_table1_30x4_cpu
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gpu_engines import device_name, write_json
+from pushsort_jax import engines, episode, experiment, mcts, scene, show
+from pushsort_jax import world as world_lib
+from pushsort_jax.evaluate import trials
+
+KEPT = ("step", "success", "failure", "object_poses", "pusher_poses", "rewards", "improvements", "contacts", "actions")
+"""The `episode.EpisodeState` fields kept in trajectories.npz (the rest is search-internal)."""
+
+
+def longest_run(flags: np.ndarray) -> int:
+    """Length of the longest run of True in a 1-d bool array."""
+    best = run = 0
+    for f in flags:
+        run = run + 1 if f else 0
+        best = max(best, run)
+    return best
+
+
+def trial_report(out: dict, b: int, seed: int) -> dict:
+    """The figures of trial ``b`` (see the module docstring)."""
+    steps = int(out["step"][b])
+    improvements = out["improvements"][b, :steps]
+    contacts = out["contacts"][b, :steps]
+    return dict(
+        seed=seed, success=bool(out["success"][b]), steps=steps,
+        failure_reason=episode.FailureReason(int(out["failure"][b])).label,
+        initial_reward=float(out["rewards"][b, 0]), final_reward=float(out["rewards"][b, steps]),
+        longest_no_contact=longest_run(~contacts), contact_share=float(contacts.mean()) if steps else 0.0,
+        searches_under_1pct=int((improvements < 0.01).sum()), searches_under_5pct=int((improvements < 0.05).sum()),
+    )
+
+
+def stray_what_if(spec, object_poses, pusher_pose, lam: float, steps=(0.05, 0.10, 0.15, 0.20)) -> dict:
+    """g(x) and Sorted(x) if the object farthest from its class mean were moved straight
+    towards that mean by each of ``steps`` metres (teleported: collisions ignored). A steep
+    rise says the reward points the way and the trial is stuck on reaching the object."""
+    world = world_lib.cached_world(world_lib.Layout.of(spec), world_lib.PhysicsConfig())
+    arrays = world_lib.scene_arrays(spec)
+    classes = np.array([o.class_id for o in spec.objects])
+    poses = np.asarray(object_poses, np.float32)
+    means = np.stack([poses[classes == c, :2].mean(0) for c in range(spec.num_classes)])
+    offsets = poses[:, :2] - means[classes]
+    stray = int(np.argmax(np.linalg.norm(offsets, axis=1)))
+    direction = -offsets[stray] / np.linalg.norm(offsets[stray])
+
+    def evaluate(moved):
+        state = world_lib.WorldState(object_poses=jnp.asarray(moved), pusher_pose=jnp.asarray(pusher_pose))
+        kw = dict(num_classes=spec.num_classes)
+        return (float(episode.reward(world, arrays, state, lam=lam, **kw)),
+                bool(episode.sorted_state(world, arrays, state, eps=spec.eps, **kw)))
+
+    rows = []
+    for step in (0.0, *steps):
+        moved = poses.copy()
+        moved[stray, :2] += step * direction
+        g, is_sorted = evaluate(moved)
+        rows.append(dict(moved_m=step, reward=g, sorted=is_sorted))
+    return dict(object=stray, class_id=int(classes[stray]), distance_to_mean_m=float(np.linalg.norm(offsets[stray])),
+                rows=rows)
+
+
+def parse_probe(text: str) -> tuple[int, int]:
+    try:
+        n, d = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise SystemExit(f"--probe: want NxD (n_max x d_max, e.g. 2000x3), got {text!r}")
+    if n < 1 or d < 0:
+        raise SystemExit(f"--probe: n_max must be >= 1 and d_max >= 0, got {text!r}")
+    return n, d
+
+
+def probe(spec, base: mcts.MCTSConfig, push_fn, state, budgets, keys: int, lam: float) -> list[dict]:
+    """Search ``state`` again with each (n_max, d_max) of ``budgets`` and ``keys`` PRNG keys."""
+    world = world_lib.cached_world(world_lib.Layout.of(spec), world_lib.PhysicsConfig())
+    model = episode.search_model(world, world_lib.scene_arrays(spec), push_fn, num_classes=spec.num_classes, lam=lam)
+    rows = []
+    for n, d in budgets:
+        config = dataclasses.replace(base, max_iterations=n, min_iterations=None, rollout_depth=d, reuse_tree=False)
+        search = jax.jit(lambda key, s, c=config: mcts.search(model, c, key, s))
+        for k in range(keys):
+            t0 = time.perf_counter()
+            res = jax.block_until_ready(search(jax.random.key(k), state))
+            rows.append(dict(n_max=n, d_max=d, key=k, improvement=float(res.improvement),
+                             best_reward=float(res.best_reward), root_reward=float(res.root_reward),
+                             action=int(res.action), seconds=time.perf_counter() - t0))
+            print(f"    n_max {n:5d} d_max {d}  key {k}: improvement {rows[-1]['improvement']:7.4f}  "
+                  f"g_hat {rows[-1]['best_reward']:8.3f}  (g(x) {rows[-1]['root_reward']:.3f})  "
+                  f"{rows[-1]['seconds']:.1f} s incl. compile" if k == 0 else
+                  f"    n_max {n:5d} d_max {d}  key {k}: improvement {rows[-1]['improvement']:7.4f}  "
+                  f"g_hat {rows[-1]['best_reward']:8.3f}  {rows[-1]['seconds']:.1f} s", flush=True)
+    return rows
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("config", help="config name (e.g. table1) or path")
+    p.add_argument("--task", required=True)
+    p.add_argument("--method", default="Ours")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
+    p.add_argument("--engine", default="auto")
+    p.add_argument("--probe", nargs="*", default=["500x3", "2000x3", "8000x3", "500x6"],
+                   help="search budgets NxD tried again at each failed trial's last state")
+    p.add_argument("--probe-keys", type=int, default=2, help="PRNG keys per probe budget")
+    p.add_argument("--out", required=True, help="directory for trajectories.npz, report.json, final_seed*.png")
+    args = p.parse_args()
+
+    exp = experiment.load_experiment(args.config)
+    tasks = {t.name: t for t in exp.tasks}
+    methods = {m.name: m for m in exp.methods}
+    if args.task not in tasks:
+        raise SystemExit(f"--task: {args.task!r} is not a task of {exp.name}; choose from {sorted(tasks)}")
+    if args.method not in methods:
+        raise SystemExit(f"--method: {args.method!r} is not a method of {exp.name}; choose from {sorted(methods)}")
+    budgets = [parse_probe(t) for t in args.probe]
+    task, method = tasks[args.task], methods[args.method]
+    config, params = trials.method_config(method)
+    engine_name, push_fn = engines.resolve_engine(args.engine)
+    specs = [scene.sample_scene(task.scene, s) for s in args.seeds]
+    os.makedirs(args.out, exist_ok=True)
+    meta = dict(config=exp.name, digest=exp.digest(engine_name), task=args.task, method=args.method, seeds=args.seeds,
+                engine=engine_name, device=device_name())
+    path = os.path.join(args.out, "trajectories.npz")
+    cached = None
+    if os.path.exists(path):
+        cached = dict(np.load(path, allow_pickle=False))
+        if json.loads(str(cached.pop("meta"))) != meta:
+            cached = None  # another config, cell, seeds, engine or device: simulate again
+    if cached is None:
+        print(f"{args.task} | {args.method}: {len(specs)} trials on {engine_name} ({meta['device']}) ...", flush=True)
+        t0 = time.perf_counter()
+        out = trials.run_batch(specs, config, seeds=args.seeds, engine=engine_name, policy_params=params)
+        wall = time.perf_counter() - t0
+        cached = {k: np.asarray(getattr(out, k)) for k in KEPT}
+        cached["wall_seconds"] = np.asarray(wall)
+        tmp = path + ".tmp.npz"
+        np.savez_compressed(tmp, meta=json.dumps(meta), **cached)
+        os.replace(tmp, path)
+    wall = float(cached["wall_seconds"])
+    print(f"{args.task} | {args.method}, {len(specs)} trials, {engine_name} on {meta['device']}: {wall:.0f} s "
+          f"for the batch (the trials run in lock step)")
+
+    reports = []
+    print(f"{'seed':>5} {'sorted':>6} {'steps':>5} {'failure':>14} {'g end':>8} {'no-contact run':>14} "
+          f"{'contact':>7} {'imp<1%':>6} {'imp<5%':>6}")
+    for b, (seed, spec) in enumerate(zip(args.seeds, specs)):
+        r = trial_report(cached, b, seed)
+        reports.append(r)
+        print(f"{seed:5d} {str(r['success']):>6} {r['steps']:5d} {r['failure_reason']:>14} {r['final_reward']:8.2f} "
+              f"{r['longest_no_contact']:14d} {r['contact_share']:7.0%} {r['searches_under_1pct']:6d} "
+              f"{r['searches_under_5pct']:6d}")
+        t = r["steps"]
+        show.save_png(os.path.join(args.out, f"final_seed{seed}.png"), spec, cached["object_poses"][b, t],
+                      cached["pusher_poses"][b, t],
+                      title=f"seed {seed}: {'sorted' if r['success'] else r['failure_reason']} after {t} steps")
+    for b, r in enumerate(reports):
+        if r["success"] or not budgets:
+            continue
+        t = r["steps"]
+        print(f"seed {r['seed']}: the search again at its last state (step {t}, g {r['final_reward']:.3f}):")
+        state = world_lib.WorldState(object_poses=jnp.asarray(cached["object_poses"][b, t]),
+                                     pusher_pose=jnp.asarray(cached["pusher_poses"][b, t]))
+        what_if = stray_what_if(specs[b], cached["object_poses"][b, t], cached["pusher_poses"][b, t], config.lam)
+        r["stray_what_if"] = what_if
+        print(f"    object {what_if['object']} (class {what_if['class_id']}) lies {what_if['distance_to_mean_m'] * 100:.0f} cm "
+              f"from its class mean; moved towards it (teleported): " + ", ".join(
+                  f"{w['moved_m'] * 100:.0f} cm g {w['reward']:.2f}{' sorted' if w['sorted'] else ''}" for w in what_if["rows"]))
+        planner = config.planner
+        if not isinstance(planner, mcts.MCTSConfig):
+            print("    (not an MCTS method: no probe)")
+            continue
+        r["probe"] = probe(specs[b], planner, push_fn, state, budgets, args.probe_keys, config.lam)
+    write_json(os.path.join(args.out, "report.json"), dict(meta, wall_seconds=wall, trials=reports))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,46 @@
+"""benchmarks/failures.py's per-trial figures against hand-counted oracles (no physics)."""
+
+import os
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+import failures  # noqa: E402
+
+from pushsort_jax import episode  # noqa: E402
+
+
+@pytest.mark.parametrize("flags, expected", [
+    ([], 0), ([False], 0), ([True], 1), ([True, True, False, True], 2), ([False, True, True, True], 3),
+])
+def test_longest_run(flags, expected):
+    assert failures.longest_run(np.array(flags, bool)) == expected
+
+
+def test_trial_report_counts_the_recorded_steps_only():
+    out = dict(
+        step=np.array([5]), success=np.array([False]), failure=np.array([int(episode.FailureReason.NO_CONTACT)]),
+        rewards=np.array([[-9.0, -8.0, -7.0, -7.0, -7.0, -6.5, -6.0, 0.0, 0.0]]),
+        improvements=np.array([[0.5, 0.04, 0.009, 0.0, 0.2, 0.001, 0.001, 0.001]]),
+        contacts=np.array([[True, False, False, True, False, True, True, True]]),
+    )
+    r = failures.trial_report(out, 0, seed=7)
+    assert r["seed"] == 7 and r["steps"] == 5 and not r["success"]
+    assert r["failure_reason"] == episode.FailureReason.NO_CONTACT.label
+    assert r["initial_reward"] == -9.0 and r["final_reward"] == -6.5
+    assert r["longest_no_contact"] == 2  # steps 1, 2 (step 4 alone); steps 5+ are past the end
+    assert r["contact_share"] == pytest.approx(2 / 5)
+    assert r["searches_under_1pct"] == 2  # 0.009, 0.0
+    assert r["searches_under_5pct"] == 3  # and 0.04
+
+
+@pytest.mark.parametrize("text", ["500", "ax3", "0x3", "500x-1"])
+def test_parse_probe_names_the_flag(text):
+    with pytest.raises(SystemExit, match="--probe"):
+        failures.parse_probe(text)
+
+
+def test_parse_probe():
+    assert failures.parse_probe("2000x6") == (2000, 6)
