@@ -21,7 +21,14 @@ host's cores, 1 trial at K 8-512 and batches of trials at K 8-64, in one run:
     python benchmarks/planning_speed.py --engine warp mujoco --trials 64 256 --leaves 8 64 --json out/plan_lanes.json
 
 Each row: engine, leaves, trials, seconds_per_action, trial_actions_per_s (trials planned per
-second), physics_share. ``--time-budget S`` skips the configurations that would start after S
+second), physics_share. ``--iterations`` takes several n_max; with ``--target-seconds 2.16`` it
+then prints the largest n_max that plans an action within the paper's latency, per engine, K and
+trial count (the "Ours-GPU" setting):
+
+    python benchmarks/planning_speed.py --engine warp --trials 1 --leaves 64 256 \
+        --iterations 2000 4000 8000 16000 --target-seconds 2.16 --json out/ours_gpu.json
+
+``--time-budget S`` skips the configurations that would start after S
 seconds, so a long sweep ends cleanly with the rows it has.
 """
 
@@ -29,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import itertools
 import os
 import time
 
@@ -51,7 +59,11 @@ def main():
     p.add_argument("--engine", nargs="+", default=["auto"])
     p.add_argument("--objects", type=int, default=20)
     p.add_argument("--classes", type=int, default=2)
-    p.add_argument("--iterations", type=int, default=500)
+    p.add_argument("--iterations", type=int, nargs="+", default=[500],
+                   help="n_max values (the paper's: 500); several give the sweep that --target-seconds reads")
+    p.add_argument("--target-seconds", type=float, default=None,
+                   help="latency budget per action (the paper's: 2.16): print the largest n_max within it per engine, K "
+                        "and trial count")
     p.add_argument("--depth", type=int, default=3)
     p.add_argument("--leaves", type=int, nargs="+", default=[1, 8, 32, 128])
     p.add_argument("--trials", type=int, nargs="+", default=[1])
@@ -62,7 +74,7 @@ def main():
     p.add_argument("--steps", type=float, default=36.1, help="steps per episode for episodes/hour")
     p.add_argument("--json", default=None)
     args = p.parse_args()
-    for name, values in (("--trials", args.trials), ("--leaves", args.leaves)):
+    for name, values in (("--trials", args.trials), ("--leaves", args.leaves), ("--iterations", args.iterations)):
         if min(values) < 1:
             p.error(f"{name} must be at least 1, got {min(values)}")
     resolved = []
@@ -78,7 +90,7 @@ def main():
     specs_all = [S.sample_scene(dist, seed=s) for s in range(max(args.trials))]
     world = P.make_world(specs_all[0])
     print(f"device: {device_name()}   host CPUs: {os.cpu_count()}   engines: {', '.join(e for e, _ in resolved)}   "
-          f"{args.objects} objects, {args.classes} classes, n_max {args.iterations}, d_max {args.depth}", flush=True)
+          f"{args.objects} objects, {args.classes} classes, n_max {' '.join(map(str, args.iterations))}, d_max {args.depth}", flush=True)
     rows = []
     start = time.perf_counter()
     for trials in args.trials:
@@ -86,25 +98,50 @@ def main():
         arrays = stack([P.scene_arrays(s) for s in specs])
         states = stack([P.initial_state(s) for s in specs])
         keys = jax.random.split(jax.random.key(0), trials)
-        for k in args.leaves:
-            for engine, push_fn in resolved:
-                if args.time_budget is not None and time.perf_counter() - start > args.time_budget:
-                    print(f"time budget of {args.time_budget:.0f} s reached: skipping {engine} K {k}, {trials} trial(s)",
-                          flush=True)
-                    continue
-                row = measure(world, engine, push_fn, arrays, states, keys, k, trials, args)
-                rows.append(row)
-                print(f"{engine:10s} {trials:5d} trial(s) K {k:4d}: {row['seconds_per_action']:8.3f} s/action "
-                      f"(compile {row['compile_s']:.0f} s, {row['waves']} waves) | {row['trial_actions_per_s']:8.2f} "
-                      f"trial-actions/s | physics {row['physics_seconds']:8.3f} s = {100 * row['physics_share']:5.1f}% | "
-                      f"paper 2.16 s / ours = {row['speedup_vs_paper']:6.2f}x", flush=True)
-                if args.json:
-                    write_json(args.json, dict(device=device_name(), host_cpus=os.cpu_count(), args=vars(args), rows=rows))
+        for k, n, (engine, push_fn) in itertools.product(args.leaves, args.iterations, resolved):
+            if args.time_budget is not None and time.perf_counter() - start > args.time_budget:
+                print(f"time budget of {args.time_budget:.0f} s reached: skipping {engine} K {k} n_max {n}, "
+                      f"{trials} trial(s)", flush=True)
+                continue
+            row = measure(world, engine, push_fn, arrays, states, keys, k, n, trials, args)
+            rows.append(row)
+            print(f"{engine:10s} {trials:5d} trial(s) K {k:4d} n_max {n:6d}: {row['seconds_per_action']:8.3f} s/action "
+                  f"(compile {row['compile_s']:.0f} s, {row['waves']} waves) | {row['trial_actions_per_s']:8.2f} "
+                  f"trial-actions/s | physics {row['physics_seconds']:8.3f} s = {100 * row['physics_share']:5.1f}% | "
+                  f"paper 2.16 s / ours = {row['speedup_vs_paper']:6.2f}x", flush=True)
+            if args.json:
+                write_json(args.json, dict(device=device_name(), host_cpus=os.cpu_count(), args=vars(args), rows=rows))
+    if args.target_seconds is not None:
+        fits = largest_within(rows, args.target_seconds)
+        for (engine, trials, k), row in fits.items():
+            if row is None:
+                print(f"{engine} {trials} trial(s) K {k}: no n_max of the sweep fits {args.target_seconds} s per action")
+            else:
+                print(f"{engine} {trials} trial(s) K {k}: n_max {row['iterations']} fits {args.target_seconds} s per action "
+                      f"({row['seconds_per_action']:.3f} s; {row['iterations'] / 500:.1f}x the paper's n_max 500, which "
+                      f"took it {PAPER_SECONDS_PER_ACTION} s)")
+        if args.json:
+            write_json(args.json, dict(device=device_name(), host_cpus=os.cpu_count(), args=vars(args), rows=rows,
+                                       largest_within_target={f"{e}|{t}|{k}": None if r is None else r["iterations"]
+                                                              for (e, t, k), r in fits.items()}))
 
 
-def measure(world, engine, push_fn, arrays, states, keys, k, trials, args) -> dict:
+def largest_within(rows: list[dict], seconds: float) -> dict:
+    """``{(engine, trials, K): the row of the largest n_max with seconds_per_action <= seconds}`` (None if none)."""
+    fits = {}
+    for row in rows:
+        key = (row["engine"], row["trials"], row["leaves"])
+        best = fits.get(key)
+        if row["seconds_per_action"] <= seconds and (best is None or row["iterations"] > best["iterations"]):
+            fits[key] = row
+        else:
+            fits.setdefault(key, None)
+    return fits
+
+
+def measure(world, engine, push_fn, arrays, states, keys, k, iterations, trials, args) -> dict:
     """One search per trial (vmapped, timed after compilation) and its pushes alone."""
-    config = M.MCTSConfig(max_iterations=args.iterations, num_leaves=k, rollout_depth=args.depth)
+    config = M.MCTSConfig(max_iterations=iterations, num_leaves=k, rollout_depth=args.depth)
 
     def plan(a, s, key):
         model = E.search_model(world, a, push_fn, num_classes=args.classes, lam=E.DEFAULT_LAMBDA)
@@ -132,7 +169,7 @@ def measure(world, engine, push_fn, arrays, states, keys, k, trials, args) -> di
         res = pushes(*lanes, actions)
     jax.block_until_ready(res)
     physics_s = time.perf_counter() - t0
-    return dict(engine=engine, leaves=k, trials=trials, seconds_per_action=search_s,
+    return dict(engine=engine, leaves=k, iterations=iterations, trials=trials, seconds_per_action=search_s,
                 trial_actions_per_s=trials / search_s, physics_share=min(physics_s / search_s, 1.0),
                 compile_s=compile_s, waves=num_waves, physics_seconds=physics_s,
                 speedup_vs_paper=PAPER_SECONDS_PER_ACTION / search_s,

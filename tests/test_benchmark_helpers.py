@@ -1,4 +1,5 @@
-"""benchmarks/failures.py's per-trial figures against hand-counted oracles (no physics)."""
+"""Pure helpers of benchmarks/ (failures.py's per-trial figures, planning_speed.py's n_max pick) against
+hand-counted oracles; no physics."""
 
 import os
 import sys
@@ -8,6 +9,7 @@ import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
 import failures  # noqa: E402
+import planning_speed  # noqa: E402
 
 from pushsort_jax import episode  # noqa: E402
 
@@ -44,3 +46,13 @@ def test_parse_probe_names_the_flag(text):
 
 def test_parse_probe():
     assert failures.parse_probe("2000x6") == (2000, 6)
+
+
+def test_largest_within_picks_the_largest_fitting_n_max_per_engine_trials_and_k():
+    row = lambda engine, k, n, s: dict(engine=engine, trials=1, leaves=k, iterations=n, seconds_per_action=s)
+    rows = [row("warp", 64, 2000, 0.9), row("warp", 64, 8000, 2.5), row("warp", 64, 4000, 1.9),
+            row("warp", 256, 4000, 3.0), row("mujoco", 64, 2000, 2.16)]
+    fits = planning_speed.largest_within(rows, 2.16)
+    assert fits[("warp", 1, 64)]["iterations"] == 4000  # 8000 is over, 2000 is smaller
+    assert fits[("warp", 1, 256)] is None  # nothing of the sweep fits
+    assert fits[("mujoco", 1, 64)]["iterations"] == 2000  # the budget itself still fits
