@@ -57,11 +57,11 @@ def longest_run(flags: np.ndarray) -> int:
 def trial_report(out: dict, b: int, seed: int) -> dict:
     """The figures of trial ``b`` (see the module docstring)."""
     steps = int(out["step"][b])
-    improvements = out["improvements"][b, :steps]
+    failure = episode.FailureReason(int(out["failure"][b]))
+    improvements = out["improvements"][b, :failure.searches(steps)]  # with the search that ended the trial
     contacts = out["contacts"][b, :steps]
     return dict(
-        seed=seed, success=bool(out["success"][b]), steps=steps,
-        failure_reason=episode.FailureReason(int(out["failure"][b])).label,
+        seed=seed, success=bool(out["success"][b]), steps=steps, failure_reason=failure.label,
         initial_reward=float(out["rewards"][b, 0]), final_reward=float(out["rewards"][b, steps]),
         longest_no_contact=longest_run(~contacts), contact_share=float(contacts.mean()) if steps else 0.0,
         searches_under_1pct=int((improvements < 0.01).sum()), searches_under_5pct=int((improvements < 0.05).sum()),
@@ -69,9 +69,10 @@ def trial_report(out: dict, b: int, seed: int) -> dict:
 
 
 def stray_what_if(spec, object_poses, pusher_pose, lam: float, steps=(0.05, 0.10, 0.15, 0.20)) -> dict:
-    """g(x) and Sorted(x) if the object farthest from its class mean were moved straight
-    towards that mean by each of ``steps`` metres (teleported: collisions ignored). A steep
-    rise says the reward points the way and the trial is stuck on reaching the object."""
+    """g(x) and Sorted(x) if the object farthest from its class mean were moved straight towards
+    that mean by each of ``steps`` metres short of it, then onto it (teleported: collisions
+    ignored). A steep rise says the reward points the way and the trial is stuck on reaching
+    the object."""
     world = world_lib.cached_world(world_lib.Layout.of(spec), world_lib.PhysicsConfig())
     arrays = world_lib.scene_arrays(spec)
     classes = np.array([o.class_id for o in spec.objects])
@@ -79,22 +80,19 @@ def stray_what_if(spec, object_poses, pusher_pose, lam: float, steps=(0.05, 0.10
     means = np.stack([poses[classes == c, :2].mean(0) for c in range(spec.num_classes)])
     offsets = poses[:, :2] - means[classes]
     stray = int(np.argmax(np.linalg.norm(offsets, axis=1)))
-    direction = -offsets[stray] / np.linalg.norm(offsets[stray])
-
-    def evaluate(moved):
-        state = world_lib.WorldState(object_poses=jnp.asarray(moved), pusher_pose=jnp.asarray(pusher_pose))
-        kw = dict(num_classes=spec.num_classes)
-        return (float(episode.reward(world, arrays, state, lam=lam, **kw)),
-                bool(episode.sorted_state(world, arrays, state, eps=spec.eps, **kw)))
+    distance = float(np.linalg.norm(offsets[stray]))
+    direction = -offsets[stray] / distance
 
     rows = []
-    for step in (0.0, *steps):
+    for step in (0.0, *(s for s in steps if s < distance), distance):
         moved = poses.copy()
         moved[stray, :2] += step * direction
-        g, is_sorted = evaluate(moved)
-        rows.append(dict(moved_m=step, reward=g, sorted=is_sorted))
-    return dict(object=stray, class_id=int(classes[stray]), distance_to_mean_m=float(np.linalg.norm(offsets[stray])),
-                rows=rows)
+        state = world_lib.WorldState(object_poses=jnp.asarray(moved), pusher_pose=jnp.asarray(pusher_pose))
+        rows.append(dict(moved_m=step,
+                         reward=float(episode.reward(world, arrays, state, num_classes=spec.num_classes, lam=lam)),
+                         sorted=bool(episode.sorted_state(world, arrays, state, num_classes=spec.num_classes,
+                                                          eps=spec.eps))))
+    return dict(object=stray, class_id=int(classes[stray]), distance_to_mean_m=distance, rows=rows)
 
 
 def parse_probe(text: str) -> tuple[int, int]:
@@ -118,14 +116,11 @@ def probe(spec, base: mcts.MCTSConfig, push_fn, state, budgets, keys: int, lam: 
         for k in range(keys):
             t0 = time.perf_counter()
             res = jax.block_until_ready(search(jax.random.key(k), state))
-            rows.append(dict(n_max=n, d_max=d, key=k, improvement=float(res.improvement),
-                             best_reward=float(res.best_reward), root_reward=float(res.root_reward),
-                             action=int(res.action), seconds=time.perf_counter() - t0))
-            print(f"    n_max {n:5d} d_max {d}  key {k}: improvement {rows[-1]['improvement']:7.4f}  "
-                  f"g_hat {rows[-1]['best_reward']:8.3f}  (g(x) {rows[-1]['root_reward']:.3f})  "
-                  f"{rows[-1]['seconds']:.1f} s incl. compile" if k == 0 else
-                  f"    n_max {n:5d} d_max {d}  key {k}: improvement {rows[-1]['improvement']:7.4f}  "
-                  f"g_hat {rows[-1]['best_reward']:8.3f}  {rows[-1]['seconds']:.1f} s", flush=True)
+            row = dict(n_max=n, d_max=d, key=k, improvement=float(res.improvement), best_reward=float(res.best_reward),
+                       root_reward=float(res.root_reward), action=int(res.action), seconds=time.perf_counter() - t0)
+            rows.append(row)
+            print(f"    n_max {n:5d} d_max {d}  key {k}: improvement {row['improvement']:7.4f}  "
+                  f"g_hat {row['best_reward']:8.3f}  {row['seconds']:.1f} s{' incl. compile' if k == 0 else ''}", flush=True)
     return rows
 
 

@@ -131,11 +131,9 @@ def largest_within(rows: list[dict], seconds: float) -> dict:
     fits = {}
     for row in rows:
         key = (row["engine"], row["trials"], row["leaves"])
-        best = fits.get(key)
+        best = fits.setdefault(key, None)
         if row["seconds_per_action"] <= seconds and (best is None or row["iterations"] > best["iterations"]):
             fits[key] = row
-        else:
-            fits.setdefault(key, None)
     return fits
 
 

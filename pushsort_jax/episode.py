@@ -88,6 +88,11 @@ class FailureReason(enum.IntEnum):
     def label(self) -> str:
         return self.name.lower()
 
+    def searches(self, steps: int) -> int:
+        """Searches an episode ran that executed ``steps`` actions and ended this way: one per
+        action, plus the one that found no action or no gain (its action is not executed)."""
+        return steps + (self in (FailureReason.NO_IMPROVEMENT, FailureReason.NO_VALID_ACTION))
+
 
 @dataclasses.dataclass(frozen=True)
 class PlannerConfig:

@@ -38,6 +38,21 @@ def test_trial_report_counts_the_recorded_steps_only():
     assert r["searches_under_5pct"] == 3  # and 0.04
 
 
+def test_trial_report_counts_the_search_that_found_no_gain():
+    out = dict(step=np.array([0]), success=np.array([False]), failure=np.array([int(episode.FailureReason.NO_IMPROVEMENT)]),
+               rewards=np.array([[-9.0, 0.0]]), improvements=np.array([[0.001]]), contacts=np.array([[False]]))
+    r = failures.trial_report(out, 0, seed=0)
+    assert r["steps"] == 0 and r["searches_under_1pct"] == 1 and r["longest_no_contact"] == 0
+
+
+@pytest.mark.parametrize("reason, searches", [
+    (episode.FailureReason.NONE, 5), (episode.FailureReason.NO_CONTACT, 5), (episode.FailureReason.STEP_CAP, 5),
+    (episode.FailureReason.NO_IMPROVEMENT, 6), (episode.FailureReason.NO_VALID_ACTION, 6),
+])
+def test_failure_reason_searches(reason, searches):
+    assert reason.searches(5) == searches
+
+
 @pytest.mark.parametrize("text", ["500", "ax3", "0x3", "500x-1"])
 def test_parse_probe_names_the_flag(text):
     with pytest.raises(SystemExit, match="--probe"):

@@ -267,8 +267,7 @@ class _CellRun:
                 continue
             steps = int(host.step[j])
             failure = episode_lib.FailureReason(int(host.failure[j]))
-            # Searches run: one per executed action, plus the one that found no action or no gain.
-            plans = steps + (failure in (episode_lib.FailureReason.NO_IMPROVEMENT, episode_lib.FailureReason.NO_VALID_ACTION))
+            plans = failure.searches(steps)
             rewards, iterations = host.rewards[j], host.iterations[j]
             lines.append(dict(
                 task=task.name, method=method.name, seed=finished[lane], success=bool(host.success[j]),
