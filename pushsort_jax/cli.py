@@ -148,7 +148,7 @@ def cmd_solve(args, parser) -> int:
     try:
         result = solving.solve_and_save(dist, config, args.out, seed=args.seed, engine=engine, policy=args.policy,
                                         log=lambda line: print(line, flush=True))
-    except ValueError as err:  # the library names its argument; say the flag
+    except solving.InputError as err:  # the library names its argument; say the flag
         _library_error(parser, err, SOLVE_FLAGS)
     status = "sorted" if result["success"] else f"failed ({result['failure_reason']})"
     print(f"{status} after {result['steps']} steps; {result['planning_seconds_per_action']:.2f} s planning per action; "
@@ -184,15 +184,11 @@ def cmd_eval(args, parser) -> int:
     try:
         engine_name, _ = engines.resolve_engine(engine)
         if not args.summary_only:
-            devices = jax.devices()
             subset = evaluate.select(exp, args.tasks, args.methods)
-            print(f"{exp.name}: {len(subset.tasks)} tasks x {len(subset.methods)} methods, "
-                  f"{args.trials or exp.trials} trials per cell from seed {args.seed_offset}; engine {engine_name}; "
-                  f"{len(devices)} device(s) ({devices[0].device_kind}) in {jax.process_count()} process(es); "
-                  f"results in {out}/", flush=True)
             evaluate.run(exp, out, trials=args.trials, seed_offset=args.seed_offset, engine=engine,
                          batch_size=args.batch_size, tasks=args.tasks, methods=args.methods,
-                         segment_actions=args.segment_actions, time_budget=args.time_budget)
+                         segment_actions=args.segment_actions, time_budget=args.time_budget,
+                         log=lambda line: print(line, flush=True))  # once the values are checked
         else:
             evaluate.prepare_out_dir(out, exp, exp.digest(engine_name), engine_name)
     except ValueError as err:

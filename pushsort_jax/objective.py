@@ -156,6 +156,46 @@ def heuristic_reward(
     return reward_terms(centroids, classes, obstacle_centroids, num_classes=num_classes, lam=lam).combine()
 
 
+def wall_terms(centroids: jax.Array, classes: jax.Array, workspace: tuple[float, float], *, num_classes: int,
+               lam) -> jax.Array:
+    """``[C]`` Eq. (5) with the workspace's four walls as obstacles: our variant, not the paper's.
+
+      E_i^wall = sum_{w in walls} ln(1 - exp(-lam d_w(mu_i)^2)),
+
+    with d_w(mu_i) the distance of the class mean to wall w (the wall's nearest point plays
+    the obstacle centroid x_o of Eq. 5). It falls as a class centre nears a wall, so a
+    search that adds it to E_i^obst keeps clusters off the walls, where the pusher cannot
+    get behind an object (benchmarks/results/README.md, issue 15: a cube pinned against a
+    wall inside another class's cluster is a trap beyond the search horizon). Give it its
+    own, larger ``lam`` than g's, so that it only acts within a few centimetres of a wall.
+    Classes without objects give 0.
+
+    Args:
+      centroids: [N, 2] object centroids; classes: [N] int class index in [0, num_classes).
+      workspace: static ``(width, height)``; the workspace is centred on the origin.
+      num_classes: static number of classes |C| >= 2.
+      lam: [] the walls' Gaussian precision (> 0), may be traced.
+    """
+    _check_shape("centroids", centroids, (None, 2))
+    _check_classes(classes, np.shape(centroids)[0])
+    _check_num_classes(num_classes)
+    width, height = workspace
+    if not (width > 0 and height > 0):
+        raise ValueError(f"workspace: sizes must be positive, got {workspace!r}")
+    if isinstance(lam, (int, float)) and not lam > 0:
+        raise ValueError(f"lam: must be > 0, got {lam!r}")
+    centroids = jnp.asarray(centroids)
+    centroids = centroids.astype(jnp.result_type(centroids, jnp.float32))
+    membership = (jnp.asarray(classes)[:, None] == jnp.arange(num_classes)).astype(centroids.dtype)
+    counts = membership.sum(axis=0)
+    means = (membership.T @ centroids) / jnp.maximum(counts, 1.0)[:, None]  # [C, 2]
+    half = jnp.asarray([width / 2, height / 2], centroids.dtype)
+    # Distances to the walls at -w/2, +w/2 (x) and -h/2, +h/2 (y); a mean outside is at 0.
+    to_walls = jnp.maximum(jnp.concatenate([half - means, means + half], axis=-1), 0.0)  # [C, 4]
+    terms = jnp.sum(_log_one_minus_gaussian(to_walls**2, lam), axis=-1)
+    return jnp.where(counts > 0, terms, 0.0)
+
+
 def is_sorted(
     footprints: jax.Array,
     classes: jax.Array,

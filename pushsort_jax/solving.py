@@ -1,7 +1,7 @@
 """One random scene sorted by the closed loop and saved: what ``pushsort solve`` runs.
 
 `solve_and_save` is the library function; `cli.py` only maps the command's flags onto
-`scene.SceneDistribution` and `episode.PlannerConfig` and turns its ValueError into one line.
+`scene.SceneDistribution` and `episode.PlannerConfig` and turns its `InputError` into one line.
 A notebook calls it with the same dataclasses.
 """
 
@@ -21,6 +21,12 @@ from pushsort_jax.experiment import to_jsonable
 from pushsort_jax.scene import SceneDistribution, sample_scene
 
 
+class InputError(ValueError):
+    """What `solve_and_save` refuses before it runs anything: the engine, the policy, the scene or
+    the tree's memory. A ValueError raised later, from inside the run, is not one of these (it is
+    a defect, and keeps its traceback)."""
+
+
 def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, out: str, *, seed: int = 0,
                    engine: str = "auto", policy: str | None = None, log=print) -> dict:
     """Sort the scene of ``seed`` from ``dist`` with Algorithm 1 (`episode.solve`); write
@@ -31,24 +37,28 @@ def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, o
     ``"learned"``, an exported file or a training run directory), replaces
     ``config.rollout_policy``; ``log`` gets the header and one line per executed action.
     Returns `episode.solve`'s result dict with engine, config, scene, seed, versions and the
-    ``paths`` written. Raises ValueError naming the engine, the policy or the scene.
+    ``paths`` written. Raises `InputError` (a ValueError) naming the engine, the policy, the
+    scene or the output directory.
     """
     from pushsort_jax import show
 
-    engine, push_fn = engines.resolve_engine(engine)
-    policy_params = None
-    if policy is not None:
-        from pushsort_jax import policy as policy_lib
+    try:
+        engine, push_fn = engines.resolve_engine(engine)
+        policy_params = None
+        if policy is not None:
+            from pushsort_jax import policy as policy_lib
 
-        try:
-            rollout, policy_params = policy_lib.load_policy(policy)
-        except (ValueError, OSError) as err:
-            raise ValueError(f"policy: {err}") from None
-        config = dataclasses.replace(config, rollout_policy=rollout)
-    spec = sample_scene(dist, seed=seed)
-    if isinstance(config.planner, mcts_lib.MCTSConfig):  # before the tree is allocated
-        config.planner.check_memory(world_lib.initial_state(spec), world_lib.NUM_ACTIONS)
-    files.make_dir(out)
+            try:
+                rollout, policy_params = policy_lib.load_policy(policy)
+            except (ValueError, OSError) as err:
+                raise ValueError(f"policy: {err}") from None
+            config = dataclasses.replace(config, rollout_policy=rollout)
+        spec = sample_scene(dist, seed=seed)
+        if isinstance(config.planner, mcts_lib.MCTSConfig):  # before the tree is allocated
+            config.planner.check_memory(world_lib.initial_state(spec), world_lib.NUM_ACTIONS)
+        files.make_dir(out)
+    except ValueError as err:
+        raise InputError(str(err)) from None
     search = config.planner
     log(f"engine: {engine}   device: {jax.devices()[0].platform}   scene: {spec.num_objects} objects, "
         f"{spec.num_classes} classes, {len(spec.obstacles)} obstacles, seed {seed}")

@@ -90,6 +90,7 @@ def test_bad_input_is_one_line_naming_the_flag(argv, expected, no_compile, capsy
     out, err = capsys.readouterr()
     assert code == 2, (code, out, err)
     assert "Traceback" not in out + err
+    assert out == "", out  # refused before anything is announced (no eval header for a run that never starts)
     error_lines = [line for line in err.splitlines() if ": error: " in line]
     assert len(error_lines) == 1, err
     assert expected.startswith("--") and expected in error_lines[0], err
@@ -98,3 +99,17 @@ def test_bad_input_is_one_line_naming_the_flag(argv, expected, no_compile, capsy
 def test_the_table_is_long_enough():
     assert len(BAD) >= 30 and len({tuple(argv) for argv, _ in BAD}) == len(BAD)
     assert {argv[0] for argv, _ in BAD} == {"solve", "eval", "show", "train"}
+
+
+def test_a_value_error_from_inside_the_run_is_not_a_usage_error(monkeypatch, tmp_path):
+    # Only what solve_and_save checks before it runs is the user's input; a ValueError from
+    # inside the closed loop is a defect and must keep its traceback, not become exit status 2.
+    from pushsort_jax import episode
+
+    def inside(*args, **kwargs):
+        raise ValueError("max_steps: raised from inside the loop")
+
+    monkeypatch.setattr(episode, "solve", inside)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match="from inside the loop"):
+        cli.main(["solve", "--objects", "4", "--out", "run"])

@@ -51,6 +51,11 @@ def test_every_shipped_config_loads_with_the_papers_numbers():
     assert table2.methods[0].planner.planner.min_iterations == 500
     noise = experiment.load_experiment("table3_noise")
     assert {t.friction_noise for t in noise.tasks} == {0.0, 0.5, 0.75}
+    walls = experiment.load_experiment("study_walls")  # Table I's "Ours" beside the wall variant, paired by seed
+    assert walls.methods[0].planner == table1.methods[-1].planner
+    assert walls.methods[1].planner.reward_fn == episode.WallReward(400.0)
+    table1_scenes = {t.name: t.scene for t in table1.tasks}
+    assert all(t.scene == table1_scenes[t.name] for t in walls.tasks)
 
 
 def test_unknown_and_malformed_configs_are_refused_by_name(tmp_path):
@@ -153,8 +158,11 @@ def test_a_killed_run_resumes_without_losing_or_repeating_a_trial(resumed):
         assert {"task", "method", "seed", "success", "failure_reason", "steps", "planning_seconds_per_action",
                 "config_hash", "versions"} <= set(row)
         assert row["config_hash"] == SMOKE.digest("mujoco")
-    # A second resume has nothing to do.
-    assert evaluate.run(SMOKE, out, progress=False) == []
+    # A second resume has nothing to do, and says what it checked.
+    said = []
+    assert evaluate.run(SMOKE, out, progress=False, log=said.append) == []
+    assert said == [f"smoke: 2 tasks x 2 methods, 3 trials per cell from seed 0; engine mujoco; 1 device(s) (cpu) "
+                    f"in 1 process(es); results in {out}/"]
 
 
 def test_the_summary_has_the_papers_columns_and_counts(resumed):

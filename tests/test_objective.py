@@ -8,6 +8,7 @@ compiles each of them once.
 from __future__ import annotations
 
 import math
+import types
 
 import chex
 import jax
@@ -16,8 +17,9 @@ import numpy as np
 import pytest
 from shapely.geometry import MultiPoint, Polygon
 
+from pushsort_jax.episode import WallReward
 from pushsort_jax.geometry import box_footprint, convex_hull_distance
-from pushsort_jax.objective import MIN_CENTER_DISTANCE, heuristic_reward, is_sorted, reward_terms
+from pushsort_jax.objective import MIN_CENTER_DISTANCE, heuristic_reward, is_sorted, reward_terms, wall_terms
 
 EPS = 0.05  # the paper's epsilon, metres
 CUBE_HALF = 0.0125  # 2.5 cm cubes
@@ -338,6 +340,87 @@ def test_reward_rejects_bad_static_arguments():
         heuristic_reward(centroids, classes, obstacles, num_classes=1, lam=1.0)
     with pytest.raises(ValueError, match="lam"):
         heuristic_reward(centroids, classes, obstacles, num_classes=2, lam=0.0)
+
+
+# ----------------------------------------------------------------------------------------
+# The walls as obstacles (episode.WallReward, our variant of Eq. 5).
+
+WORKSPACE = (0.5, 0.4)
+
+
+def wall_oracle(centroids, classes, num_classes, lam_wall, workspace=WORKSPACE):
+    """sum_i sum_walls ln(1 - p_i(x_w)), x_w the wall's point nearest to mu_i, in float64."""
+    centroids = np.asarray(centroids, np.float64)
+    half_w, half_h = workspace[0] / 2, workspace[1] / 2
+    total = 0.0
+    for i in range(num_classes):
+        mx, my = centroids[classes == i].mean(axis=0)
+        for wall_point in ((-half_w, my), (half_w, my), (mx, -half_h), (mx, half_h)):
+            total += math.log(1.0 - math.exp(-lam_wall * ((wall_point[0] - mx) ** 2 + (wall_point[1] - my) ** 2)))
+    return total
+
+
+def _wall_reward(centroids, classes, obstacles, *, num_classes, lam, lam_wall):
+    # Eager (the walls' lambda is part of the static config, so a jit would compile per value).
+    # WallReward reads only the workspace, the classes, the obstacles and the object centroids.
+    world = types.SimpleNamespace(layout=types.SimpleNamespace(workspace=WORKSPACE))
+    arrays = types.SimpleNamespace(classes=classes, obstacle_poses=jnp.pad(obstacles, ((0, 0), (0, 1))))
+    state = types.SimpleNamespace(object_poses=jnp.pad(centroids, ((0, 0), (0, 1))))
+    return WallReward(lam_wall)(world, arrays, state, num_classes=num_classes, lam=lam)
+
+
+@pytest.mark.parametrize("num_classes", [2, 4])
+def test_wall_reward_matches_transcription(num_classes):
+    rng = np.random.default_rng(7 + num_classes)
+    for lam, lam_wall in ((20.0, 100.0), (100.0, 400.0), (100.0, 1600.0)):
+        centroids, classes, obstacles = _random_reward_state(rng, num_classes, 2)
+        centroids = centroids * np.float32(0.8) - np.float32([0.2, 0.2])  # inside the 0.5 x 0.4 workspace
+        obstacles = obstacles - np.float32(0.25)
+        got = float(_wall_reward(centroids, classes, obstacles, num_classes=num_classes, lam=lam,
+                                     lam_wall=lam_wall))
+        d_cent = min(float(np.linalg.norm(centroids[classes == i].mean(0) - centroids[classes == j].mean(0)))
+                     for i in range(num_classes) for j in range(i))
+        want = (reward_oracle(centroids, classes, obstacles, num_classes, lam) * d_cent
+                + wall_oracle(centroids, classes, num_classes, lam_wall)) / d_cent
+        np.testing.assert_allclose(got, want, rtol=2e-5)
+
+
+def test_wall_terms_hand_computed():
+    # Class 0 mean (0, -0.15), class 1 mean (0.2, 0.1) in the 0.5 x 0.4 workspace, lam 400.
+    # Class 0 is 0.25, 0.25, 0.05, 0.35 from the walls at x = -0.25, 0.25, y = -0.2, 0.2:
+    #   ln(1 - e^-25) * 2 + ln(1 - e^-1) + ln(1 - e^-49) = -0.4586751 (the y = -0.2 wall dominates).
+    # Class 1 is 0.45, 0.05, 0.3, 0.1 away: ln(1 - e^-1) + ln(1 - e^-4) + tiny = -0.4771606.
+    centroids = np.array([[-0.05, -0.15], [0.05, -0.15], [0.2, 0.1]], np.float32)
+    classes = np.array([0, 0, 1], np.int32)
+    got = wall_terms(centroids, classes, WORKSPACE, num_classes=2, lam=400.0)
+    want = [math.log(1 - math.exp(-25)) * 2 + math.log(1 - math.exp(-1)) + math.log(1 - math.exp(-49)),
+            math.log(1 - math.exp(-81)) + math.log(1 - math.exp(-1)) + math.log(1 - math.exp(-36))
+            + math.log(1 - math.exp(-4))]
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+    np.testing.assert_allclose(want, [-0.4586751, -0.4771606], rtol=1e-6)
+    # A class without objects adds nothing.
+    np.testing.assert_allclose(wall_terms(centroids, classes, WORKSPACE, num_classes=3, lam=400.0)[2], 0.0)
+
+
+def test_wall_terms_rise_as_a_class_leaves_the_wall():
+    classes = np.array([0, 0, 1, 1], np.int32)
+    values = []
+    for y in (-0.19, -0.17, -0.15, -0.1, 0.0):  # class 0 from 1 cm off the bottom wall to the middle
+        centroids = np.array([[-0.02, y], [0.02, y], [0.1, 0.1], [0.12, 0.1]], np.float32)
+        values.append(float(wall_terms(centroids, classes, WORKSPACE, num_classes=2, lam=400.0)[0]))
+    assert all(a < b for a, b in zip(values, values[1:])), values
+
+
+def test_wall_reward_rejects_bad_arguments():
+    classes = np.array([0, 1], np.int32)
+    with pytest.raises(ValueError, match="lam_wall"):
+        WallReward(0.0)
+    with pytest.raises(ValueError, match="workspace"):
+        wall_terms(np.zeros((2, 2)), classes, (0.5, 0.0), num_classes=2, lam=400.0)
+    with pytest.raises(ValueError, match="lam"):
+        wall_terms(np.zeros((2, 2)), classes, WORKSPACE, num_classes=2, lam=-1.0)
+    with pytest.raises(ValueError, match="centroids"):
+        wall_terms(np.zeros((2, 3)), classes, WORKSPACE, num_classes=2, lam=400.0)
 
 
 # ----------------------------------------------------------------------------------------

@@ -72,14 +72,16 @@ def check_memory(exp: Experiment, lanes: int, device=None) -> None:
 
 def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset: int = 0,
         engine: str | None = None, batch_size: int | None = None, devices=None, progress: bool = True,
-        tasks=None, methods=None, segment_actions: int = 8, time_budget: float | None = None) -> list[dict]:
+        tasks=None, methods=None, segment_actions: int = 8, time_budget: float | None = None,
+        log=None) -> list[dict]:
     """Run every cell's missing trials (seeds ``seed_offset .. seed_offset + trials - 1``).
 
     ``tasks`` / ``methods`` restrict the run to those cells (see `select`). ``batch_size`` lanes
     run at once, each advancing by segments of ``segment_actions`` actions (see the module
     docstring). With ``time_budget`` (seconds), the run stops after the first segment that
     ends past it, trials in flight saved; the same call continues it. Returns the rows this
-    process wrote. Validates everything before compiling anything.
+    process wrote. Validates everything before compiling anything; then ``log``, if given, gets
+    one line saying what runs where.
     """
     trials = exp.trials if trials is None else trials
     if not isinstance(trials, int) or trials < 1:
@@ -113,6 +115,11 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     # This process's own device: another process's cannot report its memory here.
     check_memory(exp, batch_size // num_devices, mesh.local_devices[0])
     todo = pending_trials(exp, existing, range(seed_offset, seed_offset + trials))
+    device_kind = getattr(mesh.devices.flat[0], "device_kind", mesh.devices.flat[0].platform)
+    if log is not None:
+        log(f"{exp.name}: {len(exp.tasks)} tasks x {len(exp.methods)} methods, {trials} trials per cell from seed "
+            f"{seed_offset}; engine {engine_name}; {num_devices} device(s) ({device_kind}) "
+            f"in {jax.process_count()} process(es); results in {out_dir}/")
     if jax.process_count() > 1:
         from jax.experimental import multihost_utils
 
@@ -123,8 +130,7 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
         results_path=os.path.join(out_dir, name), cells_path=os.path.join(out_dir, name.replace("results", "cells", 1)),
         run_id=_run_id(), out_dir=out_dir, mesh=mesh,
         batch_size=batch_size, segment_actions=segment_actions,
-        common=dict(config_hash=digest, engine=engine_name, device=getattr(mesh.devices.flat[0], "device_kind",
-                                                                          mesh.devices.flat[0].platform),
+        common=dict(config_hash=digest, engine=engine_name, device=device_kind,
                     num_devices=num_devices, host_cpus=os.cpu_count(), process=jax.process_index(),
                     versions=episode_lib.versions()),
         deadline=None if time_budget is None else time.perf_counter() + time_budget,
