@@ -4,8 +4,9 @@ Runs the trials of one (task, method) cell of a config as one `evaluate.run_batc
 (the eval harness's own scenes and keys, so seed s here starts as trial s of `pushsort eval`;
 the two agree action for action until one search tips the other way, most likely on float
 rounding, which differs between programs of other batch shapes: table1's 20 x 2 seed 17 agreed
-for 47 actions, then this tool's run sorted and the eval's failed), keeps the whole trajectories in ``OUT/trajectories.npz`` (a rerun
-with the same arguments loads them instead of simulating again), and prints per trial:
+for 47 actions, then this tool's run sorted and the eval's failed), keeps the whole trajectories
+in ``OUT/trajectories.npz`` (a rerun with the same arguments loads them instead of simulating
+again), and prints per trial:
 
 * success, steps, the failure reason, the final reward g(x) (Eq. 7);
 * the longest run of actions without contact (the paper's limit is 15, Sec. VI-A) and the

@@ -38,6 +38,13 @@ def _log_one_minus_gaussian(squared_distance: jax.Array, lam) -> jax.Array:
     return jnp.log(-jnp.expm1(-lam * squared_distance))
 
 
+def _class_means(centroids: jax.Array, classes: jax.Array, num_classes: int):
+    """``([N, C] one-hot membership, [C] counts, [C, 2] means mu_i)``; an empty class's mean is 0."""
+    membership = (jnp.asarray(classes)[:, None] == jnp.arange(num_classes)).astype(centroids.dtype)
+    counts = membership.sum(axis=0)
+    return membership, counts, (membership.T @ centroids) / jnp.maximum(counts, 1.0)[:, None]
+
+
 @pytree_dataclass
 class RewardTerms:
     """The terms of g(x) (Eqs. 3-6) for one state, so that research variants can recombine them.
@@ -76,11 +83,9 @@ def reward_terms(centroids: jax.Array, classes: jax.Array, obstacle_centroids: j
     centroids = centroids.astype(dtype)
     obstacle_centroids = jnp.asarray(obstacle_centroids, dtype)
 
-    membership = (jnp.asarray(classes)[:, None] == jnp.arange(num_classes)).astype(dtype)
-    counts = membership.sum(axis=0)  # [C]
+    membership, counts, means = _class_means(centroids, classes, num_classes)
     present = counts > 0
     safe_counts = jnp.maximum(counts, 1.0)
-    means = (membership.T @ centroids) / safe_counts[:, None]  # [C, 2]
 
     # Eq. (3).
     own_mean = membership @ means  # [N, 2]
@@ -186,9 +191,7 @@ def wall_terms(centroids: jax.Array, classes: jax.Array, workspace: tuple[float,
         raise ValueError(f"lam: must be > 0, got {lam!r}")
     centroids = jnp.asarray(centroids)
     centroids = centroids.astype(jnp.result_type(centroids, jnp.float32))
-    membership = (jnp.asarray(classes)[:, None] == jnp.arange(num_classes)).astype(centroids.dtype)
-    counts = membership.sum(axis=0)
-    means = (membership.T @ centroids) / jnp.maximum(counts, 1.0)[:, None]  # [C, 2]
+    _, counts, means = _class_means(centroids, classes, num_classes)
     half = jnp.asarray([width / 2, height / 2], centroids.dtype)
     # Distances to the walls at -w/2, +w/2 (x) and -h/2, +h/2 (y); a mean outside is at 0.
     to_walls = jnp.maximum(jnp.concatenate([half - means, means + half], axis=-1), 0.0)  # [C, 4]
