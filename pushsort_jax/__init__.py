@@ -13,6 +13,7 @@ The public API; implementation modules sit behind it:
 * `engines`   - the physics engines of the push transition Gamma (MuJoCo C, MJX, Warp) and
   their shared push schedule (Sec. V-A); `push` is the MJX engine's
 * `show`      - top-down pictures
+* `errors`    - `InputError`, what `pushsort solve` and `pushsort eval` refuse before they run
 """
 
 from pushsort_jax.baselines import GreedyOneStep, GreedyPolicy, GreedyRollout, IteratedLocalSearch

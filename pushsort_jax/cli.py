@@ -133,6 +133,7 @@ def cmd_solve(args, parser) -> int:
     """Sort one random scene with MCTS (Algorithm 1) and write result.json and episode.gif."""
     dist = _distribution(args, parser)
     from pushsort_jax import episode, mcts as mcts_lib, solving
+    from pushsort_jax.errors import InputError
 
     try:  # the dataclasses check the values; their field names become the flags
         config = episode.PlannerConfig(
@@ -148,7 +149,7 @@ def cmd_solve(args, parser) -> int:
     try:
         result = solving.solve_and_save(dist, config, args.out, seed=args.seed, engine=engine, policy=args.policy,
                                         log=lambda line: print(line, flush=True))
-    except solving.InputError as err:  # the library names its argument; say the flag
+    except InputError as err:  # the library names its argument; say the flag
         _library_error(parser, err, SOLVE_FLAGS)
     status = "sorted" if result["success"] else f"failed ({result['failure_reason']})"
     print(f"{status} after {result['steps']} steps; {result['planning_seconds_per_action']:.2f} s planning per action; "
@@ -159,6 +160,7 @@ def cmd_solve(args, parser) -> int:
 def cmd_eval(args, parser) -> int:
     """Run an experiment config's trials (resumable), then write its summary."""
     from pushsort_jax import evaluate, experiment
+    from pushsort_jax.errors import InputError
 
     try:
         exp = experiment.load_experiment(args.config)
@@ -181,20 +183,24 @@ def cmd_eval(args, parser) -> int:
     from pushsort_jax import engines
 
     engine = args.engine or exp.engine
+    flags = {"out": "--out", "engine": "--engine", "batch_size": "--batch-size", "trials": "--trials",
+             "seed_offset": "--seed-offset", "segment_actions": "--segment-actions", "time_budget": "--time-budget",
+             "tasks": "--tasks", "methods": "--methods"}
     try:
         engine_name, _ = engines.resolve_engine(engine)
-        if not args.summary_only:
-            subset = evaluate.select(exp, args.tasks, args.methods)
+        subset = evaluate.select(exp, args.tasks, args.methods)
+        if args.summary_only:
+            evaluate.prepare_out_dir(out, exp, exp.digest(engine_name), engine_name)
+    except ValueError as err:
+        _library_error(parser, err, flags)
+    if not args.summary_only:
+        try:
             evaluate.run(exp, out, trials=args.trials, seed_offset=args.seed_offset, engine=engine,
                          batch_size=args.batch_size, tasks=args.tasks, methods=args.methods,
                          segment_actions=args.segment_actions, time_budget=args.time_budget,
                          log=lambda line: print(line, flush=True))  # once the values are checked
-        else:
-            evaluate.prepare_out_dir(out, exp, exp.digest(engine_name), engine_name)
-    except ValueError as err:
-        _library_error(parser, err, {"out": "--out", "engine": "--engine", "batch_size": "--batch-size", "trials": "--trials",
-                                     "seed_offset": "--seed-offset", "segment_actions": "--segment-actions",
-                                     "time_budget": "--time-budget"})  # evaluate.run checks the values
+        except InputError as err:  # evaluate.run checks every value first; a later ValueError keeps its traceback
+            _library_error(parser, err, flags)
     if jax.process_index() == 0:
         paths = evaluate.write_summary(exp, out)
         with open(paths["md"]) as f:

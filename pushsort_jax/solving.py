@@ -17,14 +17,9 @@ from pushsort_jax import episode as episode_lib
 from pushsort_jax import files
 from pushsort_jax import mcts as mcts_lib
 from pushsort_jax import world as world_lib
+from pushsort_jax.errors import InputError
 from pushsort_jax.experiment import to_jsonable
 from pushsort_jax.scene import SceneDistribution, sample_scene
-
-
-class InputError(ValueError):
-    """What `solve_and_save` refuses before it runs anything: the engine, the policy, the scene or
-    the tree's memory. A ValueError raised later, from inside the run, is not one of these (it is
-    a defect, and keeps its traceback)."""
 
 
 def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, out: str, *, seed: int = 0,
@@ -37,7 +32,7 @@ def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, o
     ``"learned"``, an exported file or a training run directory), replaces
     ``config.rollout_policy``; ``log`` gets the header and one line per executed action.
     Returns `episode.solve`'s result dict with engine, config, scene, seed, versions and the
-    ``paths`` written. Raises `InputError` (a ValueError) naming the engine, the policy, the
+    ``paths`` written. Raises `errors.InputError` (a ValueError) naming the engine, the policy, the
     scene or the output directory.
     """
     from pushsort_jax import show

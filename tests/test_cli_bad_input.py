@@ -49,6 +49,9 @@ BAD = [
     (["eval", "smoke", "--segment-actions", "0"], "--segment-actions"),
     (["eval", "smoke", "--time-budget", "-1"], "--time-budget"),
     (["eval", "smoke", "--out", FORBIDDEN], "--out"),
+    (["eval", "smoke", "--tasks", "99 objs"], "--tasks: unknown task '99 objs'"),
+    (["eval", "smoke", "--methods", "Ours", "Best"], "--methods: unknown method"),
+    (["eval", "smoke", "--engine", "box2d"], "--engine: expected one of"),
     (["eval", "smoke", "--coordinator", "localhost:1234"], "--coordinator"),
     (["eval", "smoke", "--coordinator", "localhost:1", "--num-processes", "2", "--process-id", "5"], "--process-id"),
     # pushsort show
@@ -113,3 +116,17 @@ def test_a_value_error_from_inside_the_run_is_not_a_usage_error(monkeypatch, tmp
     monkeypatch.chdir(tmp_path)
     with pytest.raises(ValueError, match="from inside the loop"):
         cli.main(["solve", "--objects", "4", "--out", "run"])
+
+
+def test_a_value_error_from_inside_an_eval_is_not_a_usage_error(monkeypatch, tmp_path):
+    # evaluate.run raises errors.InputError for what it checks first; a ValueError once the
+    # cells run is a defect and keeps its traceback.
+    from pushsort_jax.evaluate import lanes
+
+    def inside(*args, **kwargs):
+        raise ValueError("trials: raised from inside the cell loop")
+
+    monkeypatch.setattr(lanes._CellRun, "cell", inside)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match="from inside the cell loop"):
+        cli.main(["eval", "smoke", "--trials", "1", "--out", "run"])

@@ -13,6 +13,7 @@ from jax.sharding import Mesh, PartitionSpec
 
 from pushsort_jax import engines as engines_lib
 from pushsort_jax import episode as episode_lib
+from pushsort_jax.errors import InputError
 from pushsort_jax.evaluate.inflight import _load_inflight, _save_inflight, inflight_path
 from pushsort_jax.evaluate.programs import TRIAL_AXIS, _compiled, _gather, _global, _local_lanes, _refill, trial_mesh
 from pushsort_jax.evaluate.progress import _Progress
@@ -34,7 +35,7 @@ def select(exp: Experiment, tasks=None, methods=None) -> Experiment:
         by = {x.name: x for x in items}
         unknown = [n for n in names if n not in by]
         if unknown:
-            raise ValueError(f"unknown {what} {unknown[0]!r}; {exp.name} has: {', '.join(by)}")
+            raise ValueError(f"{what}s: unknown {what} {unknown[0]!r}; {exp.name} has: {', '.join(by)}")
         return tuple(by[n] for n in names)
 
     return dataclasses.replace(exp, tasks=pick(exp.tasks, tasks, "task"), methods=pick(exp.methods, methods, "method"),
@@ -80,40 +81,47 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     run at once, each advancing by segments of ``segment_actions`` actions (see the module
     docstring). With ``time_budget`` (seconds), the run stops after the first segment that
     ends past it, trials in flight saved; the same call continues it. Returns the rows this
-    process wrote. Validates everything before compiling anything; then ``log``, if given, gets
-    one line saying what runs where.
+    process wrote. Validates everything before compiling anything, raising `errors.InputError`
+    (a ValueError) that names the field; then ``log``, if given, gets one line saying what runs
+    where.
     """
-    trials = exp.trials if trials is None else trials
-    if not isinstance(trials, int) or trials < 1:
-        raise ValueError(f"trials: must be a positive int, got {trials!r}")
-    if not isinstance(seed_offset, int) or seed_offset < 0:
-        raise ValueError(f"seed_offset: must be a non-negative int, got {seed_offset!r}")
-    batch_size = exp.batch_size if batch_size is None else batch_size
-    if not isinstance(batch_size, int) or batch_size < 1:
-        raise ValueError(f"batch_size: must be a positive int, got {batch_size!r}")
-    if not isinstance(segment_actions, int) or segment_actions < 1:
-        raise ValueError(f"segment_actions: must be a positive int, got {segment_actions!r}")
-    if time_budget is not None and not time_budget >= 0:
-        raise ValueError(f"time_budget: must be non-negative seconds, got {time_budget!r}")
-    engine_name, push_fn = engines_lib.resolve_engine(engine or exp.engine)
-    subset = select(exp, tasks, methods)
-    for method in subset.methods:
-        if method.policy is not None:  # before anything compiles or is written; the weights load per method later
-            from pushsort_jax import policy as policy_lib
+    try:  # every value checked before anything compiles or is written (errors.InputError)
+        trials = exp.trials if trials is None else trials
+        if not isinstance(trials, int) or trials < 1:
+            raise ValueError(f"trials: must be a positive int, got {trials!r}")
+        if not isinstance(seed_offset, int) or seed_offset < 0:
+            raise ValueError(f"seed_offset: must be a non-negative int, got {seed_offset!r}")
+        batch_size = exp.batch_size if batch_size is None else batch_size
+        if not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(f"batch_size: must be a positive int, got {batch_size!r}")
+        if not isinstance(segment_actions, int) or segment_actions < 1:
+            raise ValueError(f"segment_actions: must be a positive int, got {segment_actions!r}")
+        if time_budget is not None and not time_budget >= 0:
+            raise ValueError(f"time_budget: must be non-negative seconds, got {time_budget!r}")
+        engine_name, push_fn = engines_lib.resolve_engine(engine or exp.engine)
+        subset = select(exp, tasks, methods)
+        for method in subset.methods:
+            if method.policy is not None:  # before anything compiles or is written; the weights load per method later
+                from pushsort_jax import policy as policy_lib
 
-            try:
-                policy_lib.resolve_policy(method.policy)
-            except policy_lib.CheckpointError as err:
-                raise ValueError(f"method {method.name!r}: policy: {err}") from None
-    digest = exp.digest(engine_name)
-    existing = prepare_out_dir(out_dir, exp, digest, engine_name)
+                try:
+                    policy_lib.resolve_policy(method.policy)
+                except policy_lib.CheckpointError as err:
+                    raise ValueError(f"method {method.name!r}: policy: {err}") from None
+        digest = exp.digest(engine_name)
+        existing = prepare_out_dir(out_dir, exp, digest, engine_name)
+    except ValueError as err:
+        raise InputError(str(err)) from None
     exp = subset
 
     mesh = trial_mesh(devices)
     num_devices = mesh.devices.size
     batch_size = -(-batch_size // num_devices) * num_devices  # every device gets the same share
     # This process's own device: another process's cannot report its memory here.
-    check_memory(exp, batch_size // num_devices, mesh.local_devices[0])
+    try:
+        check_memory(exp, batch_size // num_devices, mesh.local_devices[0])
+    except ValueError as err:
+        raise InputError(str(err)) from None
     todo = pending_trials(exp, existing, range(seed_offset, seed_offset + trials))
     device_kind = getattr(mesh.devices.flat[0], "device_kind", mesh.devices.flat[0].platform)
     if log is not None:
