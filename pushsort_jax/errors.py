@@ -8,5 +8,6 @@ later, from inside a run, is a defect and keeps its traceback.
 
 
 class InputError(ValueError):
-    """A value the caller passed, refused before anything ran; the message starts with the
-    field's name (``batch_size: ...``), so the CLI can say the flag instead."""
+    """A value the caller passed, refused before anything ran (or, for a task whose scenes
+    cannot be drawn, before that task's trials run); the message starts with the field's name
+    (``batch_size: ...``), so the CLI can say the flag instead."""

@@ -130,3 +130,24 @@ def test_a_value_error_from_inside_an_eval_is_not_a_usage_error(monkeypatch, tmp
     monkeypatch.chdir(tmp_path)
     with pytest.raises(ValueError, match="from inside the cell loop"):
         cli.main(["eval", "smoke", "--trials", "1", "--out", "run"])
+
+
+def test_a_task_whose_scenes_cannot_be_drawn_is_one_line(monkeypatch, tmp_path, capsys):
+    # The scenes are drawn per task, after the run has begun; a distribution that cannot draw
+    # one is still the config's fault, so it ends in one line naming the task and seed.
+    from pushsort_jax.evaluate import lanes, trials
+
+    def cannot(dist, seed):
+        raise ValueError("packing: the cubes do not fit")
+
+    def reached(*args, **kwargs):
+        raise AssertionError("a task without scenes reached a compile")
+
+    monkeypatch.setattr(trials, "sample_scene", cannot)
+    monkeypatch.setattr(lanes, "_compiled", reached)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["eval", "smoke", "--trials", "1", "--out", "run"])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and "Traceback" not in err
+    assert "task '6 objs, 2 classes', seed 0: packing: the cubes do not fit" in err

@@ -151,7 +151,10 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
             continue
         if task.name not in scenes:  # once per task, for the seeds any of its methods still needs
             needed = sorted({s for m in exp.methods for s in todo[(task.name, m.name)]})
-            built = _TaskScenes.build(task, needed, exp.physics)
+            try:
+                built = _TaskScenes.build(task, needed, exp.physics)
+            except ValueError as err:  # a scene the task's distribution cannot draw: the config's fault
+                raise InputError(str(err)) from None
             scenes[task.name] = built, episode_lib.Problem(
                 world=built.world, num_classes=task.scene.num_classes, eps=task.scene.eps, plan_push=push_fn)
         if not cell_run.cell(task, method, *scenes[task.name], remaining):
