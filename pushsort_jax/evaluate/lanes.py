@@ -164,6 +164,12 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
             break
     if cell_run.bar is not None:
         cell_run.bar.close()
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        # Every process has appended its lines before anyone reads them back (the CLI counts the
+        # trials left from all processes' files; without this it raced a slower peer's last line).
+        multihost_utils.sync_global_devices("pushsort_eval_end")
     return cell_run.written
 
 
