@@ -223,6 +223,53 @@ def test_lanes_refill_and_a_time_budgeted_run_continues_its_trials_exactly(tmp_p
     _compare(rows, lines(os.path.join(out, "results.jsonl")))
 
 
+
+def test_a_signal_stops_the_run_after_its_segment_and_the_same_call_continues_exactly(
+        tmp_path, resumed, monkeypatch, capsys):
+    """SIGTERM (a scheduler's stop; Ctrl-C's SIGINT alike) during the first segment: the run
+    finishes that segment, saves it and returns; the continued trials equal the uninterrupted
+    run's, and the caller's SIGTERM handling is back."""
+    from pushsort_jax.evaluate import lanes
+
+    out, _ = resumed
+    kw = dict(tasks=["8 objs, 2 classes"], methods=["Ours"], batch_size=2, segment_actions=3, progress=False)
+    save, sent = lanes._save_inflight, []
+
+    def save_then_signal(*args, **kwargs):  # the signal arrives while the first segment is being saved
+        save(*args, **kwargs)
+        if not sent:
+            sent.append(True)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(lanes, "_save_inflight", save_then_signal)
+    before = signal.getsignal(signal.SIGTERM)
+    first = evaluate.run(SMOKE, str(tmp_path), **kw)
+    assert signal.getsignal(signal.SIGTERM) is before
+    err = capsys.readouterr().err
+    assert "SIGTERM: stopping after the segment in flight" in err and "stopped by a signal" in err
+    saved = evaluate.inflight_path(str(tmp_path), "8 objs, 2 classes", "Ours")
+    assert sent and os.path.exists(saved) and len(first) < 2
+    assert evaluate.pending_trials(SMOKE, lines(tmp_path / "results.jsonl"), range(3))[("8 objs, 2 classes", "Ours")]
+    monkeypatch.setattr(lanes, "_save_inflight", save)
+    rest = evaluate.run(SMOKE, str(tmp_path), **kw)
+    assert not os.path.exists(saved)
+    rows = lines(tmp_path / "results.jsonl")
+    assert rows == first + rest and sorted(r["seed"] for r in rows) == [0, 1, 2]
+    _compare(rows, [r for r in lines(os.path.join(out, "results.jsonl")) if r["method"] == "Ours"])
+
+
+def test_a_second_signal_stops_at_once():
+    """The first SIGINT asks for a stop after the segment; the second is Ctrl-C as before."""
+    from pushsort_jax.evaluate import lanes
+
+    stop, before = lanes._StopRequest(), signal.getsignal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt), stop.installed():
+        os.kill(os.getpid(), signal.SIGINT)
+        assert stop.requested
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(1)  # not reached: the handler raises as soon as the signal is delivered
+    assert signal.getsignal(signal.SIGINT) is before
+
 def test_a_damaged_or_foreign_inflight_file_restarts_its_trials(tmp_path, resumed, capsys):
     out, _ = resumed
     kw = dict(tasks=["8 objs, 2 classes"], methods=["Ours"], batch_size=2, segment_actions=3, progress=False)

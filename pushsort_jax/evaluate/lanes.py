@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import signal
 import sys
+import threading
 import time
 
 import jax
@@ -71,6 +74,47 @@ def check_memory(exp: Experiment, lanes: int, device=None) -> None:
                 raise ValueError(f"{err} (method {method.name!r}, task {task.name!r}; lower the batch size)") from None
 
 
+class _StopRequest:
+    """Set by the first SIGINT or SIGTERM during `run`: the run stops after the segment in
+    flight, saved like a time-budget stop, so an interrupted eval loses no finished action.
+    A second signal does what it did before `run` (KeyboardInterrupt; termination)."""
+
+    signals = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.requested = False
+        self._previous = {}
+
+    def _handle(self, signum, frame):
+        if self.requested:  # a second signal: the caller's own handling, now
+            previous = self._previous.get(signum, signal.SIG_DFL)
+            self.restore()
+            if callable(previous):
+                previous(signum, frame)
+            else:
+                signal.raise_signal(signum)
+            return
+        self.requested = True
+        print(f"\n{signal.Signals(signum).name}: stopping after the segment in flight (trials in flight are saved; "
+              f"signal again to stop now)", file=sys.stderr, flush=True)
+
+    @contextlib.contextmanager
+    def installed(self):
+        # Python delivers signals to the main thread only; elsewhere (a worker thread) nothing changes.
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.signals:
+                self._previous[sig] = signal.signal(sig, self._handle)
+        try:
+            yield self
+        finally:
+            self.restore()
+
+    def restore(self):
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous if previous is not None else signal.SIG_DFL)
+        self._previous = {}
+
+
 def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset: int = 0,
         engine: str | None = None, batch_size: int | None = None, devices=None, progress: bool = True,
         tasks=None, methods=None, segment_actions: int = 8, time_budget: float | None = None,
@@ -80,7 +124,8 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     ``tasks`` / ``methods`` restrict the run to those cells (see `select`). ``batch_size`` lanes
     run at once, each advancing by segments of ``segment_actions`` actions (see the module
     docstring). With ``time_budget`` (seconds), the run stops after the first segment that
-    ends past it, trials in flight saved; the same call continues it. Returns the rows this
+    ends past it, trials in flight saved; the same call continues it. A SIGINT or SIGTERM
+    (Ctrl-C, a scheduler's stop) stops it the same way, after the segment in flight. Returns the rows this
     process wrote. Validates everything before compiling anything, raising `errors.InputError`
     (a ValueError) that names the field; then ``log``, if given, gets one line saying what runs
     where.
@@ -144,24 +189,8 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
         deadline=None if time_budget is None else time.perf_counter() + time_budget,
         bar=_Progress(sum(len(v) for v in todo.values())) if progress and jax.process_index() == 0 else None)
     _repair_tail(cell_run.results_path)
-    scenes: dict[str, tuple[_TaskScenes, episode_lib.Problem]] = {}
-    for task, method in exp.cells():
-        remaining = todo[(task.name, method.name)]
-        if not remaining:
-            continue
-        if task.name not in scenes:  # once per task, for the seeds any of its methods still needs
-            needed = sorted({s for m in exp.methods for s in todo[(task.name, m.name)]})
-            try:
-                built = _TaskScenes.build(task, needed, exp.physics)
-            except ValueError as err:  # a scene the task's distribution cannot draw: the config's fault
-                raise InputError(str(err)) from None
-            scenes[task.name] = built, episode_lib.Problem(
-                world=built.world, num_classes=task.scene.num_classes, eps=task.scene.eps, plan_push=push_fn)
-        if not cell_run.cell(task, method, *scenes[task.name], remaining):
-            print(f"time budget of {time_budget:g} s reached: trials in flight saved to "
-                  f"{inflight_path(out_dir, task.name, method.name)}; the same command continues",
-                  file=sys.stderr, flush=True)
-            break
+    with cell_run.stop.installed():
+        _run_cells(exp, todo, cell_run, push_fn, out_dir, time_budget)
     if cell_run.bar is not None:
         cell_run.bar.close()
     if jax.process_count() > 1:
@@ -171,6 +200,32 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
         # trials left from all processes' files; without this it raced a slower peer's last line).
         multihost_utils.sync_global_devices("pushsort_eval_end")
     return cell_run.written
+
+
+def _run_cells(exp: Experiment, todo, cell_run: _CellRun, push_fn, out_dir: str, time_budget) -> None:
+    """`run`'s loop over the cells with trials left, until done or stopped."""
+    scenes: dict[str, tuple[_TaskScenes, episode_lib.Problem]] = {}
+    for task, method in exp.cells():
+        remaining = todo[(task.name, method.name)]
+        if not remaining:
+            continue
+        if cell_run.should_stop(deadline=False):  # signalled while the last cell ended: start no other
+            print("stopped by a signal before the next cell; the same command continues", file=sys.stderr, flush=True)
+            return
+        if task.name not in scenes:  # once per task, for the seeds any of its methods still needs
+            needed = sorted({s for m in exp.methods for s in todo[(task.name, m.name)]})
+            try:
+                built = _TaskScenes.build(task, needed, exp.physics)
+            except ValueError as err:  # a scene the task's distribution cannot draw: the config's fault
+                raise InputError(str(err)) from None
+            scenes[task.name] = built, episode_lib.Problem(
+                world=built.world, num_classes=task.scene.num_classes, eps=task.scene.eps, plan_push=push_fn)
+        if not cell_run.cell(task, method, *scenes[task.name], remaining):
+            signalled = cell_run.stopped_by == "a signal"
+            why = "stopped by a signal" if signalled else f"time budget of {time_budget:g} s reached"
+            print(f"{why}: trials in flight saved to {inflight_path(out_dir, task.name, method.name)}; "
+                  f"the same command continues", file=sys.stderr, flush=True)
+            return
 
 
 def _run_id() -> str:
@@ -198,10 +253,21 @@ class _CellRun:
     deadline: float | None
     bar: _Progress | None
     written: list = dataclasses.field(default_factory=list)
+    stop: _StopRequest = dataclasses.field(default_factory=_StopRequest)
+    stopped_by: str | None = None  # why the run stopped early, once it has
+
+    def should_stop(self, *, deadline: bool = True) -> bool:
+        """Signalled, or (``deadline``) past the deadline, in any process: every process asks at
+        the same points, so all of them stop after the same segment."""
+        late = deadline and self.deadline is not None and time.perf_counter() > self.deadline
+        signalled, late = np.any(_gather(np.asarray([[self.stop.requested, late]])), axis=0)
+        if signalled or late:
+            self.stopped_by = "a signal" if signalled else "the time budget"
+        return bool(signalled or late)
 
     def cell(self, task: Task, method: Method, scenes: _TaskScenes, problem: episode_lib.Problem,
              remaining: list[int]) -> bool:
-        """Run the cell's ``remaining`` seeds; False if the time budget stopped it."""
+        """Run the cell's ``remaining`` seeds; False if the time budget or a signal stopped it."""
         started, finished_here = time.perf_counter(), 0
         config, params = method_config(method)
         mesh, batch = self.mesh, self.batch_size
@@ -277,7 +343,7 @@ class _CellRun:
             if not queue and all(s is None for s in lanes):
                 continue  # the cell is done: the loop's top removes the in-flight file, nothing to save
             _save_inflight(path, dict(meta, lanes=lanes, array_seeds=array_seeds, clock=clock.tolist()), index, host)
-            if self.deadline is not None and bool(np.any(_gather(np.asarray([time.perf_counter() > self.deadline])))):
+            if self.should_stop():
                 return False
 
     def _write(self, task, method, index, host: episode_lib.EpisodeState, finished: dict[int, int], clock,
