@@ -242,9 +242,12 @@ def test_a_signal_stops_the_run_after_its_segment_and_the_same_call_continues_ex
             os.kill(os.getpid(), signal.SIGTERM)
 
     monkeypatch.setattr(lanes, "_save_inflight", save_then_signal)
-    before = signal.getsignal(signal.SIGTERM)
-    first = evaluate.run(SMOKE, str(tmp_path), **kw)
-    assert signal.getsignal(signal.SIGTERM) is before
+    before = signal.signal(signal.SIGTERM, signal.SIG_DFL)  # whatever started pytest (an ignored SIGTERM stays so)
+    try:
+        first = evaluate.run(SMOKE, str(tmp_path), **kw)
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGTERM, before)
     err = capsys.readouterr().err
     assert "SIGTERM: stopping after the segment in flight" in err and "stopped by a signal" in err
     saved = evaluate.inflight_path(str(tmp_path), "8 objs, 2 classes", "Ours")
@@ -259,16 +262,24 @@ def test_a_signal_stops_the_run_after_its_segment_and_the_same_call_continues_ex
 
 
 def test_a_second_signal_stops_at_once():
-    """The first SIGINT asks for a stop after the segment; the second is Ctrl-C as before."""
+    """The first SIGINT asks for a stop after the segment; the second is Ctrl-C as before. A
+    SIGINT the caller ignores (a background job's) is left alone."""
     from pushsort_jax.evaluate import lanes
 
-    stop, before = lanes._StopRequest(), signal.getsignal(signal.SIGINT)
-    with pytest.raises(KeyboardInterrupt), stop.installed():
-        os.kill(os.getpid(), signal.SIGINT)
-        assert stop.requested
-        os.kill(os.getpid(), signal.SIGINT)
-        time.sleep(1)  # not reached: the handler raises as soon as the signal is delivered
-    assert signal.getsignal(signal.SIGINT) is before
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal, whatever started pytest
+    try:
+        stop = lanes._StopRequest()
+        with pytest.raises(KeyboardInterrupt), stop.installed():
+            os.kill(os.getpid(), signal.SIGINT)
+            assert stop.requested
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1)  # not reached: the handler raises as soon as the signal is delivered
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        with lanes._StopRequest().installed():
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)
 
 def test_a_damaged_or_foreign_inflight_file_restarts_its_trials(tmp_path, resumed, capsys):
     out, _ = resumed

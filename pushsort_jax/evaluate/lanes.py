@@ -101,9 +101,11 @@ class _StopRequest:
     @contextlib.contextmanager
     def installed(self):
         # Python delivers signals to the main thread only; elsewhere (a worker thread) nothing changes.
+        # A signal the caller ignores (a background job's SIGINT) stays ignored.
         if threading.current_thread() is threading.main_thread():
             for sig in self.signals:
-                self._previous[sig] = signal.signal(sig, self._handle)
+                if signal.getsignal(sig) is not signal.SIG_IGN:
+                    self._previous[sig] = signal.signal(sig, self._handle)
         try:
             yield self
         finally:
