@@ -223,7 +223,6 @@ def test_lanes_refill_and_a_time_budgeted_run_continues_its_trials_exactly(tmp_p
     _compare(rows, lines(os.path.join(out, "results.jsonl")))
 
 
-
 def test_a_signal_stops_the_run_after_its_segment_and_the_same_call_continues_exactly(
         tmp_path, resumed, monkeypatch, capsys):
     """SIGTERM (a scheduler's stop; Ctrl-C's SIGINT alike) during the first segment: the run
@@ -280,6 +279,7 @@ def test_a_second_signal_stops_at_once():
             assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGINT, before)
+
 
 def test_a_damaged_or_foreign_inflight_file_restarts_its_trials(tmp_path, resumed, capsys):
     out, _ = resumed

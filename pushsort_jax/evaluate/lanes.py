@@ -87,7 +87,7 @@ class _StopRequest:
 
     def _handle(self, signum, frame):
         if self.requested:  # a second signal: the caller's own handling, now
-            previous = self._previous.get(signum, signal.SIG_DFL)
+            previous = self._previous[signum]
             self.restore()
             if callable(previous):
                 previous(signum, frame)
@@ -127,8 +127,8 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     run at once, each advancing by segments of ``segment_actions`` actions (see the module
     docstring). With ``time_budget`` (seconds), the run stops after the first segment that
     ends past it, trials in flight saved; the same call continues it. A SIGINT or SIGTERM
-    (Ctrl-C, a scheduler's stop) stops it the same way, after the segment in flight. Returns the rows this
-    process wrote. Validates everything before compiling anything, raising `errors.InputError`
+    (Ctrl-C, a scheduler's stop) stops it the same way, after the segment in flight (`_StopRequest`).
+    Returns the rows this process wrote. Validates everything before compiling anything, raising `errors.InputError`
     (a ValueError) that names the field; then ``log``, if given, gets one line saying what runs
     where.
     """
@@ -211,7 +211,7 @@ def _run_cells(exp: Experiment, todo, cell_run: _CellRun, push_fn, out_dir: str,
         remaining = todo[(task.name, method.name)]
         if not remaining:
             continue
-        if cell_run.should_stop(deadline=False):  # signalled while the last cell ended: start no other
+        if cell_run.stop_reason(deadline=False):  # signalled while the last cell ended: start no other
             print("stopped by a signal before the next cell; the same command continues", file=sys.stderr, flush=True)
             return
         if task.name not in scenes:  # once per task, for the seeds any of its methods still needs
@@ -222,9 +222,9 @@ def _run_cells(exp: Experiment, todo, cell_run: _CellRun, push_fn, out_dir: str,
                 raise InputError(str(err)) from None
             scenes[task.name] = built, episode_lib.Problem(
                 world=built.world, num_classes=task.scene.num_classes, eps=task.scene.eps, plan_push=push_fn)
-        if not cell_run.cell(task, method, *scenes[task.name], remaining):
-            signalled = cell_run.stopped_by == "a signal"
-            why = "stopped by a signal" if signalled else f"time budget of {time_budget:g} s reached"
+        stopped = cell_run.cell(task, method, *scenes[task.name], remaining)
+        if stopped:
+            why = "stopped by a signal" if stopped == "signal" else f"time budget of {time_budget:g} s reached"
             print(f"{why}: trials in flight saved to {inflight_path(out_dir, task.name, method.name)}; "
                   f"the same command continues", file=sys.stderr, flush=True)
             return
@@ -256,20 +256,19 @@ class _CellRun:
     bar: _Progress | None
     written: list = dataclasses.field(default_factory=list)
     stop: _StopRequest = dataclasses.field(default_factory=_StopRequest)
-    stopped_by: str | None = None  # why the run stopped early, once it has
 
-    def should_stop(self, *, deadline: bool = True) -> bool:
-        """Signalled, or (``deadline``) past the deadline, in any process: every process asks at
-        the same points, so all of them stop after the same segment."""
+    def stop_reason(self, *, deadline: bool = True) -> str | None:
+        """``"signal"`` if any process was signalled, else (``deadline``) ``"deadline"`` if any is
+        past the deadline, else None. Every process asks at the same points, so all of them stop
+        after the same segment."""
         late = deadline and self.deadline is not None and time.perf_counter() > self.deadline
         signalled, late = np.any(_gather(np.asarray([[self.stop.requested, late]])), axis=0)
-        if signalled or late:
-            self.stopped_by = "a signal" if signalled else "the time budget"
-        return bool(signalled or late)
+        return "signal" if signalled else "deadline" if late else None
 
     def cell(self, task: Task, method: Method, scenes: _TaskScenes, problem: episode_lib.Problem,
-             remaining: list[int]) -> bool:
-        """Run the cell's ``remaining`` seeds; False if the time budget or a signal stopped it."""
+             remaining: list[int]) -> str | None:
+        """Run the cell's ``remaining`` seeds; None once they are done, else why it stopped
+        (`stop_reason`)."""
         started, finished_here = time.perf_counter(), 0
         config, params = method_config(method)
         mesh, batch = self.mesh, self.batch_size
@@ -311,7 +310,7 @@ class _CellRun:
             if all(s is None for s in lanes):
                 if os.path.exists(path):
                     os.remove(path)
-                return True
+                return None
             if take.any() or stale:
                 arrays, states, keys, execute = host_inputs()
                 fresh = init(arrays, states, keys) if take.any() else carry
@@ -345,8 +344,9 @@ class _CellRun:
             if not queue and all(s is None for s in lanes):
                 continue  # the cell is done: the loop's top removes the in-flight file, nothing to save
             _save_inflight(path, dict(meta, lanes=lanes, array_seeds=array_seeds, clock=clock.tolist()), index, host)
-            if self.should_stop():
-                return False
+            stopped = self.stop_reason()
+            if stopped:
+                return stopped
 
     def _write(self, task, method, index, host: episode_lib.EpisodeState, finished: dict[int, int], clock,
                compile_seconds) -> list[dict]:
