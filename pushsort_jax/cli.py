@@ -158,14 +158,29 @@ def cmd_solve(args, parser) -> int:
 
 
 def cmd_eval(args, parser) -> int:
-    """Run an experiment config's trials (resumable), then write its summary."""
+    """Run an experiment config's trials (resumable), then write its summary.
+
+    Exit status: 0 done; 2 a bad input (one line naming the flag or the config file's line;
+    ``--debug`` raises it instead, with its traceback); 3 stopped with trials left (the same
+    command continues); 4 the --out folder is in use by another run (`evaluate.lock`: one line
+    naming that run's process; the same command continues once it ends; nothing was written).
+    """
     from pushsort_jax import evaluate, experiment
-    from pushsort_jax.errors import InputError
+    from pushsort_jax.errors import InputError, OutDirLocked
+
+    flags = {"out": "--out", "engine": "--engine", "batch_size": "--batch-size", "trials": "--trials",
+             "seed_offset": "--seed-offset", "segment_actions": "--segment-actions", "time_budget": "--time-budget",
+             "tasks": "--tasks", "methods": "--methods"}
+
+    def refuse(err: ValueError):
+        if args.debug:
+            raise err  # its traceback, and the one of its cause (a config's SyntaxError, ...)
+        _library_error(parser, err, flags)
 
     try:
         exp = experiment.load_experiment(args.config)
     except ValueError as err:
-        parser.error(str(err))
+        refuse(err)
     out = args.out or os.path.join("runs", exp.name)
     given = [args.coordinator is not None, args.num_processes is not None, args.process_id is not None]
     if any(given) and not all(given):
@@ -183,29 +198,39 @@ def cmd_eval(args, parser) -> int:
     from pushsort_jax import engines
 
     engine = args.engine or exp.engine
-    flags = {"out": "--out", "engine": "--engine", "batch_size": "--batch-size", "trials": "--trials",
-             "seed_offset": "--seed-offset", "segment_actions": "--segment-actions", "time_budget": "--time-budget",
-             "tasks": "--tasks", "methods": "--methods"}
     try:
         engine_name, _ = engines.resolve_engine(engine)
         subset = evaluate.select(exp, args.tasks, args.methods)
         if args.summary_only:
             evaluate.prepare_out_dir(out, exp, exp.digest(engine_name), engine_name)
     except ValueError as err:
-        _library_error(parser, err, flags)
-    if not args.summary_only:
-        try:
-            evaluate.run(exp, out, trials=args.trials, seed_offset=args.seed_offset, engine=engine,
-                         batch_size=args.batch_size, tasks=args.tasks, methods=args.methods,
-                         segment_actions=args.segment_actions, time_budget=args.time_budget,
-                         log=lambda line: print(line, flush=True))  # once the values are checked
-        except InputError as err:  # evaluate.run checks every value first; a later ValueError keeps its traceback
-            _library_error(parser, err, flags)
-    if jax.process_index() == 0:
-        paths = evaluate.write_summary(exp, out)
-        with open(paths["md"]) as f:
-            print(f.read())
-        print(f"wrote {', '.join(paths.values())}")
+        refuse(err)
+    # Taken by evaluate.run once it has checked its inputs, held through the summary, given back
+    # at the end (or by the kernel, whatever ends the process). --summary-only takes none: it
+    # writes no results, so it may summarize a running eval's lines so far.
+    lock = evaluate.OutDirLock(out)
+    try:
+        if not args.summary_only:
+            try:
+                evaluate.run(exp, out, trials=args.trials, seed_offset=args.seed_offset, engine=engine,
+                             batch_size=args.batch_size, tasks=args.tasks, methods=args.methods,
+                             segment_actions=args.segment_actions, time_budget=args.time_budget, lock=lock,
+                             log=lambda line: print(line, flush=True))  # once the values are checked
+            except OutDirLocked as err:  # not a usage error: no usage line, a status of its own
+                if args.debug:
+                    raise
+                message = str(err)  # "out: D is in use by another run (pid ...); the same command continues ..."
+                print(f"{parser.prog}: error: {re.sub(r'^out:', '--out:', message)}", file=sys.stderr)
+                return 4
+            except InputError as err:  # evaluate.run checks every value first; a later ValueError keeps its traceback
+                refuse(err)
+        if jax.process_index() == 0:
+            paths = evaluate.write_summary(exp, out)
+            with open(paths["md"]) as f:
+                print(f.read())
+            print(f"wrote {', '.join(paths.values())}")
+    finally:
+        lock.release()
     if args.summary_only:
         return 0
     seeds = range(args.seed_offset, args.seed_offset + (args.trials or exp.trials))
@@ -258,7 +283,9 @@ def main(argv=None) -> int:
     p.add_argument("config", help="config name in configs/ (e.g. table1, smoke) or a path to a .py config")
     p.add_argument("--trials", type=int, default=None, help="trials per cell (default: the config's, 100 for the paper's)")
     p.add_argument("--seed-offset", type=int, default=0, help="first trial seed (default 0)")
-    p.add_argument("--out", default=None, help="output directory (default runs/CONFIG)")
+    p.add_argument("--out", default=None,
+                   help="output directory (default runs/CONFIG); one run at a time: a folder another run writes to "
+                        "is refused (exit status 4), and the same command continues once that run ends")
     p.add_argument("--engine", default=None, help="physics engine: mjx, mujoco, warp or auto (default: the config's)")
     p.add_argument("--batch-size", type=int, default=None,
                    help="lanes: trials that run at once; a finished trial's lane takes the next one (default: the config's)")
@@ -276,6 +303,9 @@ def main(argv=None) -> int:
     p.add_argument("--coordinator", default=None, help="multi-host: HOST:PORT of process 0 (with the next two)")
     p.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes")
     p.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
+    p.add_argument("--debug", action="store_true",
+                   help="a refused input (a config file that does not import, a bad flag) raises with its Python "
+                        "traceback instead of one line")
     p.set_defaults(func=cmd_eval, subparser=p)
     from pushsort_jax import train_cli
 

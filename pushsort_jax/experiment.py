@@ -24,6 +24,7 @@ import pkgutil
 from typing import Any, Mapping
 
 from pushsort_jax import episode as episode_lib
+from pushsort_jax import fields as fields_lib
 from pushsort_jax import world as world_lib
 from pushsort_jax.scene import SceneDistribution
 
@@ -47,11 +48,16 @@ class Task:
       friction_noise: p of Table III: the executed model multiplies each object's ground
         friction by 1 + p z, z ~ N(0, 1) per object and trial, drawn again while the factor
         is below 0.05 (friction must stay positive); the planner's model stays nominal.
+      physics: the world's physics for this task's trials (the model that executes, and that
+        the planner simulates unless its `episode.PlannerConfig.planning_physics` says
+        otherwise); None: the experiment's ``physics``. A study of physics settings is then
+        one task per setting on the same scenes (configs/study_fidelity.py).
     """
 
     name: str
     scene: SceneDistribution
     friction_noise: float = 0.0
+    physics: world_lib.PhysicsConfig | None = fields_lib.added_field(None)
 
     def __post_init__(self):
         if not self.name:
@@ -60,6 +66,9 @@ class Task:
             raise ValueError(f"task {self.name!r}: scene must be a SceneDistribution, got {type(self.scene).__name__}")
         if not (math.isfinite(self.friction_noise) and self.friction_noise >= 0):
             raise ValueError(f"task {self.name!r}: friction_noise must be >= 0, got {self.friction_noise}")
+        if self.physics is not None and not isinstance(self.physics, world_lib.PhysicsConfig):
+            raise ValueError(f"task {self.name!r}: physics must be a world.PhysicsConfig or None, "
+                             f"got {type(self.physics).__name__}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,10 +184,14 @@ def _policy_file_hashes(methods) -> dict[str, str]:
 
 def to_jsonable(obj: Any):
     """Dataclasses, tuples and callables as plain JSON (callables by qualified name, stable
-    across processes, unlike their repr)."""
+    across processes, unlike their repr).
+
+    A field declared with `fields.added_field` is left out while it holds its default, so a
+    config option added later leaves the hash of every earlier config (and its results) as it was.
+    """
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         out = {"__type__": type(obj).__name__}
-        out.update({f.name: to_jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)})
+        out.update({f.name: to_jsonable(getattr(obj, f.name)) for f in fields_lib.hashed_fields(obj)})
         return out
     if isinstance(obj, (list, tuple)):
         return [to_jsonable(v) for v in obj]
@@ -208,22 +221,71 @@ def load_experiment(name_or_path: str) -> Experiment:
     or of a .py file given by path (a user's own; it imports what it needs, for example
     ``from pushsort_jax.configs._common import cube_tasks``).
 
-    Raises ValueError naming the config if it does not exist or defines no valid Experiment.
+    Raises ValueError naming the config if it does not exist, does not import, or defines no
+    valid Experiment. A config that does not import (a syntax error, or any exception while it
+    runs: a bad field of a `Task`, a missing module) is one line, `_import_error`:
+    ``config my.py:12: SyntaxError: '(' was never closed``; the exception it came from is the
+    ValueError's ``__cause__`` (``pushsort eval --debug`` shows its traceback).
     """
     by_path = name_or_path.endswith(".py")
     if by_path and not os.path.isfile(name_or_path):
         raise ValueError(f"config file {name_or_path!r} does not exist")
     if not by_path and name_or_path not in (names := available_configs()):
         raise ValueError(f"unknown config {name_or_path!r}; available: {', '.join(names)}")
+    module_name = f"{CONFIG_PACKAGE}.{name_or_path}"
     try:
-        module = (_import_file(name_or_path) if by_path
-                  else importlib.import_module(f"{CONFIG_PACKAGE}.{name_or_path}"))
-    except (ValueError, TypeError) as err:
-        raise ValueError(f"config {name_or_path}: {err}") from None
+        module = _import_file(name_or_path) if by_path else importlib.import_module(module_name)
+    except Exception as err:  # not KeyboardInterrupt or SystemExit: those are no config's fault
+        raise ValueError(_import_error(name_or_path, name_or_path if by_path else _origin(module_name), err)) from err
     exp = getattr(module, "EXPERIMENT", None)
     if not isinstance(exp, Experiment):
         raise ValueError(f"config {name_or_path}: defines no EXPERIMENT = experiment.Experiment(...)")
     return exp
+
+
+def _origin(module_name: str) -> str | None:
+    """The file of a shipped config module, None if it cannot be told."""
+    try:
+        spec = importlib.util.find_spec(module_name)
+    except Exception:  # noqa: BLE001 - only for the message
+        return None
+    return spec.origin if spec is not None else None
+
+
+def _import_error(config: str, path: str | None, err: Exception) -> str:
+    """One line for a config whose import raised ``err``: the file and line, then Python's message.
+
+    The line is a SyntaxError's own (its file may be a module the config imports), else the
+    innermost line of the config file ``path`` in the traceback (the config's statement that
+    raised, wherever the raise itself sits), else the innermost line of all.
+    """
+    if isinstance(err, SyntaxError):  # IndentationError, TabError too
+        where, line, message = err.filename, err.lineno, err.msg
+    else:
+        frames = []
+        tb = err.__traceback__
+        while tb is not None:
+            frames.append((tb.tb_frame.f_code.co_filename, tb.tb_lineno))
+            tb = tb.tb_next
+        own = [f for f in frames if path is not None and _same_file(f[0], path)]
+        where, line = (own or frames or [(None, None)])[-1]
+        message = str(err)
+    message = " ".join(f"{type(err).__name__}: {message}".split("\n")) if message else type(err).__name__
+    if where is None:
+        return f"config {config}: {message}"
+    own = path is not None and _same_file(where, path)
+    where = path if own else where  # the config file as the caller spelled it
+    location = f"{where}:{line}" if line else where
+    if own and config == path:  # by path: "config my.py:12: ..."
+        return f"config {location}: {message}"
+    return f"config {config}: {location}: {message}"  # by name, or another file: "config table1: /.../table1.py:12: ..."
+
+
+def _same_file(a: str, b: str) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.abspath(a) == os.path.abspath(b)
 
 
 def _import_file(path: str):

@@ -18,6 +18,7 @@ from typing import Literal, Sequence
 
 import numpy as np
 
+from pushsort_jax.fields import added_field
 from pushsort_jax.geometry import polygons_overlap
 
 Shape = Literal["cube", "u"]
@@ -282,6 +283,8 @@ class SceneDistribution:
         nearest object lies in this range, i.e. beside the clump, so that a search of a few
         hundred iterations can reach an object (a pusher 25 cm away would see g(x) flat in
         every rollout and trip the IsTrapped test of Sec. V-B at once).
+      pusher_half_extents: half sizes of the pusher's rectangle (m): along its heading (the
+        direction of action 0) and across it. The paper gives none; ours is 2 cm x 5 cm.
     """
 
     num_objects: int = 20
@@ -293,6 +296,7 @@ class SceneDistribution:
     packing: float = 0.45
     min_gap: float = 0.001
     pusher_gap: tuple[float, float] = (0.01, 0.06)
+    pusher_half_extents: tuple[float, float] = added_field(PUSHER_HALF_EXTENTS)
 
     def __post_init__(self):
         if self.num_objects < 2:
@@ -318,6 +322,10 @@ class SceneDistribution:
             raise ValueError(f"min_gap: must be non-negative, got {self.min_gap}")
         if not (len(self.pusher_gap) == 2 and 0 < self.pusher_gap[0] < self.pusher_gap[1]):
             raise ValueError(f"pusher_gap: expected 0 < low < high, got {self.pusher_gap}")
+        if not (len(self.pusher_half_extents) == 2 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+                for v in self.pusher_half_extents)):
+            raise ValueError(f"pusher_half_extents: expected two positive sizes (m), got {self.pusher_half_extents}")
 
     @property
     def num_u(self) -> int:
@@ -448,13 +456,13 @@ def _try_sample(dist: SceneDistribution, rng, shapes, side) -> SceneSpec | None:
             float(rng.uniform(-h / 2 + 0.04, h / 2 - 0.04)),
             float(rng.choice(np.arange(8)) * math.pi / 4),
         )
-        r = [rect_corners(pose[:2], PUSHER_HALF_EXTENTS, pose[2])]
+        r = [rect_corners(pose[:2], dist.pusher_half_extents, pose[2])]
         low, high = dist.pusher_gap
         if any(rects_overlap(r, other, low) for other in all_rects):
             continue
         if not any(rects_overlap(r, other, high) for _, _, other in placed):
             continue
-        pusher = PusherSpec(pose)
+        pusher = PusherSpec(pose, tuple(dist.pusher_half_extents))
         break
     if pusher is None:
         return None

@@ -6,6 +6,8 @@ inputs may reach the closed loop or a compile (the fixture makes that a failure)
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from pushsort_jax import cli
@@ -151,3 +153,29 @@ def test_a_task_whose_scenes_cannot_be_drawn_is_one_line(monkeypatch, tmp_path, 
     err = capsys.readouterr().err
     assert stop.value.code == 2 and "Traceback" not in err
     assert "task '6 objs, 2 classes', seed 0: packing: the cubes do not fit" in err
+
+
+# A config file given by path that does not import: one line with the file, the line and
+# Python's message, exit 2; --debug raises it, with the original exception as its cause.
+BROKEN_CONFIGS = [
+    ("syntax.py", "from pushsort_jax.experiment import Experiment\nEXPERIMENT = Experiment(\n    name='x',\n",
+     "config syntax.py:2: SyntaxError: '(' was never closed", SyntaxError),
+    ("raises.py", "import math\n\nSCALE = 1 / (math.pi - math.pi)\n",
+     "config raises.py:3: ZeroDivisionError: float division by zero", ZeroDivisionError),
+    ("imports.py", "\nimport pushsort_jax.no_such_module\n",
+     "config imports.py:2: ModuleNotFoundError: No module named 'pushsort_jax.no_such_module'", ModuleNotFoundError),
+]
+
+
+@pytest.mark.parametrize("name, text, expected, cause", BROKEN_CONFIGS, ids=[c[0] for c in BROKEN_CONFIGS])
+def test_a_config_file_that_does_not_import_is_one_line(name, text, expected, cause, no_compile, tmp_path, capsys):
+    (tmp_path / name).write_text(text)
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["eval", name, "--trials", "1"])
+    out, err = capsys.readouterr()
+    assert stop.value.code == 2 and out == "" and "Traceback" not in err
+    assert [line for line in err.splitlines() if ": error: " in line] == [f"pushsort eval: error: {expected}"]
+    assert not (tmp_path / "runs").exists()
+    with pytest.raises(ValueError, match=f"^{re.escape(expected)}$") as debug:
+        cli.main(["eval", name, "--trials", "1", "--debug"])
+    assert isinstance(debug.value.__cause__, cause)

@@ -139,6 +139,9 @@ def resumed(tmp_path_factory):
     assert proc.poll() is None, "the run ended before it could be killed: " + proc.stderr.read().decode()[-2000:]
     proc.send_signal(signal.SIGKILL)
     proc.wait()
+    # The killed run held the folder (it named itself in the lock file); the kernel dropped its
+    # flock with the process, so the resume below is not refused.
+    assert evaluate.lock.read_holder(os.path.join(out, evaluate.LOCK_NAME))["pid"] == proc.pid
     before = lines(results)
     assert 0 < len(before) < 12
     with open(results, "a") as f:
@@ -189,6 +192,20 @@ def test_the_summary_has_the_papers_columns_and_counts(resumed):
     assert 12 - len(before) <= sum(int(r["wall_trials"]) for r in walls) <= 12
     assert "trials per hour" in md
     assert os.path.getsize(os.path.join(out, "summary.png")) > 1000
+
+
+def test_the_summary_says_how_many_duplicate_lines_it_ignored(tmp_path, resumed):
+    """Two runs on one folder before runs locked it: every trial line twice (issue 27). The
+    first line of each trial counts, and summary.md says how many it left out."""
+    out, _ = resumed
+    rows = lines(os.path.join(out, "results.jsonl"))
+    (tmp_path / "experiment.json").write_text(open(os.path.join(out, "experiment.json")).read())
+    (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows + rows[:5]))
+    evaluate.write_summary(SMOKE, str(tmp_path))
+    assert "5 duplicate result lines found and ignored" in (tmp_path / "summary.md").read_text()
+    assert [r["trials"] for r in evaluate.summarize(SMOKE, str(tmp_path))] == [3] * 4
+    assert len(evaluate.load_results(str(tmp_path))) == 12
+    assert "duplicate" not in open(os.path.join(out, "summary.md")).read()
 
 
 def test_summary_puts_the_papers_number_beside_ours(tmp_path, resumed):
@@ -318,6 +335,57 @@ def test_the_trap_test_applied_afterwards_equals_a_run_with_it_on(tmp_path, resu
     assert "applied afterwards" in (tmp_path / "summary.md").read_text()
 
 
+# -- one run per folder ---------------------------------------------------------------------
+
+HOLD_LOCK = """
+import sys, time
+from pushsort_jax import evaluate
+lock = evaluate.OutDirLock(sys.argv[1])
+lock.acquire()
+print("held", flush=True)
+time.sleep(600)
+"""
+
+
+def test_a_second_run_on_a_locked_folder_stops_at_once_and_writes_nothing(tmp_path, monkeypatch, capsys):
+    """Another process holds the folder (the library's own lock, as a running eval does): the CLI
+    names it in one line, exit status 4, before anything compiles or is written. Once the holder
+    is SIGKILLed the folder is free at once: no stale lock."""
+    from pushsort_jax import errors
+    from pushsort_jax.evaluate import lanes
+
+    def reached(*args, **kwargs):
+        raise AssertionError("a run on a locked folder reached a compile")
+
+    monkeypatch.setattr(lanes, "_compiled", reached)
+    out = str(tmp_path / "D")
+    holder = subprocess.Popen([sys.executable, "-c", HOLD_LOCK, out], cwd=REPO, env=ENV, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline() == "held\n", holder.stderr.read()
+        record = open(os.path.join(out, evaluate.LOCK_NAME)).read()
+        assert cli.main(["eval", "smoke", "--trials", "1", "--out", out]) == 4
+        said, err = capsys.readouterr()
+        assert said == "" and err == (f"pushsort eval: error: --out: {out} is in use by another run (pid {holder.pid} "
+                                      f"on host {socket.gethostname()}, started {json.loads(record)['started']}: -c "
+                                      f"{out}); the same command continues once that run ends\n")
+        with pytest.raises(errors.OutDirLocked) as refused:
+            evaluate.run(SMOKE, out, trials=1, progress=False)
+        assert refused.value.holder["pid"] == holder.pid and refused.value.out_dir == out
+        assert os.listdir(out) == [evaluate.LOCK_NAME]  # no results, no experiment.json
+        assert open(os.path.join(out, evaluate.LOCK_NAME)).read() == record  # the refused runs left it alone
+    finally:
+        holder.kill()
+        holder.wait()
+    with evaluate.OutDirLock(out) as lock:  # the kernel dropped the killed holder's lock
+        assert lock.acquired
+        assert evaluate.lock.read_holder(lock.path)["pid"] == os.getpid()
+        # Two locks of one folder are rivals in one process too (flock locks belong to open files).
+        with pytest.raises(errors.OutDirLocked, match=f"pid {os.getpid()} on host .*, this process"):
+            evaluate.run(SMOKE, out, trials=1, progress=False)
+    assert os.listdir(out) == [evaluate.LOCK_NAME]
+
+
 # -- sharding over devices and processes -------------------------------------------------------
 
 SHARD_RUN = """
@@ -363,6 +431,10 @@ def test_two_processes_with_jax_distributed_write_their_own_lines_and_merge(tmp_
         assert proc.wait(timeout=600) == 0, proc.stderr.read().decode()[-3000:]
     own = [lines(tmp_path / f"results.p{i}.jsonl") for i in range(2)]
     assert all(own) and {r["process"] for r in own[1]} == {1}
+    # One run, one lock: process 0 held the folder for both (process 1 is no rival).
+    holder = evaluate.lock.read_holder(str(tmp_path / evaluate.LOCK_NAME))
+    assert (holder["pid"], holder["processes"]) == (procs[0].pid, 2)
+    assert not [name for name in os.listdir(tmp_path) if name.endswith(".lock") and name != evaluate.LOCK_NAME]
     merged = evaluate.load_results(str(tmp_path))
     assert len(merged) == 3 == len(own[0]) + len(own[1])
     _compare(merged, lines(os.path.join(out, "results.jsonl")))

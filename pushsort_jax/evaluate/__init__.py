@@ -18,7 +18,9 @@ for process k of several), appended and fsynced as trials finish. After every se
 trials in flight are saved to ``OUT/inflight-<cell>.npz`` (``inflight-<cell>.p<k>.npz``; one file
 per (task, method) cell, so a run of other cells leaves them be), atomically. A killed
 or time-budgeted run resumes: trials on file are skipped, trials in flight continue from
-their last segment, a torn last line is cut off, and nothing is written twice.
+their last segment, a torn last line is cut off, and nothing is written twice. One run writes
+to a folder at a time: it holds ``OUT/eval.lock`` (`lock.OutDirLock`, a flock that goes with
+the process), and a second run there is refused (`errors.OutDirLocked`) before it writes anything.
 ``OUT/experiment.json`` pins the config hash; a directory holding another config's results
 is refused before any work starts. `summarize` merges every process's lines.
 
@@ -34,6 +36,7 @@ Modules:
 * `lanes`    - `run`: the lane scheduler over every cell, `select`
 * `results`  - the trial lines on disk (JSONL, torn-line repair) and the run directory
 * `inflight` - the in-flight checkpoints of a cell's lanes
+* `lock`     - one writer per results folder (`OutDirLock`)
 * `progress` - the status line
 * `trap`     - the trap study (`with_trap_test`, `trap_study`)
 * `summary`  - `summarize`, summary.md / .csv / .png
@@ -41,6 +44,7 @@ Modules:
 
 from pushsort_jax.evaluate.inflight import inflight_path
 from pushsort_jax.evaluate.lanes import pending_trials, run, select
+from pushsort_jax.evaluate.lock import LOCK_NAME, OutDirLock
 from pushsort_jax.evaluate.programs import (
     TRIAL_AXIS,
     _program,  # tests read its cache_info()
@@ -55,6 +59,8 @@ from pushsort_jax.evaluate.trap import TRAP_THRESHOLDS, trap_study, with_trap_te
 from pushsort_jax.evaluate.trials import batch_stats, friction_scale, method_config, run_batch
 
 __all__ = [
+    "LOCK_NAME",
+    "OutDirLock",
     "RESULTS_GLOB",
     "SUMMARY_COLUMNS",
     "TRAP_THRESHOLDS",

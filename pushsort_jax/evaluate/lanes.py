@@ -16,8 +16,10 @@ from jax.sharding import Mesh, PartitionSpec
 
 from pushsort_jax import engines as engines_lib
 from pushsort_jax import episode as episode_lib
+from pushsort_jax import files
 from pushsort_jax.errors import InputError
 from pushsort_jax.evaluate.inflight import _load_inflight, _save_inflight, inflight_path
+from pushsort_jax.evaluate.lock import OutDirLock
 from pushsort_jax.evaluate.programs import TRIAL_AXIS, _compiled, _gather, _global, _local_lanes, _refill, trial_mesh
 from pushsort_jax.evaluate.progress import _Progress
 from pushsort_jax.evaluate.results import _repair_tail, append_lines, prepare_out_dir
@@ -120,7 +122,7 @@ class _StopRequest:
 def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset: int = 0,
         engine: str | None = None, batch_size: int | None = None, devices=None, progress: bool = True,
         tasks=None, methods=None, segment_actions: int = 8, time_budget: float | None = None,
-        log=None) -> list[dict]:
+        log=None, lock: OutDirLock | None = None) -> list[dict]:
     """Run every cell's missing trials (seeds ``seed_offset .. seed_offset + trials - 1``).
 
     ``tasks`` / ``methods`` restrict the run to those cells (see `select`). ``batch_size`` lanes
@@ -131,6 +133,13 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     Returns the rows this process wrote. Validates everything before compiling anything, raising `errors.InputError`
     (a ValueError) that names the field; then ``log``, if given, gets one line saying what runs
     where.
+
+    One run per folder: once the inputs are checked, and before anything is written to
+    ``out_dir``, the run takes the folder's lock (`lock.OutDirLock`), or raises
+    `errors.OutDirLocked` (an InputError) naming the run that holds it. By default the lock is
+    given back when `run` returns; a caller that writes more there afterwards (the CLI's summary)
+    passes its own ``lock`` for ``out_dir``, which `run` acquires if it is not held yet and leaves
+    held. With several processes only process 0 holds it (they are one run, see `lock`).
     """
     try:  # every value checked before anything compiles or is written (errors.InputError)
         trials = exp.trials if trials is None else trials
@@ -156,11 +165,32 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
                 except policy_lib.CheckpointError as err:
                     raise ValueError(f"method {method.name!r}: policy: {err}") from None
         digest = exp.digest(engine_name)
-        existing = prepare_out_dir(out_dir, exp, digest, engine_name)
+        if lock is not None and os.path.realpath(lock.out_dir) != os.path.realpath(out_dir):
+            raise ValueError(f"lock: is the lock of {lock.out_dir!r}, not of out {out_dir!r}")
+        files.make_dir(out_dir)  # on every process, before the lock's collective (an error here stops them all)
     except ValueError as err:
         raise InputError(str(err)) from None
-    exp = subset
+    own_lock = lock is None
+    lock = OutDirLock(out_dir) if own_lock else lock
+    try:
+        try:
+            lock.acquire()  # errors.OutDirLocked (an InputError): nothing has been written to the folder yet
+            existing = prepare_out_dir(out_dir, exp, digest, engine_name)
+        except InputError:
+            raise
+        except ValueError as err:
+            raise InputError(str(err)) from None
+        return _run_locked(subset, out_dir, existing, digest=digest, engine_name=engine_name, push_fn=push_fn,
+                           trials=trials, seed_offset=seed_offset, batch_size=batch_size, devices=devices,
+                           progress=progress, segment_actions=segment_actions, time_budget=time_budget, log=log)
+    finally:
+        if own_lock:
+            lock.release()
 
+
+def _run_locked(exp: Experiment, out_dir: str, existing: list[dict], *, digest, engine_name, push_fn, trials,
+                seed_offset, batch_size, devices, progress, segment_actions, time_budget, log) -> list[dict]:
+    """`run` once its inputs are checked and the folder is its own: the cells' trials."""
     mesh = trial_mesh(devices)
     num_devices = mesh.devices.size
     batch_size = -(-batch_size // num_devices) * num_devices  # every device gets the same share
@@ -217,7 +247,7 @@ def _run_cells(exp: Experiment, todo, cell_run: _CellRun, push_fn, out_dir: str,
         if task.name not in scenes:  # once per task, for the seeds any of its methods still needs
             needed = sorted({s for m in exp.methods for s in todo[(task.name, m.name)]})
             try:
-                built = _TaskScenes.build(task, needed, exp.physics)
+                built = _TaskScenes.build(task, needed, task.physics or exp.physics)
             except ValueError as err:  # a scene the task's distribution cannot draw: the config's fault
                 raise InputError(str(err)) from None
             scenes[task.name] = built, episode_lib.Problem(

@@ -40,14 +40,31 @@ def load_results(out_dir: str, digest: str | None = None) -> list[dict]:
 
     With ``digest``, a line of another config raises ValueError (results are never mixed).
     """
-    seen: dict[tuple, dict] = {}
+    return _dedupe(_all_lines(out_dir, digest))[0]
+
+
+def _all_lines(out_dir: str, digest: str | None = None) -> list[dict]:
+    """`load_results` before deduplication: the files in sorted order, each in line order."""
+    rows = []
     for path in sorted(glob.glob(os.path.join(out_dir, RESULTS_GLOB))):
         for row in _read_lines(path):
             if digest is not None and row.get("config_hash") != digest:
                 raise ValueError(f"{path}: holds results of config hash {row.get('config_hash')}, not {digest}; "
                                  "use another --out directory")
-            seen.setdefault((row["task"], row["method"], row["seed"]), row)
-    return list(seen.values())
+            rows.append(row)
+    return rows
+
+
+def _dedupe(rows: list[dict]) -> tuple[list[dict], int]:
+    """The first line of each (task, method, seed), and how many later ones were dropped.
+
+    A trial is written once per folder (resumes skip what is on file, `evaluate.lock` keeps a
+    second run out); duplicates come from two runs at once on a folder before runs locked it.
+    """
+    seen: dict[tuple, dict] = {}
+    for row in rows:
+        seen.setdefault((row["task"], row["method"], row["seed"]), row)
+    return list(seen.values()), len(rows) - len(seen)
 
 
 def append_lines(path: str, lines: list[dict]) -> None:
@@ -123,13 +140,14 @@ def _meta_of(out_dir: str) -> dict:
         return json.load(f)
 
 
-def _results_of(out_dir: str) -> tuple[dict, list[dict]]:
-    """``OUT/experiment.json`` ({} if none) and the trial lines of its config hash."""
+def _results_of(out_dir: str) -> tuple[dict, list[dict], int]:
+    """``OUT/experiment.json`` ({} if none), the trial lines of its config hash (deduplicated,
+    `_dedupe`) and the number of duplicate lines left out."""
     meta = _meta_of(out_dir)
-    rows = load_results(out_dir)
+    rows = _all_lines(out_dir)
     if "config_hash" in meta:
         rows = [r for r in rows if r.get("config_hash") == meta["config_hash"]]
-    return meta, rows
+    return (meta, *_dedupe(rows))
 
 
 def _cell_stats(cell: list[dict]) -> dict:

@@ -24,7 +24,7 @@ def summarize(exp: Experiment, out_dir: str, rows: list[dict] | None = None) -> 
     None where no run recorded one, e.g. results older than the record).
 
     ``rows``: the lines to summarize (default: ``out_dir``'s, of its config hash)."""
-    meta, rows = _results_of(out_dir) if rows is None else (_meta_of(out_dir), rows)
+    meta, rows = _results_of(out_dir)[:2] if rows is None else (_meta_of(out_dir), rows)
     runs = load_cell_runs(out_dir, meta.get("config_hash"))
     table = []
     for task, method in exp.cells():
@@ -60,10 +60,12 @@ def _steps(mean, sem):
 def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None) -> dict[str, str]:
     """summary.md (the paper's layout, ours beside the paper's), summary.csv and summary.png.
 
+    summary.md says how many duplicate trial lines it ignored, if any (`results._dedupe`).
+
     Returns the paths written; without matplotlib there is no png (said on stderr)."""
     import csv
 
-    meta, rows = _results_of(out_dir)
+    meta, rows, duplicates = _results_of(out_dir)
     table = summarize(exp, out_dir, rows) if table is None else table
     paths = {k: os.path.join(out_dir, f"summary.{k}") for k in ("md", "csv", "png")}
     with files.atomic_open(paths["csv"], "w", newline="") as f:
@@ -78,6 +80,10 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
              f"{', '.join(devices) or 'none'}.",
              "Each cell: our success rate, then mean ± standard error of steps over the successful trials, "
              "with the paper's number in brackets, and the trial count. Cells with fewer than 100 trials say so.", ""]
+    if duplicates:  # written before runs locked their folder: two runs at once appended the same trials
+        lines += [f"{duplicates} duplicate result line{'s' if duplicates > 1 else ''} found and ignored "
+                  "(trials written more than once, by two runs on this folder at once); the first line of "
+                  "each trial counts.", ""]
     methods = [m.name for m in exp.methods]
     lines.append("| task | " + " | ".join(methods) + " |")
     lines.append("|---|" + "---|" * len(methods))

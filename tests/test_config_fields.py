@@ -1,0 +1,66 @@
+"""Config fields added after results were saved (`fields.added_field`), and the two of issue 25's
+screen: a task's own physics (`experiment.Task.physics`) and the pusher's size
+(`scene.SceneDistribution.pusher_half_extents`).
+
+Oracle for the hash: the config hash written into committed results by the code before these
+fields existed; a config that does not use them must still produce it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from pushsort_jax import episode, experiment
+from pushsort_jax.evaluate.trials import _TaskScenes
+from pushsort_jax.experiment import Experiment, Method, Task, to_jsonable
+from pushsort_jax.scene import SceneDistribution, sample_scene
+from pushsort_jax.world import PhysicsConfig
+
+RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "results")
+
+
+@pytest.mark.parametrize("config, folder", [("table1", "eval_table1_cpu"), ("table2", "eval_table2_cpu"),
+                                            ("study_reuse", "eval_study_reuse")])
+def test_configs_that_use_no_added_field_keep_the_hash_of_their_saved_results(config, folder):
+    with open(os.path.join(RESULTS, folder, "results.jsonl")) as f:
+        saved = json.loads(f.readline())["config_hash"]
+    assert experiment.load_experiment(config).digest("mujoco") == saved
+
+
+def test_an_added_field_enters_the_hash_only_when_it_is_set():
+    plain = Task("t", SceneDistribution(num_objects=4))
+    assert "physics" not in to_jsonable(plain)
+    assert "pusher_half_extents" not in to_jsonable(plain.scene)
+    physics = Task("t", SceneDistribution(num_objects=4), physics=PhysicsConfig(contact_friction=0.2))
+    wide = Task("t", SceneDistribution(num_objects=4, pusher_half_extents=(0.01, 0.05)))
+    assert to_jsonable(physics)["physics"]["contact_friction"] == 0.2
+    assert to_jsonable(wide.scene)["pusher_half_extents"] == [0.01, 0.05]
+    method = (Method("m", episode.PlannerConfig()),)
+    digests = {Experiment("x", "", (t,), method).digest("mujoco") for t in (plain, physics, wide)}
+    assert len(digests) == 3
+
+
+def test_a_task_with_its_own_physics_gets_a_world_of_that_physics():
+    task = Task("t", SceneDistribution(num_objects=4), physics=PhysicsConfig(hinge_armature_ratio=1.0))
+    exp = Experiment("x", "", (task,), (Method("m", episode.PlannerConfig()),))
+    built = _TaskScenes.build(task, [0, 1], task.physics or exp.physics)
+    assert built.world.physics == task.physics
+    with pytest.raises(ValueError, match="physics"):
+        Task("t", SceneDistribution(num_objects=4), physics={"contact_friction": 0.2})
+
+
+def test_the_pusher_size_changes_the_pusher_and_keeps_the_objects():
+    base = SceneDistribution(num_objects=10)
+    wide = SceneDistribution(num_objects=10, pusher_half_extents=(0.01, 0.05))
+    for seed in range(3):
+        a, b = sample_scene(base, seed), sample_scene(wide, seed)
+        assert b.pusher.half_extents == (0.01, 0.05)
+        np.testing.assert_array_equal(a.object_poses, b.object_poses)
+        np.testing.assert_array_equal(a.classes, b.classes)
+    for bad in [(0.01,), (0.01, 0.0), (0.01, -1.0), (0.01, float("nan")), (True, 0.02)]:
+        with pytest.raises(ValueError, match="pusher_half_extents"):
+            SceneDistribution(pusher_half_extents=bad)
