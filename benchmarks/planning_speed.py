@@ -30,6 +30,17 @@ trial count (the "Ours-GPU" setting):
 
 ``--time-budget S`` skips the configurations that would start after S
 seconds, so a long sweep ends cleanly with the rows it has.
+
+``--models`` plans in other physics models than the one that executes
+(`episode.PlannerConfig.planning_physics`; each a `world.PhysicsConfig.parse` string, ``exact``
+for the execution model): every model's search is timed in the same run, rounds interleaved, and
+each row gets its ratio to the exact model's seconds per action (``speedup_vs_exact``). The issue's
+comparison at Table I's setting, on the CPU and on a GPU:
+
+    python benchmarks/planning_speed.py --engine mujoco --trials 1 --leaves 8 --repeats 5 \
+        --models exact push_steps=12,settle_steps=2 --json benchmarks/results/planning_model_cpu.json
+    python benchmarks/planning_speed.py --engine warp --trials 1 --leaves 8 64 --repeats 5 \
+        --models exact push_steps=12,settle_steps=2 --json out/planning_model_gpu.json
 """
 
 from __future__ import annotations
@@ -70,6 +81,9 @@ def main():
     p.add_argument("--time-budget", type=float, default=None, help="seconds; later configurations are skipped")
     p.add_argument("--warp-graph-modes", nargs="+", default=None,
                    help="with --engine warp: run it once per CUDA-graph mode (JAX, WARP, WARP_STAGED, NONE, ...)")
+    p.add_argument("--models", nargs="+", default=["exact"],
+                   help="physics models to plan in (world.PhysicsConfig.parse strings, 'exact' = the execution "
+                        "model), timed in interleaved rounds; rows get speedup_vs_exact")
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--steps", type=float, default=36.1, help="steps per episode for episodes/hour")
     p.add_argument("--json", default=None)
@@ -86,6 +100,10 @@ def main():
                          for mode in args.warp_graph_modes]
         else:
             resolved.append((name, push_fn))
+    try:
+        models = [(text, P.PhysicsConfig.parse(text)) for text in args.models]
+    except ValueError as err:
+        p.error(f"--models: {err}")
     dist = S.SceneDistribution(num_objects=args.objects, num_classes=args.classes)
     specs_all = [S.sample_scene(dist, seed=s) for s in range(max(args.trials))]
     world = P.make_world(specs_all[0])
@@ -103,12 +121,14 @@ def main():
                 print(f"time budget of {args.time_budget:.0f} s reached: skipping {engine} K {k} n_max {n}, "
                       f"{trials} trial(s)", flush=True)
                 continue
-            row = measure(world, engine, push_fn, arrays, states, keys, k, n, trials, args)
-            rows.append(row)
-            print(f"{engine:10s} {trials:5d} trial(s) K {k:4d} n_max {n:6d}: {row['seconds_per_action']:8.3f} s/action "
-                  f"(compile {row['compile_s']:.0f} s, {row['waves']} waves) | {row['trial_actions_per_s']:8.2f} "
-                  f"trial-actions/s | physics {row['physics_seconds']:8.3f} s = {100 * row['physics_share']:5.1f}% | "
-                  f"paper 2.16 s / ours = {row['speedup_vs_paper']:6.2f}x", flush=True)
+            for row in measure(world, models, engine, push_fn, arrays, states, keys, k, n, trials, args):
+                rows.append(row)
+                model = f" [{row['model']}]" if len(models) > 1 else ""
+                ratio = f" | {row['speedup_vs_exact']:5.2f}x the exact model" if "speedup_vs_exact" in row else ""
+                print(f"{engine:10s}{model} {trials:5d} trial(s) K {k:4d} n_max {n:6d}: {row['seconds_per_action']:8.3f} "
+                      f"s/action (compile {row['compile_s']:.0f} s, {row['waves']} waves) | {row['trial_actions_per_s']:8.2f} "
+                      f"trial-actions/s | physics {row['physics_seconds']:8.3f} s = {100 * row['physics_share']:5.1f}% | "
+                      f"paper 2.16 s / ours = {row['speedup_vs_paper']:6.2f}x{ratio}", flush=True)
             if args.json:
                 write_json(args.json, dict(device=device_name(), host_cpus=os.cpu_count(), args=vars(args), rows=rows))
     if args.target_seconds is not None:
@@ -127,51 +147,76 @@ def main():
 
 
 def largest_within(rows: list[dict], seconds: float) -> dict:
-    """``{(engine, trials, K): the row of the largest n_max with seconds_per_action <= seconds}`` (None if none)."""
+    """``{(engine, trials, K): the row of the largest n_max with seconds_per_action <= seconds}`` (None if none).
+
+    A row planned in another model than the exact one (``--models``) counts as engine ``"ENGINE[MODEL]"``.
+    """
     fits = {}
     for row in rows:
-        key = (row["engine"], row["trials"], row["leaves"])
+        model = row.get("model", "exact")
+        key = (row["engine"] if model == "exact" else f"{row['engine']}[{model}]", row["trials"], row["leaves"])
         best = fits.setdefault(key, None)
         if row["seconds_per_action"] <= seconds and (best is None or row["iterations"] > best["iterations"]):
             fits[key] = row
     return fits
 
 
-def measure(world, engine, push_fn, arrays, states, keys, k, iterations, trials, args) -> dict:
-    """One search per trial (vmapped, timed after compilation) and its pushes alone."""
+def measure(world, models, engine, push_fn, arrays, states, keys, k, iterations, trials, args) -> list[dict]:
+    """One search per trial (vmapped, timed after compilation) and its pushes alone, per model.
+
+    Each model's search simulates in that model's world (`episode.planning_world`) with the
+    execution world's action mask, as the closed loop plans. The models' timing rounds are
+    interleaved (round r times every model once), so that a load on a shared machine falls on
+    all of them alike; a model's seconds per action is the median of its rounds.
+    """
     config = M.MCTSConfig(max_iterations=iterations, num_leaves=k, rollout_depth=args.depth)
+    runs = []
+    for text, physics in models:
+        plan_world = E.planning_world(world, E.PlannerConfig(planning_physics=physics))
 
-    def plan(a, s, key):
-        model = E.search_model(world, a, push_fn, num_classes=args.classes, lam=E.DEFAULT_LAMBDA)
-        out = M.search(model, config, key, s)
-        return out.action, out.best_reward, out.num_waves
+        def plan(a, s, key, plan_world=plan_world):
+            model = E.search_model(plan_world, a, push_fn, num_classes=args.classes, lam=E.DEFAULT_LAMBDA,
+                                   mask_world=world)
+            out = M.search(model, config, key, s)
+            return out.action, out.best_reward, out.num_waves
 
-    search = jax.jit(jax.vmap(plan))
-    t0 = time.perf_counter()
-    _, _, waves = jax.block_until_ready(search(arrays, states, keys))
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
+        search = jax.jit(jax.vmap(plan))
+        t0 = time.perf_counter()
+        _, _, waves = jax.block_until_ready(search(arrays, states, keys))
+        runs.append(dict(model=text, physics=physics, world=plan_world, search=search,
+                         compile_s=time.perf_counter() - t0, waves=int(np.max(np.asarray(waves))), times=[]))
     for r in range(args.repeats):
-        out = search(arrays, states, jax.random.split(jax.random.key(r + 1), trials))
-    jax.block_until_ready(out)
-    search_s = (time.perf_counter() - t0) / args.repeats
-    num_waves = int(np.max(np.asarray(waves)))
-    # Physics alone: as many batched push calls as the search made, each trials x K wide.
-    lanes = jax.tree.map(lambda x: jnp.repeat(x, k, axis=0), (arrays, states))
-    pushes = jax.jit(jax.vmap(functools.partial(push_fn, world)))
-    actions = jnp.asarray(np.random.default_rng(0).integers(0, P.NUM_ACTIONS, trials * k), jnp.int32)
-    jax.block_until_ready(pushes(*lanes, actions))
-    calls = num_waves * (1 + args.depth)
-    t0 = time.perf_counter()
-    for _ in range(calls):
-        res = pushes(*lanes, actions)
-    jax.block_until_ready(res)
-    physics_s = time.perf_counter() - t0
-    return dict(engine=engine, leaves=k, iterations=iterations, trials=trials, seconds_per_action=search_s,
-                trial_actions_per_s=trials / search_s, physics_share=min(physics_s / search_s, 1.0),
-                compile_s=compile_s, waves=num_waves, physics_seconds=physics_s,
-                speedup_vs_paper=PAPER_SECONDS_PER_ACTION / search_s,
-                episodes_per_hour=trials * 3600.0 / (search_s * args.steps))
+        round_keys = jax.random.split(jax.random.key(r + 1), trials)
+        for run in runs:
+            t0 = time.perf_counter()
+            jax.block_until_ready(run["search"](arrays, states, round_keys))
+            run["times"].append(time.perf_counter() - t0)
+    rows = []
+    for run in runs:
+        search_s = float(np.median(run["times"]))
+        # Physics alone: as many batched push calls as the search made, each trials x K wide.
+        lanes = jax.tree.map(lambda x: jnp.repeat(x, k, axis=0), (arrays, states))
+        pushes = jax.jit(jax.vmap(functools.partial(push_fn, run["world"])))
+        actions = jnp.asarray(np.random.default_rng(0).integers(0, P.NUM_ACTIONS, trials * k), jnp.int32)
+        jax.block_until_ready(pushes(*lanes, actions))
+        calls = run["waves"] * (1 + args.depth)
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            res = pushes(*lanes, actions)
+        jax.block_until_ready(res)
+        physics_s = time.perf_counter() - t0
+        rows.append(dict(engine=engine, model=run["model"], substeps=run["physics"].num_substeps,
+                         timestep=run["physics"].timestep, leaves=k, iterations=iterations, trials=trials,
+                         seconds_per_action=search_s, round_seconds=run["times"],
+                         trial_actions_per_s=trials / search_s, physics_share=min(physics_s / search_s, 1.0),
+                         compile_s=run["compile_s"], waves=run["waves"], physics_seconds=physics_s,
+                         speedup_vs_paper=PAPER_SECONDS_PER_ACTION / search_s,
+                         episodes_per_hour=trials * 3600.0 / (search_s * args.steps)))
+    exact = [row for row in rows if row["model"] == "exact"]
+    if exact:
+        for row in rows:
+            row["speedup_vs_exact"] = exact[0]["seconds_per_action"] / row["seconds_per_action"]
+    return rows
 
 
 if __name__ == "__main__":

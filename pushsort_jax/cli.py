@@ -126,7 +126,8 @@ def cmd_show(args, parser) -> int:
 
 SOLVE_FLAGS = {"max_iterations": "--iterations", "num_leaves": "--leaves", "rollout_depth": "--depth",
                "variant": "--variant", "lam": "--lam", "max_steps": "--max-steps", "policy": "--policy",
-               "out": "--out", "seed": "--seed"}  # library field -> flag of `pushsort solve`
+               "out": "--out", "seed": "--seed", "physics": "--planning-physics",
+               "planning_physics": "--planning-physics"}  # library field -> flag of `pushsort solve`
 
 
 def cmd_solve(args, parser) -> int:
@@ -135,15 +136,21 @@ def cmd_solve(args, parser) -> int:
     from pushsort_jax import episode, mcts as mcts_lib, solving
     from pushsort_jax.errors import InputError
 
+    from pushsort_jax.world import PhysicsConfig
+
     try:  # the dataclasses check the values; their field names become the flags
+        planning = None if args.planning_physics is None else PhysicsConfig.parse(args.planning_physics)
         config = episode.PlannerConfig(
             planner=mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves,
                                         rollout_depth=args.depth, variant=args.variant),
             lam=args.lam,
             use_trap_test=args.trap_test,
             max_steps=args.max_steps,
+            planning_physics=None if planning == PhysicsConfig() else planning,
         )
     except ValueError as err:
+        if args.planning_physics is not None and str(err).split(":")[0] in {f.name for f in dataclasses.fields(PhysicsConfig)}:
+            parser.error(f"--planning-physics: {err}")  # a PhysicsConfig field's own check
         _library_error(parser, err, SOLVE_FLAGS)
     engine, _ = _engine(args, parser)
     try:
@@ -273,6 +280,11 @@ def main(argv=None) -> int:
     p.add_argument("--max-steps", type=int, default=_default(P, "max_steps"),
                    help="step cap (default: PlannerConfig.max_steps, %(default)s)")
     p.add_argument("--engine", default="auto", help=ENGINE_HELP)
+    p.add_argument("--planning-physics", default=None, metavar="FIELD=VALUE,...",
+                   help="plan in a cheaper physics model than the one that executes (PlannerConfig.planning_physics), "
+                        "given as world.PhysicsConfig fields that differ from the default, e.g. "
+                        "'push_steps=12,settle_steps=2'; the executed action and the reported states keep the default "
+                        "model (default: plan in the execution model)")
     p.add_argument("--policy", default=None, metavar="NAME_OR_PATH",
                    help="learned rollout policy (Sec. V-D): 'learned' (the one shipped with the package, where one "
                         "ships), a file of `pushsort train export` or a run directory of `pushsort train policy`; "

@@ -29,6 +29,7 @@ from pushsort_jax import engines as engines_lib
 from pushsort_jax import mcts as mcts_lib
 from pushsort_jax import objective
 from pushsort_jax import world as world_lib
+from pushsort_jax.fields import added_field
 from pushsort_jax.pytree import pytree_dataclass
 from pushsort_jax.world import PushInfo, SceneArrays, World, WorldState
 
@@ -147,6 +148,14 @@ class PlannerConfig:
       reward_fn: g(x), ``(world, arrays, state, *, num_classes, lam) -> f32[]``; `reward`
         (Eq. 7) by default. The search maximises it and IsTrapped compares with it; success
         is always Sorted(x) of Eq. (2). Swap it for a research variant (another term mix).
+      planning_physics: the physics the search simulates Gamma with (a cheaper model than the
+        one that executes: fewer substeps, a longer timestep, fewer solver iterations), or None
+        for the execution model itself. The executed action, the no-contact rule, Sorted(x)
+        and every reported state come from the execution model (`Problem.world`); the
+        planner replans from the state it produced after every action, so the search's
+        model only has to rank actions well, not to predict millimetres (`planning_world`).
+        A reused subtree (``MCTSConfig.reuse_tree``) is dropped whenever the executed state
+        differs from the one the planning model predicted, which it then almost always does.
     """
 
     planner: mcts_lib.Planner = mcts_lib.MCTSConfig()
@@ -157,6 +166,7 @@ class PlannerConfig:
     max_steps: int = 300
     rollout_policy: RolloutPolicyFn = uniform_rollout
     reward_fn: Callable[..., jax.Array] = reward
+    planning_physics: world_lib.PhysicsConfig | None = added_field(None)
 
     @property
     def trap_test(self) -> bool:
@@ -173,6 +183,9 @@ class PlannerConfig:
             raise ValueError(f"reward_fn: must be callable, got {self.reward_fn!r}")
         if not callable(self.rollout_policy):
             raise ValueError(f"rollout_policy: must be callable, got {self.rollout_policy!r}")
+        if self.planning_physics is not None and not isinstance(self.planning_physics, world_lib.PhysicsConfig):
+            raise ValueError(f"planning_physics: must be a world.PhysicsConfig or None, got "
+                             f"{type(self.planning_physics).__name__}")
         if not self.lam > 0:
             raise ValueError(f"lam: must be positive, got {self.lam}")
         if not self.trap_threshold >= 0:
@@ -188,8 +201,13 @@ class PlannerConfig:
 
 
 def search_model(world: World, arrays: SceneArrays, push_fn: PushFn, *, num_classes: int, lam: float,
-                 reward_fn=reward) -> mcts_lib.SearchModel:
-    """The MCTS environment of one trial: Gamma = ``push_fn``, g = ``reward_fn`` (Eq. 7)."""
+                 reward_fn=reward, mask_world: World | None = None) -> mcts_lib.SearchModel:
+    """The MCTS environment of one trial: Gamma = ``push_fn`` in ``world``, g = ``reward_fn`` (Eq. 7).
+
+    ``mask_world`` (default ``world``) judges which actions' pusher paths are clear: the
+    execution model's world when ``world`` is a planning model (`planning_world`), so that the
+    search never picks an action that the executed push would find blocked.
+    """
     g = functools.partial(reward_fn, world, arrays, num_classes=num_classes, lam=lam)
 
     def step(state, action):
@@ -200,8 +218,18 @@ def search_model(world: World, arrays: SceneArrays, push_fn: PushFn, *, num_clas
         num_actions=world_lib.NUM_ACTIONS,
         step=step,
         reward=g,
-        action_mask=functools.partial(world_lib.action_mask, world, arrays),
+        action_mask=functools.partial(world_lib.action_mask, world if mask_world is None else mask_world, arrays),
     )
+
+
+def planning_world(world: World, config: "PlannerConfig") -> World:
+    """The world the search simulates in: ``world`` itself, or its layout compiled once with
+    ``config.planning_physics`` (`world.cached_world`: one World per model and process, so
+    every engine builds its own models for it once)."""
+    physics = config.planning_physics
+    if physics is None or physics == world.physics:
+        return world
+    return world_lib.cached_world(world.layout, physics)
 
 
 # ----------------------------------------------------------------------------------------
@@ -314,9 +342,10 @@ def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, e
     are the rollout policy's weights (see `RolloutPolicyFn`).
     """
     world = problem.world
-    model = search_model(world, arrays, problem.plan_push, num_classes=problem.num_classes, lam=config.lam,
-                         reward_fn=config.reward_fn)
-    policy = config.rollout_policy(policy_params, world, arrays)
+    plan_world = planning_world(world, config)
+    model = search_model(plan_world, arrays, problem.plan_push, num_classes=problem.num_classes, lam=config.lam,
+                         reward_fn=config.reward_fn, mask_world=world)
+    policy = config.rollout_policy(policy_params, plan_world, arrays)
     key, search_key = jax.random.split(carry.key)
     out, memory = config.planner.plan(model, search_key, carry.state, carry.memory, policy)
     g = out.root_reward

@@ -58,8 +58,11 @@ def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, o
     log(f"engine: {engine}   device: {jax.devices()[0].platform}   scene: {spec.num_objects} objects, "
         f"{spec.num_classes} classes, {len(spec.obstacles)} obstacles, seed {seed}")
     log(f"planner: n_max {search.max_iterations}, K {search.num_leaves}, d_max {search.rollout_depth}, "
-        f"variant {search.variant}, lambda {config.lam}, rollout policy {policy or 'uniform'}  "
-        "(the first step includes compilation)")
+        f"variant {search.variant}, lambda {config.lam}, rollout policy {policy or 'uniform'}, trap test "
+        f"{'on' if config.use_trap_test else 'off'}  (the first step includes compilation)")
+    if config.planning_physics is not None:
+        log(f"planning physics: {config.planning_physics.overrides()} ({config.planning_physics.num_substeps} "
+            f"substeps of {config.planning_physics.timestep * 1000:g} ms); executing in the default model")
 
     def line(row):
         log(f"step {row['step']:3d}  g(x) {row['reward']:+9.4f}  g_hat {row['best_reward']:+9.4f}  "

@@ -162,6 +162,51 @@ class PhysicsConfig:
     def num_substeps(self) -> int:
         return self.push_steps + self.settle_steps
 
+    @classmethod
+    def parse(cls, text: str, base: "PhysicsConfig | None" = None) -> "PhysicsConfig":
+        """``base`` (default: the defaults) with the overrides of ``text``,
+        ``"FIELD=VALUE,FIELD=VALUE"`` (e.g. ``"push_steps=12,settle_steps=2"``); ``""`` or
+        ``"exact"`` is ``base`` itself. A ValueError names an unknown field or a bad value."""
+        base = cls() if base is None else base
+        text = text.strip()
+        if text in ("", "exact"):
+            return base
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        changes = {}
+        for item in text.split(","):
+            name, sep, value = (part.strip() for part in item.partition("="))
+            if not sep or not name or not value:
+                raise ValueError(f"physics: expected FIELD=VALUE[,FIELD=VALUE...], got {item!r} in {text!r}")
+            if name not in fields:
+                raise ValueError(f"physics: unknown field {name!r}; fields: {', '.join(fields)}")
+            current = getattr(base, name)
+            try:
+                if isinstance(current, bool):
+                    raise TypeError
+                if isinstance(current, tuple):
+                    parsed = tuple(float(v) for v in value.split(":"))
+                elif isinstance(current, int) or (current is None and name.startswith("max_")):
+                    parsed = None if value == "None" else int(value)
+                elif isinstance(current, float):
+                    parsed = float(value)
+                else:
+                    parsed = value
+            except (TypeError, ValueError):
+                raise ValueError(f"physics: {name}={value!r} is not a valid {type(current).__name__}") from None
+            changes[name] = parsed
+        return dataclasses.replace(base, **changes)
+
+    def overrides(self, base: "PhysicsConfig | None" = None) -> str:
+        """The fields that differ from ``base`` (default: the defaults), as `parse` reads them;
+        ``"exact"`` if none."""
+        base = type(self)() if base is None else base
+        parts = []
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if value != getattr(base, f.name):
+                parts.append(f"{f.name}={':'.join(map(str, value)) if isinstance(value, tuple) else value}")
+        return ",".join(parts) or "exact"
+
 
 # ----------------------------------------------------------------------------------------
 # Pytrees

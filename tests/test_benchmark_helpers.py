@@ -71,3 +71,11 @@ def test_largest_within_picks_the_largest_fitting_n_max_per_engine_trials_and_k(
     assert fits[("warp", 1, 64)]["iterations"] == 4000  # 8000 is over, 2000 is smaller
     assert fits[("warp", 1, 256)] is None  # nothing of the sweep fits
     assert fits[("mujoco", 1, 64)]["iterations"] == 2000  # the budget itself still fits
+
+
+def test_largest_within_keeps_planning_models_apart():
+    row = lambda model, n, s: dict(engine="mujoco", model=model, trials=1, leaves=8, iterations=n, seconds_per_action=s)
+    rows = [row("exact", 500, 2.0), row("exact", 1000, 4.0), row("push_steps=12,settle_steps=2", 1000, 2.1)]
+    fits = planning_speed.largest_within(rows, 2.16)
+    assert fits[("mujoco", 1, 8)]["iterations"] == 500
+    assert fits[("mujoco[push_steps=12,settle_steps=2]", 1, 8)]["iterations"] == 1000
