@@ -39,6 +39,7 @@ import mujoco
 import numpy as np
 
 from pushsort_jax import scene as scene_lib
+from pushsort_jax.fields import added_field
 from pushsort_jax.geometry import box_footprint, polygons_overlap
 from pushsort_jax.pytree import pytree_dataclass
 from pushsort_jax.scene import SceneSpec
@@ -87,6 +88,20 @@ class PhysicsConfig:
       contact_friction: sliding friction coefficient between objects and with the pusher.
       ground_friction: Coulomb deceleration of a sliding object by the ground (m/s^2),
         i.e. ``mu_ground * g``; applied per object with mass ``object_mass``.
+      ground_friction_directions: the directions in which the ground's sliding friction acts.
+        2: ``frictionloss`` on the slide-x and slide-y joints, each bounding its own force
+        component, so the friction force lies in a square (up to sqrt 2 = 1.41 times
+        ``mass * ground_friction`` along a diagonal, and a push off the axes slides an object
+        towards an axis). 4: the joints plus two fixed tendons along the diagonals, every
+        one with frictionloss ``pi / 8`` of the force: the force then lies in a regular
+        octagon within 4 % of the disc of Coulomb friction, in every direction alike (what a
+        planar simulator's friction joint gives, e.g. Box2D's).
+      ground_friction_hard: whether the ground's friction rows (joints and tendons) get the
+        contacts' stiff solref/solimp (``contact_timeconst``, ``contact_solimp``) instead of
+        MuJoCo's soft defaults (solref 0.02 s, solimp 0.9-0.95). Soft friction is a regularised
+        constraint that lets a loaded object creep: a cube (friction force 10 N) pushed with a
+        steady 5 N slides 10.3 mm in 0.2 s with soft friction, 0.5 mm with hard friction, so
+        pushed clusters flow apart where Coulomb friction would hold them.
       object_mass: mass of a cube (kg); other shapes scale with their area.
       pusher_mass: mass of the pusher (kg).
       pusher_armature: armature of the pusher's slide joints (kg; the hinge gets 1% of it in
@@ -114,6 +129,8 @@ class PhysicsConfig:
     condim: int = 3
     contact_friction: float = 0.4
     ground_friction: float = 100.0
+    ground_friction_directions: int = added_field(2)
+    ground_friction_hard: bool = added_field(False)
     object_mass: float = 0.1
     pusher_mass: float = 1.0
     pusher_armature: float = 10.0
@@ -137,6 +154,10 @@ class PhysicsConfig:
                 raise ValueError(f"{name}: must be at least 1, got {getattr(self, name)}")
         if self.settle_steps < 0:
             raise ValueError(f"settle_steps: must be non-negative, got {self.settle_steps}")
+        if self.ground_friction_directions not in (2, 4) or isinstance(self.ground_friction_directions, bool):
+            raise ValueError(f"ground_friction_directions: must be 2 or 4, got {self.ground_friction_directions!r}")
+        if not isinstance(self.ground_friction_hard, bool):
+            raise ValueError(f"ground_friction_hard: must be True or False, got {self.ground_friction_hard!r}")
         if self.condim not in (1, 3):
             raise ValueError(f"condim: must be 1 or 3, got {self.condim}")
         if self.contact_friction < 0:
@@ -356,16 +377,31 @@ def build_mjcf(layout: Layout, physics: PhysicsConfig) -> str:
         'contype="2" conaffinity="1" rgba="0.1 0.1 0.1 1"/>',
         "    </body>",
     ]
+    # The ground friction rows' impedance: MuJoCo's soft default, or the contacts' stiff one.
+    hard = (f' solreffriction="{tc} {p.contact_dampratio}" solimpfriction="{" ".join(map(str, p.contact_solimp))} 0.5 2"'
+            if p.ground_friction_hard else "")
+    tendons = []
     for i, shape in enumerate(layout.shapes):
         area = scene_lib.shape_area(shape)
         mass = p.object_mass * area / cube_area
         friction = p.ground_friction * mass
+        # Sliding friction per direction: the square of two joints, or the octagon of the joints
+        # and two diagonal tendons, each pi/8 of the force (the octagon's mean width is then
+        # that of the disc of radius `friction`).
+        sliding = friction if p.ground_friction_directions == 2 else friction * math.pi / 8
+        if p.ground_friction_directions == 4:
+            r = math.sqrt(0.5)
+            for k, sign in enumerate((1, -1)):
+                tendons += [f'    <fixed name="object{i}_diagonal{k}" frictionloss="{sliding}"{hard}>',
+                            f'      <joint joint="object{i}_x" coef="{r}"/>',
+                            f'      <joint joint="object{i}_y" coef="{sign * r}"/>',
+                            "    </fixed>"]
         armature = p.hinge_armature_ratio * _rot_inertia(shape, mass)
         lines += [
             f'    <body name="object{i}">',
-            f'      <joint name="object{i}_x" type="slide" axis="1 0 0" frictionloss="{friction}" damping="{0.1 * mass}"/>',
-            f'      <joint name="object{i}_y" type="slide" axis="0 1 0" frictionloss="{friction}" damping="{0.1 * mass}"/>',
-            f'      <joint name="object{i}_yaw" type="hinge" axis="0 0 1" frictionloss="{friction * _mean_radius(shape)}" '
+            f'      <joint name="object{i}_x" type="slide" axis="1 0 0" frictionloss="{sliding}"{hard} damping="{0.1 * mass}"/>',
+            f'      <joint name="object{i}_y" type="slide" axis="0 1 0" frictionloss="{sliding}"{hard} damping="{0.1 * mass}"/>',
+            f'      <joint name="object{i}_yaw" type="hinge" axis="0 0 1" frictionloss="{friction * _mean_radius(shape)}"{hard} '
             f'armature="{armature}" damping="{0.1 * mass * _mean_radius(shape) ** 2}"/>',
         ]
         parts = scene_lib.box_parts(shape)
@@ -376,8 +412,10 @@ def build_mjcf(layout: Layout, physics: PhysicsConfig) -> str:
                 f'mass="{part_mass}" contype="1" conaffinity="3"/>'
             )
         lines.append("    </body>")
+    lines.append("  </worldbody>")
+    if tendons:
+        lines += ["  <tendon>", *tendons, "  </tendon>"]
     lines += [
-        "  </worldbody>",
         "  <equality>",
         f'    <weld body1="pusher_target" body2="pusher" solref="{tc} 1" solimp="0.99 0.999 0.001 0.5 2"/>',
         "  </equality>",

@@ -70,7 +70,10 @@ def model_for(world: World, arrays: SceneArrays) -> mjx.Model:
         )
     # Object dofs are laid out after the pusher's three, three per object.
     scale = jnp.concatenate([jnp.ones(3), jnp.repeat(arrays.friction_scale, 3)])
-    return m.replace(dof_frictionloss=m.dof_frictionloss * scale)
+    m = m.replace(dof_frictionloss=m.dof_frictionloss * scale)
+    if world.mj_model.ntendon:  # the diagonal ground-friction tendons, two per object in object order
+        m = m.replace(tendon_frictionloss=m.tendon_frictionloss * jnp.repeat(arrays.friction_scale, 2))
+    return m
 
 
 def simulate(world: World, arrays: SceneArrays, state: WorldState, end: jax.Array):

@@ -108,6 +108,8 @@ def mj_model_for(world: World, arrays: SceneArrays, model: mujoco.MjModel | None
         m.geom_aabb[g] = (0.0, 0.0, 0.0, half[k, 0], half[k, 1], world_lib.Z_HALF)
     scale = np.concatenate([np.ones(3), np.repeat(np.asarray(arrays.friction_scale, np.float64), 3)])
     m.dof_frictionloss[:] = world.mj_model.dof_frictionloss * scale
+    if m.ntendon:  # the diagonal ground-friction tendons, two per object in object order
+        m.tendon_frictionloss[:] = world.mj_model.tendon_frictionloss * np.repeat(np.asarray(arrays.friction_scale, np.float64), 2)
     return m
 
 

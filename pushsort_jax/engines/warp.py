@@ -69,8 +69,8 @@ class WarpSettings:
     Attributes:
       contacts_per_world: contact slots per world; the shared buffer holds
         ``batch * contacts_per_world`` (``naconmax``). None: 4 per object geom, at least 32.
-      constraints_per_world: constraint rows per world (``njmax``). None: every dof's friction
-        row, the weld and 4 pyramidal rows per contact slot.
+      constraints_per_world: constraint rows per world (``njmax``). None: every dof's and
+        tendon's friction row, the weld and 4 pyramidal rows per contact slot.
       graph_mode: Warp's ``JaxCallableGraphMode`` name ("JAX", "WARP", "WARP_STAGED",
         "WARP_STAGED_EX", "NONE"); None picks MJX's default for the device.
     """
@@ -92,8 +92,8 @@ class WarpSettings:
         """``(contacts_per_world, constraints_per_world)`` for a world."""
         geoms = len(world.object_geoms) + 1 + world.num_obstacles
         contacts = self.contacts_per_world or max(32, 4 * geoms)
-        nv = world.mj_model.nv
-        rows = self.constraints_per_world or (nv + 6 + 4 * contacts)
+        nv, ntendon = world.mj_model.nv, world.mj_model.ntendon
+        rows = self.constraints_per_world or (nv + ntendon + 6 + 4 * contacts)
         return contacts, rows
 
 
@@ -118,6 +118,7 @@ class Simulator:
         self.physics = world.physics
         self.settings = settings
         self.model = mujoco_c.engine_model(world)  # world MJCF + the two contact sensors
+        self.ntendon = self.model.ntendon
         self.contacts_per_world, self.constraints_per_world = settings.sizes(world)
         graph_mode = None
         if settings.graph_mode is not None:
@@ -205,6 +206,8 @@ class Simulator:
         # Object dofs are laid out after the pusher's three, three per object.
         scale = jnp.concatenate([jnp.ones((batch, 3)), jnp.repeat(friction_scale, 3, axis=1)], 1)
         fields["dof_frictionloss"] = mx.dof_frictionloss[None] * scale
+        if self.ntendon:  # the diagonal ground-friction tendons, two per object in object order
+            fields["tendon_frictionloss"] = mx.tendon_frictionloss[None] * jnp.repeat(friction_scale, 2, axis=1)
         model = mx.replace(**fields)
         in_axes = jax.tree.map(lambda _: None, mx).replace(**{k: 0 for k in fields})
         return model, in_axes
