@@ -54,6 +54,13 @@ VARIANTS = {
     "ls_iterations=6,cone=elliptic": dict(ls_iterations=6, cone="elliptic"),
     # Ground friction as viscous damping instead of frictionloss rows (`ground_damping`).
     "ground=damping": dict(),
+    # Ground friction as Coulomb's (issue 25): hard friction rows (no creep), and an octagon of
+    # directions instead of the square of the slide joints.
+    "ground_friction_hard=True": dict(ground_friction_hard=True),
+    "ground_friction_hard=True,ground_friction_directions=4": dict(ground_friction_hard=True,
+                                                                   ground_friction_directions=4),
+    "ground_friction_hard=True,hinge_armature_ratio=1": dict(ground_friction_hard=True, hinge_armature_ratio=1.0),
+    "ground_friction_hard=True,contact_friction=0.8": dict(ground_friction_hard=True, contact_friction=0.8),
 }
 REFERENCE = dict(timestep=0.001, push_steps=120, settle_steps=20, solver_iterations=50, ls_iterations=50)
 

@@ -326,6 +326,7 @@ class SceneDistribution:
                 isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
                 for v in self.pusher_half_extents)):
             raise ValueError(f"pusher_half_extents: expected two positive sizes (m), got {self.pusher_half_extents}")
+        object.__setattr__(self, "pusher_half_extents", tuple(float(v) for v in self.pusher_half_extents))
 
     @property
     def num_u(self) -> int:

@@ -64,3 +64,19 @@ def test_the_pusher_size_changes_the_pusher_and_keeps_the_objects():
     for bad in [(0.01,), (0.01, 0.0), (0.01, -1.0), (0.01, float("nan")), (True, 0.02)]:
         with pytest.raises(ValueError, match="pusher_half_extents"):
             SceneDistribution(pusher_half_extents=bad)
+
+
+def test_a_field_whose_default_is_a_new_behaviour_is_hashed_at_that_default():
+    import dataclasses
+
+    from pushsort_jax.fields import added_field
+
+    @dataclasses.dataclass(frozen=True)
+    class Config:
+        old: int = 1
+        same: bool = added_field(False)  # the old behaviour stays the default
+        new: bool = added_field(True, before=False)  # a new default: configs that take it are new
+
+    assert to_jsonable(Config()) == {"__type__": "Config", "old": 1, "new": True}
+    assert to_jsonable(Config(new=False)) == {"__type__": "Config", "old": 1}, "the old behaviour: the old hash"
+    assert to_jsonable(Config(same=True))["same"] is True
