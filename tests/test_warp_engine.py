@@ -155,3 +155,24 @@ def test_each_wave_of_the_search_is_one_simulation_per_push_step(world, scenes):
     assert len(calls) == 2, len(calls)  # the expansions' substep scan, the rollout step's substep scan
     for call in calls:
         assert f"tensor<{TRIALS * LEAVES}x{world.mj_model.nq}xf32>" in call
+
+
+def test_warp_plans_in_the_planning_model_and_executes_in_the_exact_one(world, scenes):
+    """`PlannerConfig.planning_physics` on the Warp engine: the search's first action is MCTS in
+    the planning world, and the executed transition is the execution world's push, bit for bit
+    (one Warp model per world in one program)."""
+    from pushsort_jax import episode as E, mcts as M
+
+    spec = scenes[0]
+    search = M.MCTSConfig(max_iterations=2 * LEAVES, num_leaves=LEAVES, rollout_depth=1)
+    config = E.PlannerConfig(planner=search, max_steps=1, planning_physics=W.PhysicsConfig(push_steps=12, settle_steps=2))
+    problem = E.Problem(world=world, num_classes=2, eps=spec.eps, plan_push=warp_engine.push)
+    arrays, state, key = P.scene_arrays(spec), P.initial_state(spec), jax.random.key(0)
+    carry = jax.device_get(jax.jit(functools.partial(E.run_episode, problem, config))(arrays, state, key))
+    plan_world = E.planning_world(world, config)
+    model = E.search_model(plan_world, arrays, warp_engine.push, num_classes=2, lam=config.lam, mask_world=world)
+    out = jax.device_get(jax.jit(functools.partial(M.search, model, search))(jax.random.split(key)[1], state))
+    assert int(carry.actions[0]) == int(out.action) >= 0
+    executed, _ = jax.device_get(jax.jit(functools.partial(warp_engine.push, world))(arrays, state, out.action))
+    np.testing.assert_array_equal(carry.object_poses[1], executed.object_poses)
+    np.testing.assert_array_equal(carry.pusher_poses[1], executed.pusher_pose)
