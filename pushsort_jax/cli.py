@@ -149,8 +149,6 @@ def cmd_solve(args, parser) -> int:
             planning_physics=None if planning == PhysicsConfig() else planning,
         )
     except ValueError as err:
-        if args.planning_physics is not None and str(err).split(":")[0] in {f.name for f in dataclasses.fields(PhysicsConfig)}:
-            parser.error(f"--planning-physics: {err}")  # a PhysicsConfig field's own check
         _library_error(parser, err, SOLVE_FLAGS)
     engine, _ = _engine(args, parser)
     try:

@@ -187,7 +187,8 @@ class PhysicsConfig:
     def parse(cls, text: str, base: "PhysicsConfig | None" = None) -> "PhysicsConfig":
         """``base`` (default: the defaults) with the overrides of ``text``,
         ``"FIELD=VALUE,FIELD=VALUE"`` (e.g. ``"push_steps=12,settle_steps=2"``); ``""`` or
-        ``"exact"`` is ``base`` itself. A ValueError names an unknown field or a bad value."""
+        ``"exact"`` is ``base`` itself. A ValueError starting ``physics:`` names an unknown field or
+        a bad value."""
         base = cls() if base is None else base
         text = text.strip()
         if text in ("", "exact"):
@@ -215,7 +216,10 @@ class PhysicsConfig:
             except (TypeError, ValueError):
                 raise ValueError(f"physics: {name}={value!r} is not a valid {type(current).__name__}") from None
             changes[name] = parsed
-        return dataclasses.replace(base, **changes)
+        try:
+            return dataclasses.replace(base, **changes)
+        except ValueError as err:  # a field's own check, e.g. "push_steps: must be at least 1"
+            raise ValueError(f"physics: {err}") from None
 
     def overrides(self, base: "PhysicsConfig | None" = None) -> str:
         """The fields that differ from ``base`` (default: the defaults), as `parse` reads them;
