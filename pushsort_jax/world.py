@@ -338,6 +338,9 @@ def build_mjcf(layout: Layout, physics: PhysicsConfig) -> str:
     """MJCF of a layout. Bodies sit at the origin; ``qpos`` carries every pose."""
     p = physics
     tc = p.contact_timeconst * p.timestep
+    # The contacts' impedance (solref, solimp), which hard ground friction shares.
+    contact_solref = f"{tc} {p.contact_dampratio}"
+    contact_solimp = f'{" ".join(map(str, p.contact_solimp))} 0.5 2'
     cube_area = scene_lib.shape_area("cube")
     lines = [
         '<mujoco model="pushsort">',
@@ -359,7 +362,7 @@ def build_mjcf(layout: Layout, physics: PhysicsConfig) -> str:
         # speed instead of letting it sink in; contype/conaffinity keep the pusher out of
         # obstacles (its path is checked geometrically instead).
         f'    <geom condim="{p.condim}" friction="{p.contact_friction} 0.005 0.0001" '
-        f'solref="{tc} {p.contact_dampratio}" solimp="{" ".join(map(str, p.contact_solimp))} 0.5 2"/>',
+        f'solref="{contact_solref}" solimp="{contact_solimp}"/>',
         "  </default>",
         "  <worldbody>",
     ]
@@ -382,8 +385,7 @@ def build_mjcf(layout: Layout, physics: PhysicsConfig) -> str:
         "    </body>",
     ]
     # The ground friction rows' impedance: MuJoCo's soft default, or the contacts' stiff one.
-    hard = (f' solreffriction="{tc} {p.contact_dampratio}" solimpfriction="{" ".join(map(str, p.contact_solimp))} 0.5 2"'
-            if p.ground_friction_hard else "")
+    hard = f' solreffriction="{contact_solref}" solimpfriction="{contact_solimp}"' if p.ground_friction_hard else ""
     tendons = []
     for i, shape in enumerate(layout.shapes):
         area = scene_lib.shape_area(shape)
