@@ -48,6 +48,19 @@ KEPT = ("step", "success", "failure", "object_poses", "pusher_poses", "rewards",
 """The `episode.EpisodeState` fields kept in trajectories.npz (the rest is search-internal)."""
 
 
+def load_kept(folder: str):
+    """``(arrays, meta, experiment, task, method)`` of an output folder of this script: its
+    ``trajectories.npz`` (the `KEPT` fields per trial, axis 0 the seeds of ``meta["seeds"]``) and
+    the config cell it ran. For the scripts that read the trajectories (wall_trap.py,
+    search_probe.py)."""
+    data = dict(np.load(os.path.join(folder, "trajectories.npz"), allow_pickle=False))
+    meta = json.loads(str(data.pop("meta")))
+    exp = experiment.load_experiment(meta["config"])
+    task = next(t for t in exp.tasks if t.name == meta["task"])
+    method = next(m for m in exp.methods if m.name == meta["method"])
+    return data, meta, exp, task, method
+
+
 def longest_run(flags: np.ndarray) -> int:
     """Length of the longest run of True in a 1-d bool array."""
     best = run = 0

@@ -107,12 +107,26 @@ class ObstacleSpec:
     yaw: float = 0.0
 
 
+def _is_margin(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value >= 0
+
+
 @dataclasses.dataclass(frozen=True)
 class PusherSpec:
-    """The planar pusher: a rigid rectangle, driven kinematically (see `world.py`)."""
+    """The planar pusher: a rigid rectangle, driven kinematically (see `world.py`).
+
+    Attributes:
+      pose: ``(x, y, yaw)`` at the start.
+      half_extents: half sizes of its rectangle (m), along its heading and across it.
+      margin: how far (m) the pusher may move beyond the workspace's edges. 0: it stays inside
+        the workspace, like the objects. The objects' bounds are the sorting region's; a robot
+        arm's pusher can reach past them (there is no wall), and a pusher confined to them can
+        never get behind a cube that lies closer to an edge than the pusher is thick.
+    """
 
     pose: tuple[float, float, float]
     half_extents: tuple[float, float] = PUSHER_HALF_EXTENTS
+    margin: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -248,6 +262,8 @@ def validate_scene(spec: SceneSpec) -> None:
     px, py = spec.pusher.half_extents
     if not (px > 0 and py > 0):
         raise ValueError(f"pusher.half_extents: must be positive, got {spec.pusher.half_extents}")
+    if not _is_margin(spec.pusher.margin):
+        raise ValueError(f"pusher.margin: must be a finite number >= 0 (m), got {spec.pusher.margin!r}")
     pr = [rect_corners(spec.pusher.pose[:2], spec.pusher.half_extents, spec.pusher.pose[2])]
     if not inside_workspace(pr, spec.workspace):
         raise ValueError(f"pusher.pose: the pusher at {spec.pusher.pose} is out of the workspace bounds")
@@ -285,6 +301,8 @@ class SceneDistribution:
         every rollout and trip the IsTrapped test of Sec. V-B at once).
       pusher_half_extents: half sizes of the pusher's rectangle (m): along its heading (the
         direction of action 0) and across it. The paper gives none; ours is 2 cm x 5 cm.
+      pusher_margin: how far (m) the pusher may move beyond the workspace's edges
+        (`PusherSpec.margin`); the objects stay inside. The paper does not say; 0 confines it.
     """
 
     num_objects: int = 20
@@ -297,6 +315,7 @@ class SceneDistribution:
     min_gap: float = 0.001
     pusher_gap: tuple[float, float] = (0.01, 0.06)
     pusher_half_extents: tuple[float, float] = added_field(PUSHER_HALF_EXTENTS)
+    pusher_margin: float = added_field(0.0)
 
     def __post_init__(self):
         if self.num_objects < 2:
@@ -327,6 +346,8 @@ class SceneDistribution:
                 for v in self.pusher_half_extents)):
             raise ValueError(f"pusher_half_extents: expected two positive sizes (m), got {self.pusher_half_extents}")
         object.__setattr__(self, "pusher_half_extents", tuple(float(v) for v in self.pusher_half_extents))
+        if not _is_margin(self.pusher_margin):
+            raise ValueError(f"pusher_margin: must be a finite number >= 0 (m), got {self.pusher_margin!r}")
 
     @property
     def num_u(self) -> int:
@@ -463,7 +484,7 @@ def _try_sample(dist: SceneDistribution, rng, shapes, side) -> SceneSpec | None:
             continue
         if not any(rects_overlap(r, other, high) for _, _, other in placed):
             continue
-        pusher = PusherSpec(pose, tuple(dist.pusher_half_extents))
+        pusher = PusherSpec(pose, tuple(dist.pusher_half_extents), float(dist.pusher_margin))
         break
     if pusher is None:
         return None

@@ -102,6 +102,12 @@ class PhysicsConfig:
         constraint that lets a loaded object creep: a cube (friction force 10 N) pushed with a
         steady 5 N slides 10.3 mm in 0.2 s with soft friction, 0.5 mm with hard friction, so
         pushed clusters flow apart where Coulomb friction would hold them.
+      ground_friction_timeconst: the hard friction rows' solref time constant, as a multiple of
+        the timestep; None: the contacts' (``contact_timeconst``, 2). The creep is set by the
+        impedance (solimp): at 4 (0.02 s, MuJoCo's default) a cube under half its friction force
+        creeps 1.0 mm in 0.2 s (2: 0.5 mm; soft: 10.3 mm), and the engines agree within 0.4 mm
+        on dense pushes, where at 2 one push of a dense scene bifurcates (C 12.8 mm from MJX and
+        Warp, which agree within 1.7 mm). Only with ``ground_friction_hard``.
       object_mass: mass of a cube (kg); other shapes scale with their area.
       pusher_mass: mass of the pusher (kg).
       pusher_armature: armature of the pusher's slide joints (kg; the hinge gets 1% of it in
@@ -131,6 +137,7 @@ class PhysicsConfig:
     ground_friction: float = 100.0
     ground_friction_directions: int = added_field(2)
     ground_friction_hard: bool = added_field(False)
+    ground_friction_timeconst: float | None = added_field(None)
     object_mass: float = 0.1
     pusher_mass: float = 1.0
     pusher_armature: float = 10.0
@@ -158,6 +165,14 @@ class PhysicsConfig:
             raise ValueError(f"ground_friction_directions: must be 2 or 4, got {self.ground_friction_directions!r}")
         if not isinstance(self.ground_friction_hard, bool):
             raise ValueError(f"ground_friction_hard: must be True or False, got {self.ground_friction_hard!r}")
+        if self.ground_friction_timeconst is not None:
+            value = self.ground_friction_timeconst
+            if not self.ground_friction_hard:
+                raise ValueError("ground_friction_timeconst: only applies with ground_friction_hard=True")
+            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+                    and value >= 2.0):
+                raise ValueError(
+                    f"ground_friction_timeconst: must be at least 2 timesteps (MuJoCo's stability limit), got {value!r}")
         if self.condim not in (1, 3):
             raise ValueError(f"condim: must be 1 or 3, got {self.condim}")
         if self.contact_friction < 0:
@@ -201,20 +216,25 @@ class PhysicsConfig:
                 raise ValueError(f"physics: expected FIELD=VALUE[,FIELD=VALUE...], got {item!r} in {text!r}")
             if name not in fields:
                 raise ValueError(f"physics: unknown field {name!r}; fields: {', '.join(fields)}")
-            current = getattr(base, name)
+            # The field's declared type (a string: this module uses postponed annotations).
+            kind = str(fields[name].type)
+            optional = "None" in kind
             try:
-                if isinstance(current, bool):
-                    raise TypeError
-                if isinstance(current, tuple):
+                if optional and value == "None":
+                    parsed = None
+                elif kind.startswith("bool"):
+                    parsed = {"true": True, "false": False}[value.lower()]
+                elif kind.startswith("tuple"):
                     parsed = tuple(float(v) for v in value.split(":"))
-                elif isinstance(current, int) or (current is None and name.startswith("max_")):
-                    parsed = None if value == "None" else int(value)
-                elif isinstance(current, float):
+                elif kind.startswith("int"):
+                    parsed = int(value)
+                elif kind.startswith("float"):
                     parsed = float(value)
                 else:
                     parsed = value
-            except (TypeError, ValueError):
-                raise ValueError(f"physics: {name}={value!r} is not a valid {type(current).__name__}") from None
+            except (KeyError, ValueError):
+                expected = kind.replace(" | None", " or None")
+                raise ValueError(f"physics: {name}={value!r} is not a valid {expected}") from None
             changes[name] = parsed
         try:
             return dataclasses.replace(base, **changes)
@@ -300,16 +320,28 @@ class PushInfo:
 
 @dataclasses.dataclass(frozen=True)
 class Layout:
-    """What fixes the compiled model: object shapes, obstacle count, workspace, pusher."""
+    """What fixes the compiled model: object shapes, obstacle count, workspace, pusher.
+
+    ``pusher_margin``: how far the pusher may move beyond the workspace's edges
+    (`scene.PusherSpec.margin`; the MJCF has no walls, so it only changes `path_blocked`).
+    """
 
     shapes: tuple[str, ...]
     num_obstacles: int
     workspace: tuple[float, float]
     pusher_half_extents: tuple[float, float]
+    pusher_margin: float = 0.0
 
     @classmethod
     def of(cls, spec: SceneSpec) -> "Layout":
-        return cls(spec.shapes, len(spec.obstacles), spec.workspace, spec.pusher.half_extents)
+        return cls(spec.shapes, len(spec.obstacles), spec.workspace, spec.pusher.half_extents,
+                   float(spec.pusher.margin))
+
+    @property
+    def pusher_region(self) -> tuple[float, float]:
+        """``(width, height)`` of the centred region the pusher must stay in."""
+        w, h = self.workspace
+        return (w + 2 * self.pusher_margin, h + 2 * self.pusher_margin)
 
 
 def _mean_radius(shape: str) -> float:
@@ -385,7 +417,9 @@ def build_mjcf(layout: Layout, physics: PhysicsConfig) -> str:
         "    </body>",
     ]
     # The ground friction rows' impedance: MuJoCo's soft default, or the contacts' stiff one.
-    hard = f' solreffriction="{contact_solref}" solimpfriction="{contact_solimp}"' if p.ground_friction_hard else ""
+    friction_tc = tc if p.ground_friction_timeconst is None else p.ground_friction_timeconst * p.timestep
+    friction_solref = f"{friction_tc} {p.contact_dampratio}"
+    hard = f' solreffriction="{friction_solref}" solimpfriction="{contact_solimp}"' if p.ground_friction_hard else ""
     tendons = []
     for i, shape in enumerate(layout.shapes):
         area = scene_lib.shape_area(shape)
@@ -585,7 +619,8 @@ def pusher_path(start: jax.Array, end: jax.Array, fractions: jax.Array) -> jax.A
 
 
 def path_blocked(world: World, arrays: SceneArrays, pusher_pose: jax.Array, action: jax.Array) -> jax.Array:
-    """True if the pusher's own motion would leave the workspace or enter an obstacle.
+    """True if the pusher's own motion would leave its region (the workspace, widened by
+    ``layout.pusher_margin``) or enter an obstacle.
 
     The path is checked at every substep position (at most 3.1 mm apart for 16 or more
     substeps, well below the smallest obstacle side), which is what the simulation would do.
@@ -595,7 +630,7 @@ def path_blocked(world: World, arrays: SceneArrays, pusher_pose: jax.Array, acti
     poses = pusher_path(pusher_pose, end, fractions)
     half = jnp.asarray(world.layout.pusher_half_extents)
     rects = jax.vmap(rect_vertices, in_axes=(0, None))(poses, half)  # [S, 4, 2]
-    outside = ~_inside(rects, world.layout.workspace)
+    outside = ~_inside(rects, world.layout.pusher_region)
     if world.num_obstacles == 0:
         return outside
     obstacles = obstacle_footprints(arrays)

@@ -10,8 +10,11 @@ import pytest
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
 import failures  # noqa: E402
 import planning_speed  # noqa: E402
+import search_probe  # noqa: E402
+import wall_trap  # noqa: E402
 
-from pushsort_jax import episode  # noqa: E402
+from pushsort_jax import episode, mcts  # noqa: E402
+from pushsort_jax import world as world_lib  # noqa: E402
 
 
 @pytest.mark.parametrize("flags, expected", [
@@ -79,3 +82,23 @@ def test_largest_within_keeps_planning_models_apart():
     fits = planning_speed.largest_within(rows, 2.16)
     assert fits[("mujoco", 1, 8)]["iterations"] == 500
     assert fits[("mujoco[push_steps=12,settle_steps=2]", 1, 8)]["iterations"] == 1000
+
+
+def test_edge_gaps_of_straight_and_turned_cubes():
+    """A cube of half side h at (x, y, yaw) lies h (|cos| + |sin|) of yaw from its centre along x and y."""
+    h = 0.0125
+    poses = np.array([[0.2, 0.0, 0.0], [0.0, -0.23, 0.0], [0.2, 0.0, np.pi / 4], [0.0, 0.0, np.pi / 2]])
+    gaps = wall_trap.edge_gaps(poses, (0.5, 0.5), h)
+    np.testing.assert_allclose(gaps, [0.05 - h, 0.02 - h, 0.05 - h * np.sqrt(2), 0.25 - h], atol=1e-12)
+
+
+def test_search_probe_variants():
+    config = episode.PlannerConfig(planner=mcts.MCTSConfig(max_iterations=500, num_leaves=8))
+    physics = world_lib.PhysicsConfig()
+    search, margin, phys = search_probe.parse_variant("leaves=1,depth=6,margin=0.05,physics=push_steps:12", config, physics)
+    assert (search.num_leaves, search.rollout_depth, search.max_iterations) == (1, 6, 500)
+    assert margin == 0.05 and phys.push_steps == 12 and phys.settle_steps == physics.settle_steps
+    assert search_probe.parse_variant("base", config, physics) == (config.planner, 0.0, physics)
+    for bad, message in [("leaves=x", "leaves=x"), ("speed=2", "unknown key 'speed'"), ("physics=push_steps:0", "push_steps")]:
+        with pytest.raises(ValueError, match=f"--variants: .*{message}"):
+            search_probe.parse_variant(bad, config, physics)

@@ -85,3 +85,29 @@ def test_a_trials_friction_scale_scales_the_tendons_too():
     model = mujoco_c.trial_model(world, arrays)
     np.testing.assert_allclose(model.tendon_frictionloss, LIMIT * math.pi / 8 * np.array([2.0, 2.0, 0.5, 0.5]), rtol=1e-6)
     np.testing.assert_allclose(model.dof_frictionloss[3:5], LIMIT * math.pi / 8 * 2.0, rtol=1e-6)
+
+
+def test_firm_friction_holds_within_a_millimetre_with_mujocos_default_time_constant():
+    firm = world_lib.PhysicsConfig(ground_friction_hard=True, ground_friction_timeconst=4.0)
+    model = world_lib.make_world(SPEC, firm).mj_model
+    # The friction rows (the objects' dofs) get 4 timesteps, the contacts keep 2.
+    np.testing.assert_allclose(model.dof_solref[3:, 0], 4 * firm.timestep)
+    np.testing.assert_allclose(model.geom_solref[:, 0], firm.contact_timeconst * firm.timestep)
+    crept, _ = slide(firm, 0.5 * LIMIT, 0.0)
+    stiff, _ = slide(world_lib.PhysicsConfig(ground_friction_hard=True), 0.5 * LIMIT, 0.0)
+    soft, _ = slide(world_lib.PhysicsConfig(), 0.5 * LIMIT, 0.0)
+    # The creep is the impedance's (solimp): 1.0 mm against 0.5 mm at 2 timesteps and 10 mm soft.
+    assert stiff < crept < 1.5e-3 < 5e-3 < soft
+    moved, direction = slide(firm, 1.1 * LIMIT, 0.0)
+    assert moved > 0.02 and abs(direction) < 2.0
+
+
+@pytest.mark.parametrize("fields, message", [
+    (dict(ground_friction_timeconst=4.0), "only applies with ground_friction_hard"),
+    (dict(ground_friction_hard=True, ground_friction_timeconst=1.5), "at least 2 timesteps"),
+    (dict(ground_friction_hard=True, ground_friction_timeconst=math.nan), "at least 2 timesteps"),
+    (dict(ground_friction_hard=True, ground_friction_timeconst=True), "at least 2 timesteps"),
+])
+def test_a_bad_friction_time_constant_is_refused_by_name(fields, message):
+    with pytest.raises(ValueError, match=f"ground_friction_timeconst: .*{message}"):
+        world_lib.PhysicsConfig(**fields)

@@ -138,3 +138,28 @@ def test_planning_physics_is_checked_and_hashed_only_when_set():
         return Experiment("x", "", (Task("t", SceneDistribution(num_objects=4)),), (Method("m", planner),))
 
     assert exp(plain).digest("mujoco") != exp(cheap).digest("mujoco")
+
+
+@pytest.mark.parametrize("text", [
+    "push_steps=12,settle_steps=2",
+    "timestep=0.01,push_steps=9,settle_steps=1,solver_iterations=8,ls_iterations=8",
+    "ground_friction_hard=True,ground_friction_timeconst=4.0,ground_friction_directions=4",
+    "contact_solimp=0.9:0.95:0.001,cone=elliptic,max_geom_pairs=64",
+])
+def test_physics_overrides_read_back_as_the_same_config(text):
+    """`PhysicsConfig.parse` reads every field type that `overrides` writes (bool, int, float,
+    float or None, tuple, str), so a model printed by `pushsort solve` can be given back to it."""
+    config = world_lib.PhysicsConfig.parse(text)
+    assert world_lib.PhysicsConfig.parse(config.overrides()) == config
+    assert config.overrides() != "exact"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("ground_friction_hard=yes", "ground_friction_hard='yes' is not a valid bool"),
+    ("ground_friction_hard=True,ground_friction_timeconst=x", "is not a valid float or None"),
+    ("max_geom_pairs=many", "max_geom_pairs='many' is not a valid int or None"),
+    ("ground_friction_timeconst=4", "ground_friction_timeconst: only applies with ground_friction_hard"),
+])
+def test_bad_physics_overrides_name_the_field(text, message):
+    with pytest.raises(ValueError, match=message):
+        world_lib.PhysicsConfig.parse(text)

@@ -65,6 +65,21 @@ def test_warp_agrees_with_c_on_dense_scenes_with_obstacles(warp_and_c):
     assert pusher.max() < FIDELITY_TOL, pusher.max()
 
 
+def test_warp_agrees_with_c_with_firm_ground_friction(scenes, dense):
+    """Hard ground friction at MuJoCo's default time constant (`PhysicsConfig.ground_friction_timeconst`
+    4): the same pushes, the same tolerance. (At 2 timesteps one of these pushes bifurcates.)"""
+    firm = P.make_world(scenes[0], W.PhysicsConfig(ground_friction_hard=True, ground_friction_timeconst=4.0))
+    specs, actions, friction = dense
+    args = _batch(specs, actions, friction)
+    run = lambda push: jax.device_get(jax.jit(jax.vmap(functools.partial(push, firm)))(*args))
+    (w_new, w_info), (c_new, c_info) = run(warp_engine.push), run(mujoco_c.push)
+    np.testing.assert_array_equal(w_info.valid, c_info.valid)
+    kept = np.asarray(c_info.valid)
+    assert kept.sum() >= 4
+    diff = np.abs(np.asarray(w_new.object_poses)[kept, :, :2] - np.asarray(c_new.object_poses)[kept, :, :2])
+    assert diff.max() < FIDELITY_TOL, diff.max()
+
+
 def test_trials_times_leaves_is_one_simulation_call(world, scenes):
     """vmap over trials of a vmap over leaves, as the search does: ONE Warp call per substep
     over all trials x leaves worlds, with a contact buffer sized for all of them."""

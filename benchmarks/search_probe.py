@@ -1,0 +1,122 @@
+"""How much improvement each search variant finds from the same states: IsTrapped's quantity
+(g_hat - g(x)) / |g(x)| (Sec. V-B), measured directly instead of through whole trials.
+
+Reads the trajectories that `benchmarks/failures.py` keeps (``trajectories.npz``) and searches the
+states of ``--steps`` of its first trial again, ``--keys`` PRNG keys each, once per variant, on the
+MuJoCo C engine. A variant is ``base`` (the trial's own search: its config's method) or
+comma-separated changes of it: ``leaves=K``, ``iterations=N``, ``depth=D`` (the search), ``margin=M``
+(`scene.PusherSpec.margin`, m) and ``physics=FIELD:VALUE`` (one `world.PhysicsConfig` field).
+Every variant searches the same states with the same keys, so the comparison is paired.
+
+    python benchmarks/search_probe.py benchmarks/results/failures_table1_20x2_cpu \
+        --steps 24 32 40 48 56 64 72 80 88 96 104 --keys 3 --variants base leaves=1 margin=0.05 \
+        --json benchmarks/results/search_probe_table1_20x2_seed17.json
+
+Prints each variant's improvements per state, their median and how many fall under nu.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+import failures  # noqa: E402
+from pushsort_jax import engines, episode, mcts  # noqa: E402
+from pushsort_jax import scene as scene_lib  # noqa: E402
+from pushsort_jax import world as world_lib  # noqa: E402
+
+
+def parse_variant(text: str, config: episode.PlannerConfig, physics: world_lib.PhysicsConfig):
+    """``(search config, pusher margin, physics)`` of a variant; a ValueError names a bad part."""
+    search, margin = config.planner, 0.0
+    if text == "base":
+        return search, margin, physics
+    for part in text.split(","):
+        key, _, value = part.partition("=")
+        try:
+            if key == "leaves":
+                search = dataclasses.replace(search, num_leaves=int(value))
+            elif key == "iterations":
+                search = dataclasses.replace(search, max_iterations=int(value), min_iterations=None)
+            elif key == "depth":
+                search = dataclasses.replace(search, rollout_depth=int(value))
+            elif key == "margin":
+                margin = float(value)
+            elif key == "physics":
+                physics = world_lib.PhysicsConfig.parse(value.replace(":", "="), physics)
+            else:
+                raise ValueError(f"unknown key {key!r} (leaves, iterations, depth, margin, physics)")
+        except ValueError as err:
+            raise ValueError(f"--variants: {text!r}: {err}") from None
+    return search, margin, physics
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("folder", help="a benchmarks/failures.py output folder (with trajectories.npz)")
+    p.add_argument("--steps", type=int, nargs="+", required=True, help="actions of the trial whose states to search")
+    p.add_argument("--keys", type=int, default=3, help="PRNG keys per state (default 3)")
+    p.add_argument("--variants", nargs="+", default=["base"])
+    p.add_argument("--nu", type=float, default=0.05)
+    p.add_argument("--json", default=None)
+    args = p.parse_args()
+    data, meta, exp, task, method = failures.load_kept(args.folder)
+    if not isinstance(method.planner.planner, mcts.MCTSConfig):
+        sys.exit(f"search_probe.py: {meta['method']} is not MCTS")
+    steps = int(data["step"][0])
+    bad = [t for t in args.steps if not 0 <= t < steps]
+    if bad:
+        sys.exit(f"search_probe.py: error: --steps: {bad} outside the trial's 0..{steps - 1}")
+    seed = meta["seeds"][0]
+    spec0 = scene_lib.sample_scene(task.scene, seed=seed)
+    _, push = engines.resolve_engine("mujoco")
+    physics0 = task.physics or exp.physics
+    print(f"{meta['config']} | {meta['task']} | {meta['method']}, seed {seed}: {len(args.steps)} states x {args.keys} keys "
+          f"per variant (MuJoCo C, {jax.devices()[0].platform})")
+    report = dict(meta=meta, steps=args.steps, keys=args.keys, nu=args.nu, variants={})
+    for text in args.variants:
+        try:
+            search_config, margin, physics = parse_variant(text, method.planner, physics0)
+        except ValueError as err:
+            sys.exit(f"search_probe.py: error: {err}")
+        spec = dataclasses.replace(spec0, pusher=dataclasses.replace(spec0.pusher, margin=margin))
+        world = world_lib.cached_world(world_lib.Layout.of(spec), physics)
+        model = episode.search_model(world, world_lib.scene_arrays(spec), push, num_classes=spec.num_classes,
+                                     lam=method.planner.lam)
+        search = jax.jit(jax.vmap(lambda key, s: mcts.search(model, search_config, key, s).improvement,
+                                  in_axes=(0, None)))
+        t0 = time.perf_counter()
+        rows = []
+        for t in args.steps:
+            state = world_lib.WorldState(object_poses=jnp.asarray(data["object_poses"][0, t]),
+                                         pusher_pose=jnp.asarray(data["pusher_poses"][0, t]))
+            # The same keys for every variant: fold the step into one base key.
+            keys = jax.random.split(jax.random.fold_in(jax.random.key(0), t), args.keys)
+            rows.append([float(v) for v in np.asarray(search(keys, state))])
+        flat = np.array(rows).ravel()
+        summary = dict(improvements=rows, median=float(np.median(flat)), below_nu=int((flat < args.nu).sum()),
+                       searches=int(flat.size), seconds=time.perf_counter() - t0)
+        report["variants"][text] = summary
+        print(f"{text}: median {summary['median']:.3f}, under nu {args.nu:g}: {summary['below_nu']}/{flat.size} "
+              f"({summary['seconds']:.0f} s)")
+        for t, row in zip(args.steps, rows):
+            print(f"  step {t:4d} (recorded {data['improvements'][0, t]:.3f}): {' '.join(f'{v:.3f}' for v in row)}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=1)
+        print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()

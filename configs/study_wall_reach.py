@@ -1,0 +1,32 @@
+"""Issue 25's fourth screen: a pusher that may reach past the workspace's edges.
+
+The trapped trials' pictures (benchmarks/results/README.md, issue 25) show cubes pushed against a
+workspace edge early, while the classes are still mixed, and a cluster of the other class formed
+around them there. A pusher confined to the workspace, like the objects, can never get between
+such a cube and the edge: the cube lies closer to the edge than the pusher (2 cm) is thick, so
+no push moves it inwards, and IsTrapped fires. The workspace is where the objects must stay (the
+paper's real-robot failures are cubes pushed out of it); there is no wall, and the paper does not
+confine the pusher to it. `scene.SceneDistribution.pusher_margin` lets the pusher move up to that
+far beyond the edges (the objects still may not).
+
+Algorithm 1 as written (trap test on, nu = 0.05), Table I's "Ours" (n_max 500, K 8, d_max 3), 20
+cubes of 2 classes, the same scenes and seeds as study_friction (the margin changes no scene).
+"""
+
+from pushsort_jax.configs._common import methods
+from pushsort_jax.experiment import Experiment, Task
+from pushsort_jax.scene import SceneDistribution
+from pushsort_jax.world import PhysicsConfig
+
+EXPERIMENT = Experiment(
+    name="study_wall_reach",
+    description="Algorithm 1 as written (trap test on, nu 0.05): Table I's Ours, n_max 500, K 8, d_max 3, 20 cubes x 2 "
+                "classes, the pusher free to move 5 cm past the workspace's edges",
+    tasks=(
+        Task("20 x 2 hard, pusher margin 5 cm", SceneDistribution(num_objects=20, num_classes=2, pusher_margin=0.05),
+             physics=PhysicsConfig(ground_friction_hard=True)),
+        Task("20 x 2 default, pusher margin 5 cm", SceneDistribution(num_objects=20, num_classes=2, pusher_margin=0.05)),
+    ),
+    methods=methods(("Ours",), use_trap_test=True),
+    batch_size=16,
+)
