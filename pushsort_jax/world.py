@@ -216,8 +216,10 @@ class PhysicsConfig:
                 raise ValueError(f"physics: expected FIELD=VALUE[,FIELD=VALUE...], got {item!r} in {text!r}")
             if name not in fields:
                 raise ValueError(f"physics: unknown field {name!r}; fields: {', '.join(fields)}")
-            # The field's declared type (a string: this module uses postponed annotations).
-            kind = str(fields[name].type)
+            # The field's declared type, as written ("float | None"): a string under postponed
+            # annotations, else the class (its name) or a union (its str).
+            declared = fields[name].type
+            kind = declared if isinstance(declared, str) else getattr(declared, "__name__", str(declared))
             optional = "None" in kind
             try:
                 if optional and value == "None":
