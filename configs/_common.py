@@ -2,7 +2,7 @@
 with an underscore are skipped by `experiment.available_configs`)."""
 
 from pushsort_jax import baselines, episode
-from pushsort_jax.experiment import Method, PaperResult, Task
+from pushsort_jax.experiment import Experiment, Method, PaperResult, Task
 from pushsort_jax.scene import SceneDistribution
 
 
@@ -22,3 +22,11 @@ def methods(names, *, iterations=500, num_leaves=8, max_steps=1000, **planner):
 def paper_cells(rows):
     """``{(task, method): PaperResult}`` from ``(task, method, success %, steps, sem)`` rows."""
     return {(t, m): PaperResult(s / 100, mean, sem) for t, m, s, mean, sem in rows}
+
+
+def algorithm1_screen(name, description, tasks, **method_options):
+    """One of issue 25's screens: Algorithm 1 as written (the trap test on, nu = 0.05) as Table I's
+    "Ours" (n_max 500, K 8, d_max 3; ``method_options`` go to `methods`), one task per setting
+    tried, batch 16, so that every row runs the same seeds as the others."""
+    return Experiment(name=name, description=description, tasks=tuple(tasks),
+                      methods=methods(("Ours",), use_trap_test=True, **method_options), batch_size=16)

@@ -11,8 +11,8 @@ row at the same batch shape is Table I's "Ours" cut at nu = 0.05 (`evaluate.with
 exact), so `eval_table1_cpu/` already holds it for seeds 0-98.
 """
 
-from pushsort_jax.configs._common import methods
-from pushsort_jax.experiment import Experiment, Task
+from pushsort_jax.configs._common import algorithm1_screen
+from pushsort_jax.experiment import Task
 from pushsort_jax.scene import SceneDistribution
 from pushsort_jax.world import PhysicsConfig
 
@@ -35,11 +35,9 @@ TASKS = (
     _task("packing 0.60", packing=0.60),
 )
 
-EXPERIMENT = Experiment(
-    name="study_fidelity",
-    description="Algorithm 1 as written (trap test on, nu 0.05): Table I's Ours, n_max 500, K 8, d_max 3, on "
-                "20 cubes x 2 classes with one physics or scene setting changed per row",
-    tasks=TASKS,
-    methods=methods(("Ours",), use_trap_test=True),
-    batch_size=16,
+EXPERIMENT = algorithm1_screen(
+    "study_fidelity",
+    "Algorithm 1 as written (trap test on, nu 0.05): Table I's Ours, n_max 500, K 8, d_max 3, on "
+    "20 cubes x 2 classes with one physics or scene setting changed per row",
+    TASKS,
 )

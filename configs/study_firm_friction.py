@@ -15,22 +15,20 @@ as written (trap test on, nu = 0.05), Table I's "Ours" (n_max 500, K 8, d_max 3)
 classes, the same scenes and seeds as study_friction.
 """
 
-from pushsort_jax.configs._common import methods
-from pushsort_jax.experiment import Experiment, Task
+from pushsort_jax.configs._common import algorithm1_screen
+from pushsort_jax.experiment import Task
 from pushsort_jax.scene import SceneDistribution
 from pushsort_jax.world import PhysicsConfig
 
 _FIRM = PhysicsConfig(ground_friction_hard=True, ground_friction_timeconst=4.0)
 
-EXPERIMENT = Experiment(
-    name="study_firm_friction",
-    description="Algorithm 1 as written (trap test on, nu 0.05): Table I's Ours, n_max 500, K 8, d_max 3, 20 cubes x 2 "
-                "classes, firm ground friction (hard, time constant 4 timesteps), with and without a 5 cm pusher margin",
-    tasks=(
+EXPERIMENT = algorithm1_screen(
+    "study_firm_friction",
+    "Algorithm 1 as written (trap test on, nu 0.05): Table I's Ours, n_max 500, K 8, d_max 3, 20 cubes x 2 "
+    "classes, firm ground friction (hard, time constant 4 timesteps), with and without a 5 cm pusher margin",
+    (
         Task("20 x 2 firm, pusher margin 5 cm", SceneDistribution(num_objects=20, num_classes=2, pusher_margin=0.05),
              physics=_FIRM),
         Task("20 x 2 firm", SceneDistribution(num_objects=20, num_classes=2), physics=_FIRM),
     ),
-    methods=methods(("Ours",), use_trap_test=True),
-    batch_size=16,
 )

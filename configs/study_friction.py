@@ -17,24 +17,22 @@ One task per model, the same scenes and seeds (Table I's); the method is Table I
 "Ours" cut at nu = 0.05, exactly (`evaluate.with_trap_test`), which `eval_table1_cpu/` holds.
 """
 
-from pushsort_jax.configs._common import methods
-from pushsort_jax.experiment import Experiment, Task
+from pushsort_jax.configs._common import algorithm1_screen
+from pushsort_jax.experiment import Task
 from pushsort_jax.scene import SceneDistribution
 from pushsort_jax.world import PhysicsConfig
 
 _SCENE = SceneDistribution(num_objects=20, num_classes=2)
 
-EXPERIMENT = Experiment(
-    name="study_friction",
-    description="Algorithm 1 as written (trap test on, nu 0.05): Table I's Ours, n_max 500, K 8, d_max 3, on 20 cubes "
-                "x 2 classes, the ground friction soft or hard, square or isotropic",
-    tasks=(
+EXPERIMENT = algorithm1_screen(
+    "study_friction",
+    "Algorithm 1 as written (trap test on, nu 0.05): Table I's Ours, n_max 500, K 8, d_max 3, on 20 cubes "
+    "x 2 classes, the ground friction soft or hard, square or isotropic",
+    (
         Task("20 x 2, default (soft, square)", _SCENE),
         Task("20 x 2, hard ground friction", _SCENE, physics=PhysicsConfig(ground_friction_hard=True)),
         Task("20 x 2, hard isotropic ground friction", _SCENE,
              physics=PhysicsConfig(ground_friction_hard=True, ground_friction_directions=4)),
         Task("20 x 2, isotropic ground friction", _SCENE, physics=PhysicsConfig(ground_friction_directions=4)),
     ),
-    methods=methods(("Ours",), use_trap_test=True),
-    batch_size=16,
 )

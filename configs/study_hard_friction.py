@@ -8,8 +8,8 @@ for every row (the scene rows draw other scenes for them). The base row is study
 "hard ground friction" (the same planner, scenes and physics).
 """
 
-from pushsort_jax.configs._common import methods
-from pushsort_jax.experiment import Experiment, Task
+from pushsort_jax.configs._common import algorithm1_screen
+from pushsort_jax.experiment import Task
 from pushsort_jax.scene import SceneDistribution
 from pushsort_jax.world import PhysicsConfig
 
@@ -20,17 +20,15 @@ def _task(name, physics=None, **scene):
                 physics=PhysicsConfig(**physics))
 
 
-EXPERIMENT = Experiment(
-    name="study_hard_friction",
-    description="Algorithm 1 as written (trap test on, nu 0.05): Table I's Ours, n_max 500, K 8, d_max 3, 20 cubes x 2 "
-                "classes, hard ground friction, one more setting changed per row",
-    tasks=(
+EXPERIMENT = algorithm1_screen(
+    "study_hard_friction",
+    "Algorithm 1 as written (trap test on, nu 0.05): Table I's Ours, n_max 500, K 8, d_max 3, 20 cubes x 2 "
+    "classes, hard ground friction, one more setting changed per row",
+    (
         _task("hinge armature 1x", dict(hinge_armature_ratio=1.0)),
         _task("contact friction 0.8", dict(contact_friction=0.8)),
         _task("contact friction 0.2", dict(contact_friction=0.2)),
         _task("packing 0.30", packing=0.30),
         _task("packing 0.60", packing=0.60),
     ),
-    methods=methods(("Ours",), use_trap_test=True),
-    batch_size=16,
 )

@@ -12,21 +12,19 @@ gain, `world.PhysicsConfig.ground_friction_hard`). The K = 8 rows on the same se
 ("20 x 2, hard ground friction").
 """
 
-from pushsort_jax.configs._common import methods
-from pushsort_jax.experiment import Experiment, Task
+from pushsort_jax.configs._common import algorithm1_screen
+from pushsort_jax.experiment import Task
 from pushsort_jax.scene import SceneDistribution
 from pushsort_jax.world import PhysicsConfig
 
 _SCENE = SceneDistribution(num_objects=20, num_classes=2)
 
-EXPERIMENT = Experiment(
-    name="study_sequential",
-    description="Algorithm 1 as written (trap test on, nu 0.05): Table I's Ours with sequential MCTS (K 1), n_max 500, "
-                "d_max 3, 20 cubes x 2 classes, hard ground friction and the default physics",
-    tasks=(
+EXPERIMENT = algorithm1_screen(
+    "study_sequential",
+    "Algorithm 1 as written (trap test on, nu 0.05): Table I's Ours with sequential MCTS (K 1), n_max 500, "
+    "d_max 3, 20 cubes x 2 classes, hard ground friction and the default physics",
+    (
         Task("20 x 2 hard, K 1", _SCENE, physics=PhysicsConfig(ground_friction_hard=True)),
         Task("20 x 2 default, K 1", _SCENE),
-    ),
-    methods=methods(("Ours",), num_leaves=1, use_trap_test=True),
-    batch_size=16,
+    ), num_leaves=1,
 )

@@ -13,20 +13,18 @@ Algorithm 1 as written (trap test on, nu = 0.05), Table I's "Ours" (n_max 500, K
 cubes of 2 classes, the same scenes and seeds as study_friction (the margin changes no scene).
 """
 
-from pushsort_jax.configs._common import methods
-from pushsort_jax.experiment import Experiment, Task
+from pushsort_jax.configs._common import algorithm1_screen
+from pushsort_jax.experiment import Task
 from pushsort_jax.scene import SceneDistribution
 from pushsort_jax.world import PhysicsConfig
 
-EXPERIMENT = Experiment(
-    name="study_wall_reach",
-    description="Algorithm 1 as written (trap test on, nu 0.05): Table I's Ours, n_max 500, K 8, d_max 3, 20 cubes x 2 "
-                "classes, the pusher free to move 5 cm past the workspace's edges",
-    tasks=(
+EXPERIMENT = algorithm1_screen(
+    "study_wall_reach",
+    "Algorithm 1 as written (trap test on, nu 0.05): Table I's Ours, n_max 500, K 8, d_max 3, 20 cubes x 2 "
+    "classes, the pusher free to move 5 cm past the workspace's edges",
+    (
         Task("20 x 2 hard, pusher margin 5 cm", SceneDistribution(num_objects=20, num_classes=2, pusher_margin=0.05),
              physics=PhysicsConfig(ground_friction_hard=True)),
         Task("20 x 2 default, pusher margin 5 cm", SceneDistribution(num_objects=20, num_classes=2, pusher_margin=0.05)),
     ),
-    methods=methods(("Ours",), use_trap_test=True),
-    batch_size=16,
 )
