@@ -83,7 +83,8 @@ def fmt(x, digits=1):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--base", required=True, help="FOLDER|TASK|METHOD of the baseline cell")
-    p.add_argument("--cell", nargs="+", required=True, help="FOLDER|TASK|METHOD of each variant")
+    # "extend": `--cell A B` and `--cell A --cell B` both keep every cell (a plain nargs="+" kept only the last flag's).
+    p.add_argument("--cell", nargs="+", action="extend", required=True, help="FOLDER|TASK|METHOD of each variant")
     p.add_argument("--nu", type=float, default=None, help="cut trap-off cells at this nu (the paper's: 0.05)")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)

@@ -13,6 +13,12 @@ Every variant searches the same states with the same keys, so the comparison is 
         --json benchmarks/results/search_probe_table1_20x2_seed17.json
 
 Prints each variant's improvements per state, their median and how many fall under nu.
+``--exhaustive D`` also simulates every one of the 10^D action sequences of D pushes from each state
+(invalid pushes end a sequence, as in a rollout) and prints the best improvement any of them reaches:
+what a perfect search of depth D could report to IsTrapped.
+
+    python benchmarks/search_probe.py benchmarks/results/failures_table1_20x2_cpu --steps 32 48 80 \
+        --keys 1 --variants base --exhaustive 3
 """
 
 from __future__ import annotations
@@ -62,6 +68,27 @@ def parse_variant(text: str, config: episode.PlannerConfig, physics: world_lib.P
     return search, margin, physics
 
 
+def exhaustive_best(step_fn, reward, state, depth: int, num_actions: int) -> list[float]:
+    """The best reward reached within 1, 2, ..., ``depth`` pushes over every action sequence.
+
+    ``step_fn`` is a vmapped `mcts.SearchModel.step` (states ``[B]``, actions ``[B]`` -> transition);
+    a sequence ends at its first invalid push, whose state does not count. Returns ``depth``
+    floats, each the maximum over all sequences of at most that many pushes (so non-decreasing).
+    """
+    states = jax.tree.map(lambda a: a[None], state)
+    alive = np.ones(1, bool)
+    best, out = float(reward), []
+    for _ in range(depth):
+        repeat = jax.tree.map(lambda a: jnp.repeat(a, num_actions, axis=0), states)
+        transition = step_fn(repeat, jnp.tile(jnp.arange(num_actions), alive.shape[0]))
+        alive = np.repeat(alive, num_actions) & np.asarray(transition.valid)
+        if alive.any():
+            best = max(best, float(np.asarray(transition.reward)[alive].max()))
+        out.append(best)
+        states = transition.state
+    return out
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("folder", help="a benchmarks/failures.py output folder (with trajectories.npz)")
@@ -69,8 +96,12 @@ def main():
     p.add_argument("--keys", type=int, default=3, help="PRNG keys per state (default 3)")
     p.add_argument("--variants", nargs="+", default=["base"])
     p.add_argument("--nu", type=float, default=0.05)
+    p.add_argument("--exhaustive", type=int, default=0, metavar="D",
+                   help="also try every sequence of up to D pushes (10^D of them) from each state")
     p.add_argument("--json", default=None)
     args = p.parse_args()
+    if not 0 <= args.exhaustive <= 4:
+        sys.exit(f"search_probe.py: error: --exhaustive: 0 to 4 pushes (10^D sequences), got {args.exhaustive}")
     data, meta, exp, task, method = failures.load_kept(args.folder)
     if not isinstance(method.planner.planner, mcts.MCTSConfig):
         sys.exit(f"search_probe.py: {meta['method']} is not MCTS")
@@ -112,6 +143,22 @@ def main():
               f"({summary['seconds']:.0f} s)")
         for t, row in zip(args.steps, rows):
             print(f"  step {t:4d} (recorded {data['improvements'][0, t]:.3f}): {' '.join(f'{v:.3f}' for v in row)}")
+    if args.exhaustive:
+        world = world_lib.cached_world(world_lib.Layout.of(spec0), physics0)
+        model = episode.search_model(world, world_lib.scene_arrays(spec0), push, num_classes=spec0.num_classes,
+                                     lam=method.planner.lam)
+        step_fn = jax.jit(jax.vmap(model.step))
+        report["exhaustive"] = {}
+        print(f"exhaustive: every sequence of up to {args.exhaustive} pushes (the trial's own physics)")
+        for t in args.steps:
+            state = world_lib.WorldState(object_poses=jnp.asarray(data["object_poses"][0, t]),
+                                         pusher_pose=jnp.asarray(data["pusher_poses"][0, t]))
+            g0 = float(model.reward(state))
+            best = exhaustive_best(step_fn, g0, state, args.exhaustive, world_lib.NUM_ACTIONS)
+            gains = [float(mcts.relative_improvement(jnp.float32(b), jnp.float32(g0))) for b in best]
+            report["exhaustive"][str(t)] = gains
+            print(f"  step {t:4d} (recorded {data['improvements'][0, t]:.3f}): best within 1..{args.exhaustive} pushes "
+                  f"{' '.join(f'{v:.3f}' for v in gains)}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=1)

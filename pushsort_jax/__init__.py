@@ -5,8 +5,9 @@ The public API; implementation modules sit behind it:
 * `scene`     - scene specs and random scene distributions (Sec. II, VI-A)
 * `world`     - MJCF, the actions and their validity (Sec. V-A)
 * `geometry`, `objective` - convex-hull distances, g(x) and Sorted(x) (Eq. 1-7)
-* `tree`, `mcts` - the search tree and batched-leaf MCTS (Sec. IV, V-C, Eq. 8-10); `Planner`,
-  the protocol that MCTS and the baselines satisfy
+* `tree`, `mcts` - the search tree and batched-leaf MCTS (Sec. IV, V-C, Eq. 8-10), root-parallel
+  trees (`RootParallelMCTS`, Sec. VI-E's threads); `Planner`, the protocol that MCTS and the
+  baselines satisfy
 * `episode`   - the closed loop of Algorithm 1 (Sec. V-B), one trial, vmappable
 * `baselines` - the other planners of Table I (Sec. VI-B)
 * `experiment`, `evaluate` - the experiments of Sec. VI: configs, batched sharded runs, summaries
@@ -21,7 +22,7 @@ from pushsort_jax.engines.mjx import push
 from pushsort_jax.episode import PlannerConfig, Problem, run_episode, solve
 from pushsort_jax.evaluate import batch_stats, run_batch
 from pushsort_jax.experiment import Experiment, Method, PaperResult, Task, load_experiment
-from pushsort_jax.mcts import MCTSConfig, Planner
+from pushsort_jax.mcts import MCTSConfig, Planner, RootParallelMCTS
 from pushsort_jax.objective import heuristic_reward, is_sorted
 from pushsort_jax.scene import (
     ObjectSpec,
@@ -58,6 +59,7 @@ __all__ = [
     "Planner",
     "PlannerConfig",
     "Problem",
+    "RootParallelMCTS",
     "Task",
     "batch_stats",
     "load_experiment",

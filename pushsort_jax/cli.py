@@ -296,7 +296,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None,
                    help="output directory (default runs/CONFIG); one run at a time: a folder another run writes to "
                         "is refused (exit status 4), and the same command continues once that run ends")
-    p.add_argument("--engine", default=None, help="physics engine: mjx, mujoco, warp or auto (default: the config's)")
+    p.add_argument("--engine", default=None, help="physics engine: mjx, mujoco, warp, box2d or auto (default: the config's)")
     p.add_argument("--batch-size", type=int, default=None,
                    help="lanes: trials that run at once; a finished trial's lane takes the next one (default: the config's)")
     p.add_argument("--segment-actions", type=int, default=8,

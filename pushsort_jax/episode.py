@@ -431,7 +431,7 @@ def versions() -> dict:
     import importlib.metadata as md
 
     out = {}
-    for name in ("pushsort_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "warp-lang", "numpy"):
+    for name in ("pushsort_jax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "warp-lang", "Box2D", "numpy"):
         try:
             out[name] = md.version(name)
         except md.PackageNotFoundError:

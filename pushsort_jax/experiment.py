@@ -108,7 +108,7 @@ class Experiment:
       trials: trials per cell (the paper: 100); ``pushsort eval --trials`` overrides it.
       paper: the paper's numbers, ``{(task name, method name): PaperResult}``.
       physics: the transition's settings.
-      engine: ``"auto"``, ``"mujoco"``, ``"mjx"`` or ``"warp"`` (see `engines`).
+      engine: ``"auto"``, ``"mujoco"``, ``"mjx"``, ``"warp"`` or ``"box2d"`` (see `engines`).
       batch_size: trials per compiled program (rounded up to a multiple of the device count).
     """
 

@@ -834,6 +834,88 @@ def search(
     )
 
 
+@dataclasses.dataclass(frozen=True)
+class RootParallelMCTS:
+    """Root-parallel MCTS: ``num_trees`` independent searches of one state, merged at the root.
+
+    The paper ran its MCTS "with 8 threads" (Sec. VI-E) without saying how the threads
+    shared the work. Root parallelisation is the reading in which every thread grows its own
+    tree with the full budget: ``num_trees`` searches of ``search`` (each ``n_max``
+    iterations, its own PRNG key), vmapped in one place here, so their pushes share every
+    engine call. The merged root:
+
+    * g_hat is the best reward any tree saw (IsTrapped, Sec. V-B, sees every thread's rollouts);
+    * per root action: the child exists if it does in any tree; its V_upper is the largest over
+      the trees (Eq. 8), its visits and returns are summed; the root's V_lower is the smallest;
+    * a* is the greedy action of Algorithm 1 on the merged children: the highest exploitation
+      term of Eq. (10) (``"max"``: V_upper; ``"avg"``: the mean return), then the most visits,
+      then the lowest index.
+
+    With ``num_trees=1`` this is `search` itself with the key ``split(key, 1)[0]``.
+
+    Attributes:
+      search: the search each tree runs (`MCTSConfig`; its ``variant`` must be ``"max"`` or
+        ``"avg"``, whose terms merge across trees; no tree reuse).
+      num_trees: T, the number of independent trees (the paper's threads).
+    """
+
+    search: MCTSConfig = MCTSConfig()
+    num_trees: int = 8
+
+    def __post_init__(self):
+        if not isinstance(self.search, MCTSConfig):
+            raise ValueError(f"search: expected an MCTSConfig, got {type(self.search).__name__}")
+        if not isinstance(self.num_trees, int) or isinstance(self.num_trees, bool) or self.num_trees < 1:
+            raise ValueError(f"num_trees: must be a positive int, got {self.num_trees!r}")
+        if self.search.variant not in ("max", "avg"):
+            raise ValueError(f"search.variant: root parallelisation merges 'max' or 'avg' trees, got {self.search.variant!r}")
+        if self.search.reuse_tree:
+            raise ValueError("search.reuse_tree: not with root parallelisation (each tree starts afresh)")
+
+    def init_memory(self, state: State, num_actions: int):
+        return ()
+
+    def plan(self, model: "SearchModel", key: jax.Array, state: State, memory, rollout_policy: "RolloutPolicy"):
+        """``a*, g_hat <- MCTS(x)`` of Algorithm 1 over ``num_trees`` trees."""
+        keys = jax.random.split(key, self.num_trees)
+        outs = jax.vmap(lambda k: search(model, self.search, k, state, rollout_policy))(keys)
+        return merge_roots(outs, self.search.variant), memory
+
+
+def merge_roots(outs: SearchOutput, variant: str) -> Plan:
+    """The `Plan` of T searches of one state (``outs``: a `SearchOutput` with a leading tree
+    axis), merged at the root as `RootParallelMCTS` describes."""
+    trees = outs.tree
+    root = tree_lib.ROOT
+    kids = trees.children[:, root]  # [T, A]
+    exists_t = kids >= 0
+    safe = jnp.where(exists_t, kids, root)
+    take = jax.vmap(lambda values, index: values[index])
+    upper_t = jnp.where(exists_t, take(trees.value_upper, safe), -jnp.inf)
+    visits_t = jnp.where(exists_t, take(trees.visit_count, safe), 0)
+    returns_t = jnp.where(exists_t, take(trees.return_sum, safe), 0.0)
+    exists = jnp.any(exists_t, axis=0)
+    visits = jnp.sum(visits_t, axis=0)
+    if variant == "max":
+        value = jnp.max(upper_t, axis=0)
+    else:
+        value = jnp.sum(returns_t, axis=0) / jnp.maximum(visits, 1).astype(jnp.float32)
+    low = jnp.min(jnp.where(trees.visit_count[:, root] > 0, trees.value_lower[:, root], jnp.inf))
+    high = jnp.max(trees.value_upper[:, root])
+    width = high - low
+    ok = width > 0
+    q = jnp.where(ok, (value - low) / jnp.where(ok, width, 1.0), 1.0)
+    q = jnp.where(exists, q, 0.0)
+    best_q = jnp.max(jnp.where(exists, q, -jnp.inf))
+    action = jnp.argmax(jnp.where(exists & (q == best_q), visits, -1))
+    action = jnp.where(jnp.any(exists), action, -1).astype(jnp.int32)
+    best = jnp.max(outs.best_reward)
+    root_reward = outs.root_reward[0]
+    return Plan(action=action, best_reward=best, root_reward=root_reward,
+                improvement=relative_improvement(best, root_reward), q_values=q,
+                num_iterations=jnp.sum(outs.num_iterations), no_valid_action=~jnp.any(exists))
+
+
 def _device(device=None):
     return jax.devices()[0] if device is None else device
 

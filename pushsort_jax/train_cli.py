@@ -248,7 +248,7 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--leaves", type=_number("--leaves", minimum=1), help="K, leaves per wave")
     p.add_argument("--depth", type=_number("--depth", minimum=0), help="d_max, rollout depth")
     p.add_argument("--max-steps", type=_number("--max-steps", minimum=1), help="step cap of an episode")
-    p.add_argument("--engine", help="physics: mujoco (default), mjx, warp or auto")
+    p.add_argument("--engine", help="physics: mujoco (default), mjx, warp, box2d or auto")
     p.add_argument("--scene-workers", type=_number("--scene-workers", minimum=-1),
                    help="processes sampling scenes (0: none, -1: one per CPU)")
     p.set_defaults(func=cmd_collect, subparser=p)

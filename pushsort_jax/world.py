@@ -346,8 +346,9 @@ class Layout:
         return (w + 2 * self.pusher_margin, h + 2 * self.pusher_margin)
 
 
-def _mean_radius(shape: str) -> float:
-    """Mean distance of the footprint's area from its centroid, for rotational friction."""
+def mean_radius(shape: str) -> float:
+    """Mean distance of the footprint's area from its centroid: the lever arm of its rotational
+    ground friction (the MuJoCo hinge's frictionloss, the Box2D friction joint's torque)."""
     parts = scene_lib.box_parts(shape)
     g = np.linspace(-1, 1, 41)
     total, weight = 0.0, 0.0
@@ -443,8 +444,8 @@ def build_mjcf(layout: Layout, physics: PhysicsConfig) -> str:
             f'    <body name="object{i}">',
             f'      <joint name="object{i}_x" type="slide" axis="1 0 0" frictionloss="{sliding}"{hard} damping="{0.1 * mass}"/>',
             f'      <joint name="object{i}_y" type="slide" axis="0 1 0" frictionloss="{sliding}"{hard} damping="{0.1 * mass}"/>',
-            f'      <joint name="object{i}_yaw" type="hinge" axis="0 0 1" frictionloss="{friction * _mean_radius(shape)}"{hard} '
-            f'armature="{armature}" damping="{0.1 * mass * _mean_radius(shape) ** 2}"/>',
+            f'      <joint name="object{i}_yaw" type="hinge" axis="0 0 1" frictionloss="{friction * mean_radius(shape)}"{hard} '
+            f'armature="{armature}" damping="{0.1 * mass * mean_radius(shape) ** 2}"/>',
         ]
         parts = scene_lib.box_parts(shape)
         for j, (cx, cy, hx, hy) in enumerate(parts):

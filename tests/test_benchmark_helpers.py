@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+import box2d_fidelity  # noqa: E402
 import failures  # noqa: E402
 import planning_speed  # noqa: E402
 import search_probe  # noqa: E402
@@ -102,3 +103,31 @@ def test_search_probe_variants():
     for bad, message in [("leaves=x", "leaves=x"), ("speed=2", "unknown key 'speed'"), ("physics=push_steps:0", "push_steps")]:
         with pytest.raises(ValueError, match=f"--variants: .*{message}"):
             search_probe.parse_variant(bad, config, physics)
+
+
+def test_box2d_fidelity_compares_only_the_objects_that_moved_in_the_reference():
+    start = np.zeros((1, 3, 3))
+    reference = np.array([[[0.03, 0.0, 0.0], [0.0, 0.02, 0.1], [0.0, 0.0, 0.0]]])  # objects 0, 1 moved
+    poses = np.array([[[0.033, 0.004, 0.0], [0.0, 0.02, 0.1 + np.radians(2)], [0.5, 0.0, 0.0]]])
+    row = box2d_fidelity.compare(poses, reference, start)
+    assert row["moved_objects"] == 2  # object 2 did not move in the reference: not counted
+    assert row["max_mm"] == pytest.approx(5.0)  # object 0: (3, 4) mm
+    assert row["p50_mm"] == pytest.approx(2.5)  # median of 5 and 0
+    assert row["yaw_p50_deg"] == pytest.approx(1.0)  # median of 0 and 2 degrees
+    # Travel counts every object: (0.0335 + 0.02 + 0.5) / (0.03 + 0.02).
+    assert row["travel_ratio"] == pytest.approx((np.hypot(0.033, 0.004) + 0.02 + 0.5) / 0.05)
+
+
+def test_search_probe_exhaustive_best_tries_every_sequence_and_stops_at_invalid_pushes():
+    import jax.numpy as jnp
+
+    # A toy model: action 1 adds 1, action 0 subtracts 0.5; a state of 2.5 or more is invalid.
+    def step_fn(states, actions):
+        new = states + jnp.where(actions == 1, 1.0, -0.5)
+        return mcts.Transition(state=new, reward=new, contact=jnp.ones_like(new, bool), valid=new < 2.5)
+
+    best = search_probe.exhaustive_best(step_fn, 0.0, jnp.float32(0.0), 3, 2)
+    # 1 push: 1; 2 pushes: 2; 3 pushes: 3 is invalid, 2.5 too; 0 + 1 + 1 - 0.5 = 1.5 < 2: still 2.
+    assert best == [1.0, 2.0, 2.0]
+    # From 2.0 every push of action 1 is invalid; 2 - 0.5 + 1 = 2.5 invalid; the best stays the start.
+    assert search_probe.exhaustive_best(step_fn, 2.0, jnp.float32(2.0), 2, 2) == [2.0, 2.0]

@@ -37,7 +37,7 @@ BAD = [
     (["solve", "--lam", "0"], "--lam"),
     (["solve", "--lam", "-1"], "--lam"),
     (["solve", "--variant", "best"], "--variant must be one of ['avg', 'max'] or a callable, got 'best'"),
-    (["solve", "--engine", "box2d"], "--engine must be one of"),
+    (["solve", "--engine", "bullet"], "--engine must be one of"),
     (["solve", "--seed", "-1"], "--seed: must be a non-negative int, got -1"),
     (["solve", "--planning-physics", "push_steps=0"], "--planning-physics: push_steps: must be at least 1, got 0"),
     (["solve", "--planning-physics", "substeps=14"], "--planning-physics: unknown field 'substeps'"),
@@ -57,7 +57,7 @@ BAD = [
     (["eval", "smoke", "--out", FORBIDDEN], "--out"),
     (["eval", "smoke", "--tasks", "99 objs"], "--tasks: unknown task '99 objs'"),
     (["eval", "smoke", "--methods", "Ours", "Best"], "--methods: unknown method"),
-    (["eval", "smoke", "--engine", "box2d"], "--engine: expected one of"),
+    (["eval", "smoke", "--engine", "bullet"], "--engine: expected one of"),
     (["eval", "smoke", "--coordinator", "localhost:1234"], "--coordinator"),
     (["eval", "smoke", "--coordinator", "localhost:1", "--num-processes", "2", "--process-id", "5"], "--process-id"),
     # pushsort show

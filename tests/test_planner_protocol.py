@@ -8,7 +8,8 @@ import pytest
 from pushsort_jax import baselines, episode, mcts
 
 PAPER = baselines.paper_methods()
-PLANNERS = {**PAPER, "Ours, tree reuse": mcts.MCTSConfig(reuse_tree=True)}
+PLANNERS = {**PAPER, "Ours, tree reuse": mcts.MCTSConfig(reuse_tree=True),
+            "Ours, 8 trees": mcts.RootParallelMCTS(mcts.MCTSConfig(num_leaves=8), num_trees=8)}
 
 
 def _parameters(fn) -> list[str]:
@@ -29,7 +30,7 @@ def test_planner_satisfies_the_protocol(name):
 def test_every_planner_class_of_the_package_is_checked():
     classes = {cls for _, cls in inspect.getmembers(baselines, inspect.isclass)
                if cls.__module__ == baselines.__name__ and callable(getattr(cls, "plan", None))}
-    assert classes | {mcts.MCTSConfig} == {type(p) for p in PLANNERS.values()}
+    assert classes | {mcts.MCTSConfig, mcts.RootParallelMCTS} == {type(p) for p in PLANNERS.values()}
 
 
 def test_something_else_is_refused_naming_the_protocol():

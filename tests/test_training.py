@@ -236,7 +236,7 @@ def test_learned_policy_plans_in_the_closed_loop(runs):
     (["autoencoder", "--epochs", "0"], "--epochs"),
     (["autoencoder", "--lr", "-1"], "--lr"),
     (["collect", "--trials", "x"], "--trials"),
-    (["collect", "--engine", "box2d"], "--engine"),
+    (["collect", "--engine", "bullet"], "--engine"),
     (["policy", "--batch-size", "0", "--data", "d", "--encoder", "e"], "--batch-size"),
     (["autoencoder", "--preset", "huge"], "--preset"),
     (["autoencoder", "--time-budget", "0"], "--time-budget"),

@@ -8,6 +8,8 @@ instance, jit- and vmap-able, on the push schedule of `common` (Sec. V-A):
   vmapped batch (the usable engine on CPU-only hosts, where MJX is ~100x slower).
 * ``"warp"``   - `warp.push`: MuJoCo Warp on an NVIDIA GPU, where the module
   ``pushsort_jax/engines/warp.py`` exists (it says with ``availability()`` whether it can run).
+* ``"box2d"``  - `box2d.push`: Box2D, the paper's engine, one push at a time on the host: a
+  reference transition model for studies, not a fast one (needs ``pip install -e ".[box2d]"``).
 
 ``"auto"`` picks Warp when JAX's default backend is a GPU and Warp is available, and the C
 engine otherwise. Every library default (`episode.solve`, `episode.Problem`, `demo`, the
@@ -20,9 +22,9 @@ from typing import Callable
 
 import jax
 
-from pushsort_jax.engines import common, mjx, mujoco_c
+from pushsort_jax.engines import box2d, common, mjx, mujoco_c
 
-ENGINES: dict[str, Callable] = {"mjx": mjx.push, "mujoco": mujoco_c.push}
+ENGINES: dict[str, Callable] = {"mjx": mjx.push, "mujoco": mujoco_c.push, "box2d": box2d.push}
 
 _BROKEN: dict[str, str] = {}
 """Engines whose module exists but does not import: the one-line reason."""
@@ -47,6 +49,8 @@ def availability(name: str) -> str | None:
         return _BROKEN[name]
     if name == "warp":
         return warp.availability()
+    if name == "box2d":
+        return box2d.availability()
     return None
 
 

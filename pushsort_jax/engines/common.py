@@ -13,6 +13,8 @@ same way for all of them. Path checking and the action geometry live in `world`.
 * `yaw_quat`, `state_to_qpos`: the JAX conversions between poses and MuJoCo's quaternions
   and ``qpos``.
 * `finish_push`: wrap yaw, judge validity, keep blocked pushes unsimulated.
+* `host_simulate`: the ``jax.pure_callback`` through which the host engines (MuJoCo C, Box2D)
+  simulate a push, and `HOST_CORE_NDIM`, the core ranks of its arguments.
 """
 
 from __future__ import annotations
@@ -130,3 +132,34 @@ def finish_push(world: World, state: WorldState, blocked: jax.Array, poses: jax.
         solver_limit=jnp.asarray(solver_limit, bool) & ~blocked,
     )
     return out, info
+
+
+HOST_CORE_NDIM = (2, 2, 1, 2, 1, 1, 0)
+"""Core (per instance) ranks of a host engine's callback arguments, in order: obstacle_poses
+[M, 3], obstacle_half_extents [M, 2], friction_scale [N], object_poses [N, 3], pusher_pose [3],
+end [3], skip []. Everything in front of them is batch axes."""
+
+
+def host_simulate(host_fn, world: World, arrays, state: WorldState, end: jax.Array, skip: jax.Array):
+    """One push simulated on the host by ``host_fn`` through ``jax.pure_callback``.
+
+    ``vmap_method="expand_dims"``: under ``jax.vmap`` (and a vmap of vmaps: trials x K leaves)
+    the whole batch is ONE host call, whose arguments carry the batch axes in front of
+    `HOST_CORE_NDIM`. Returns the simulated poses ``[1 + N, 3]`` (pusher first), whether the
+    pusher touched an object, the final penetration and the final maximum joint speed; a push
+    marked ``skip`` comes back as it went in (the host does not simulate it).
+    """
+    n = world.num_objects
+    result_shapes = (
+        jax.ShapeDtypeStruct((1 + n, 3), jnp.float32),  # poses, pusher first
+        jax.ShapeDtypeStruct((), jnp.bool_),  # touched
+        jax.ShapeDtypeStruct((), jnp.float32),  # penetration
+        jax.ShapeDtypeStruct((), jnp.float32),  # max joint speed
+    )
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    return jax.pure_callback(
+        host_fn, result_shapes,
+        f32(arrays.obstacle_poses), f32(arrays.obstacle_half_extents), f32(arrays.friction_scale),
+        f32(state.object_poses), f32(state.pusher_pose), f32(end), skip,
+        vmap_method="expand_dims",
+    )

@@ -59,10 +59,7 @@ from pushsort_jax.world import PushInfo, SceneArrays, World, WorldState
 _FULL_PHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
 _CONTROL_SPEC = mujoco.mjtState.mjSTATE_MOCAP_POS | mujoco.mjtState.mjSTATE_MOCAP_QUAT
 
-# Core (per instance) ranks of the callback's arguments, in order: obstacle_poses [M, 3],
-# obstacle_half_extents [M, 2], friction_scale [N], object_poses [N, 3], pusher_pose [3],
-# end [3], blocked []. Everything in front of them is batch axes.
-_CORE_NDIM = (2, 2, 1, 2, 1, 1, 0)
+_CORE_NDIM = common.HOST_CORE_NDIM
 _NUM_TRIAL_ARGS = 3
 
 
@@ -389,21 +386,10 @@ class MujocoEngine:
         blocked = world_lib.path_blocked(world, arrays, state.pusher_pose, action)
         end = world_lib.target_pose(world, state.pusher_pose, action)
         free = ~blocked & world_lib.push_touches_nothing(world, state, end) if self.skip_contact_free else False
-        n = world.num_objects
-        result_shapes = (
-            jax.ShapeDtypeStruct((1 + n, 3), jnp.float32),  # poses, pusher first
-            jax.ShapeDtypeStruct((), jnp.bool_),  # touched
-            jax.ShapeDtypeStruct((), jnp.float32),  # penetration
-            jax.ShapeDtypeStruct((), jnp.float32),  # max joint speed
-        )
-        f32 = lambda x: jnp.asarray(x, jnp.float32)
-        poses, touched, penetration, speed = jax.pure_callback(
-            self.simulator(world).host_push, result_shapes,
-            f32(arrays.obstacle_poses), f32(arrays.obstacle_half_extents), f32(arrays.friction_scale),
-            f32(state.object_poses), f32(state.pusher_pose), f32(end), blocked | free,
-            vmap_method="expand_dims",
-        )
+        poses, touched, penetration, speed = common.host_simulate(
+            self.simulator(world).host_push, world, arrays, state, end, blocked | free)
         # The host returns an unsimulated push as it came in; a contact-free one ends at its target.
+        f32 = lambda x: jnp.asarray(x, jnp.float32)
         poses = jnp.where(free, jnp.concatenate([f32(end)[None], f32(state.object_poses)]), poses)
         return common.finish_push(world, state, blocked, poses, touched, penetration, speed)
 

@@ -1,0 +1,86 @@
+"""Root-parallel MCTS (`mcts.RootParallelMCTS`, the paper's "8 threads" read as 8 trees).
+
+Oracles: one tree is `mcts.search` itself (with the key ``split(key, 1)[0]``), field for field;
+T trees merge as an independent numpy transcription of the rule says (g_hat the largest of the
+trees', each root action's V_upper the largest and its visits the sum, a* the greedy action
+on those), computed from the same T searches run one by one. On test_mcts's grid model; one
+compiled program per planner.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pushsort_jax import mcts
+from pushsort_jax.mcts import MCTSConfig, RootParallelMCTS
+
+from test_mcts import GRID_MODEL, GRID_ROOTS
+
+SEARCH = MCTSConfig(max_iterations=40, num_leaves=4, rollout_depth=2)
+
+
+def _plan(planner):
+    return jax.jit(lambda key, state: planner.plan(GRID_MODEL, key, state, (), mcts.uniform_rollout_policy)[0])
+
+
+PLAN_1 = _plan(RootParallelMCTS(SEARCH, num_trees=1))
+PLAN_4 = _plan(RootParallelMCTS(SEARCH, num_trees=4))
+ONE_SEARCH = jax.jit(functools.partial(mcts.search, GRID_MODEL, SEARCH))
+
+
+@pytest.mark.parametrize("index", range(len(GRID_ROOTS)))
+def test_one_tree_is_the_search_itself(index):
+    key = jax.random.key(7 + index)
+    merged = PLAN_1(key, GRID_ROOTS[index])
+    single = ONE_SEARCH(jax.random.split(key, 1)[0], GRID_ROOTS[index]).plan()
+    for field in ("action", "best_reward", "root_reward", "improvement", "q_values", "num_iterations",
+                  "no_valid_action"):
+        np.testing.assert_array_equal(np.asarray(getattr(merged, field)), np.asarray(getattr(single, field)), err_msg=field)
+
+
+@pytest.mark.parametrize("index", range(len(GRID_ROOTS)))
+def test_four_trees_merge_at_the_root(index):
+    key = jax.random.key(11 + index)
+    state = GRID_ROOTS[index]
+    merged = PLAN_4(key, state)
+    outs = [ONE_SEARCH(k, state) for k in jax.random.split(key, 4)]
+    # The oracle, in numpy, from the four trees' root children.
+    upper = np.full((4, 10), -np.inf)
+    visits = np.zeros((4, 10), int)
+    for t, out in enumerate(outs):
+        kids = np.asarray(out.tree.children[0])
+        for a in range(10):
+            if kids[a] >= 0:
+                upper[t, a] = float(out.tree.value_upper[kids[a]])
+                visits[t, a] = int(out.tree.visit_count[kids[a]])
+    best_upper = upper.max(axis=0)
+    total = visits.sum(axis=0)
+    exists = np.isfinite(best_upper)
+    top = best_upper[exists].max()
+    candidates = [a for a in range(10) if exists[a] and best_upper[a] == top]
+    expected_action = max(candidates, key=lambda a: (total[a], -a))
+    assert int(merged.action) == expected_action
+    assert float(merged.best_reward) == max(float(o.best_reward) for o in outs)
+    assert int(merged.num_iterations) == sum(int(o.num_iterations) for o in outs)
+    assert float(merged.root_reward) == float(outs[0].root_reward)
+    np.testing.assert_allclose(float(merged.improvement),
+                               (float(merged.best_reward) - float(merged.root_reward)) / abs(float(merged.root_reward)))
+    # More trees never see less: g_hat is at least every single tree's.
+    assert all(float(merged.best_reward) >= float(o.best_reward) for o in outs)
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(num_trees=0), "num_trees"),
+    (dict(num_trees=2.0), "num_trees"),
+    (dict(search=MCTSConfig(reuse_tree=True)), "search.reuse_tree"),
+    (dict(search=MCTSConfig(variant=mcts.max_exploitation)), "search.variant"),
+    (dict(search="Ours"), "search"),
+])
+def test_bad_settings_are_refused_by_name(kwargs, field):
+    with pytest.raises(ValueError, match=f"^{field}:"):
+        RootParallelMCTS(**kwargs)
