@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 import threading
+import weakref
 
 import jax
 import numpy as np
@@ -221,20 +222,21 @@ class Simulator:
 class Box2DEngine:
     """The Box2D transition, called like every engine: ``(world, arrays, state, action)``.
 
-    Holds one `Simulator` per world (created on first use, at trace time).
+    Holds one `Simulator` per world (created on first use, at trace time, dropped with the world).
     """
 
     def __init__(self):
-        self._simulators: dict[int, tuple[World, Simulator]] = {}
+        # Weak keys, as the C engine's: a simulator keeps no reference to its world, and goes with it.
+        self._simulators: weakref.WeakKeyDictionary[World, Simulator] = weakref.WeakKeyDictionary()
         self._lock = threading.Lock()
 
     def simulator(self, world: World) -> Simulator:
         with self._lock:
-            entry = self._simulators.get(id(world))
-            if entry is None or entry[0] is not world:
-                entry = (world, Simulator(world))
-                self._simulators[id(world)] = entry
-            return entry[1]
+            sim = self._simulators.get(world)
+            if sim is None:
+                sim = Simulator(world)
+                self._simulators[world] = sim
+            return sim
 
     def __call__(self, world: World, arrays: SceneArrays, state: WorldState,
                  action: jax.Array) -> tuple[WorldState, PushInfo]:
