@@ -196,8 +196,12 @@ def normalize_by_node_bounds(values: jax.Array, tree: Tree, node: jax.Array) -> 
     Where the width is not positive (all returns below x equal, or none yet)
     the result is 1: see "Zero-width bounds" in the module docstring.
     """
-    low = tree.value_lower[node]
-    width = tree.value_upper[node] - low
+    return _normalize(values, tree.value_lower[node], tree.value_upper[node])
+
+
+def _normalize(values: jax.Array, low: jax.Array, high: jax.Array) -> jax.Array:
+    """``(values - low) / (high - low)``, 1 where the width is not positive."""
+    width = high - low
     ok = width > 0
     return jnp.where(ok, (values - low) / jnp.where(ok, width, 1.0), 1.0)
 
@@ -416,10 +420,14 @@ def greedy_action(tree: Tree, exploitation_fn: ExploitationFn) -> jax.Array:
     Returns -1 if the root has no child.
     """
     q, exists = root_exploitation(tree, exploitation_fn)
-    best = jnp.max(jnp.where(exists, q, -jnp.inf))
     _, kids = tree_lib.existing_children(tree, tree_lib.ROOT)
-    candidate = exists & (q == best)
-    action = jnp.argmax(jnp.where(candidate, tree.visit_count[kids], -1))
+    return _greedy(q, exists, tree.visit_count[kids])
+
+
+def _greedy(q: jax.Array, exists: jax.Array, visits: jax.Array) -> jax.Array:
+    """The existing action of highest ``q``, then most ``visits``, then lowest index; -1 if none."""
+    best = jnp.max(jnp.where(exists, q, -jnp.inf))
+    action = jnp.argmax(jnp.where(exists & (q == best), visits, -1))
     return jnp.where(jnp.any(exists), action, -1).astype(jnp.int32)
 
 
@@ -902,13 +910,8 @@ def merge_roots(outs: SearchOutput, variant: str) -> Plan:
         value = jnp.sum(returns_t, axis=0) / jnp.maximum(visits, 1).astype(jnp.float32)
     low = jnp.min(jnp.where(trees.visit_count[:, root] > 0, trees.value_lower[:, root], jnp.inf))
     high = jnp.max(trees.value_upper[:, root])
-    width = high - low
-    ok = width > 0
-    q = jnp.where(ok, (value - low) / jnp.where(ok, width, 1.0), 1.0)
-    q = jnp.where(exists, q, 0.0)
-    best_q = jnp.max(jnp.where(exists, q, -jnp.inf))
-    action = jnp.argmax(jnp.where(exists & (q == best_q), visits, -1))
-    action = jnp.where(jnp.any(exists), action, -1).astype(jnp.int32)
+    q = jnp.where(exists, _normalize(value, low, high), 0.0)
+    action = _greedy(q, exists, visits)
     best = jnp.max(outs.best_reward)
     root_reward = outs.root_reward[0]
     return Plan(action=action, best_reward=best, root_reward=root_reward,
