@@ -33,7 +33,7 @@ MODELS = {
 }
 
 
-def _method(name: str, text: str) -> Method:
+def planning_method(name: str, text: str) -> Method:
     (ours,) = methods(("Ours",))
     physics = PhysicsConfig.parse(text)
     planning = None if text == "exact" else physics
@@ -45,6 +45,6 @@ EXPERIMENT = Experiment(
     description="Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) planning in a cheaper "
                 "physics model than the default one that executes; 20 cubes, 2 and 4 classes",
     tasks=cube_tasks((20,), (2, 4)),
-    methods=tuple(_method(name, text) for name, text in MODELS.items()),
+    methods=tuple(planning_method(name, text) for name, text in MODELS.items()),
     batch_size=16,
 )

@@ -125,6 +125,7 @@ def cmd_show(args, parser) -> int:
 
 
 SOLVE_FLAGS = {"max_iterations": "--iterations", "num_leaves": "--leaves", "rollout_depth": "--depth",
+               "num_trees": "--trees", "check_action": "--check-action",
                "variant": "--variant", "lam": "--lam", "max_steps": "--max-steps", "policy": "--policy",
                "out": "--out", "seed": "--seed", "physics": "--planning-physics",
                "planning_physics": "--planning-physics"}  # library field -> flag of `pushsort solve`
@@ -140,13 +141,17 @@ def cmd_solve(args, parser) -> int:
 
     try:  # the dataclasses check the values; their field names become the flags
         planning = None if args.planning_physics is None else PhysicsConfig.parse(args.planning_physics)
+        search = mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves,
+                                     rollout_depth=args.depth, variant=args.variant)
+        # --trees 1 is the single tree itself, not a one-tree merge: the same search, the same keys.
+        planner = search if args.trees == 1 else mcts_lib.RootParallelMCTS(search, num_trees=args.trees)
         config = episode.PlannerConfig(
-            planner=mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves,
-                                        rollout_depth=args.depth, variant=args.variant),
+            planner=planner,
             lam=args.lam,
             use_trap_test=args.trap_test,
             max_steps=args.max_steps,
             planning_physics=None if planning == PhysicsConfig() else planning,
+            check_action=args.check_action,
         )
     except ValueError as err:
         _library_error(parser, err, SOLVE_FLAGS)
@@ -268,6 +273,10 @@ def main(argv=None) -> int:
                         f"{_default(M, 'num_leaves')})")
     p.add_argument("--depth", type=int, default=_default(M, "rollout_depth"),
                    help="rollout depth d_max (default: MCTSConfig.rollout_depth, %(default)s)")
+    p.add_argument("--trees", type=int, default=1,
+                   help="independent search trees per action, merged at the root (mcts.RootParallelMCTS: the paper's "
+                        "8 threads read as 8 trees of --iterations each; configs/algorithm1.py runs 8 x 500) "
+                        "(default 1: one tree)")
     p.add_argument("--variant", default=_default(M, "variant"),
                    help="tree policy: max (Ours) or avg (Ours-avg) (default: MCTSConfig.variant, %(default)s)")
     p.add_argument("--lam", type=float, default=_default(P, "lam"),
@@ -283,6 +292,10 @@ def main(argv=None) -> int:
                         "given as world.PhysicsConfig fields that differ from the default, e.g. "
                         "'push_steps=12,settle_steps=2'; the executed action and the reported states keep the default "
                         "model (default: plan in the execution model)")
+    p.add_argument("--check-action", action=argparse.BooleanOptionalAction, default=_default(P, "check_action"),
+                   help="with --planning-physics: push every action once in the execution model before executing and "
+                        "replace a chosen action that is invalid there by the best valid one "
+                        "(PlannerConfig.check_action; default off)")
     p.add_argument("--policy", default=None, metavar="NAME_OR_PATH",
                    help="learned rollout policy (Sec. V-D): 'learned' (the one shipped with the package, where one "
                         "ships), a file of `pushsort train export` or a run directory of `pushsort train policy`; "

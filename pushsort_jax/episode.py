@@ -156,6 +156,15 @@ class PlannerConfig:
         model only has to rank actions well, not to predict millimetres (`planning_world`).
         A reused subtree (``MCTSConfig.reuse_tree``) is dropped whenever the executed state
         differs from the one the planning model predicted, which it then almost always does.
+      check_action: with ``planning_physics``, push every action once in the planner's accurate
+        model (`Problem.world`, the planner's own scene arrays and engine: what the search would
+        simulate without a planning model) before executing, and replace a chosen action that
+        is invalid there by the best-scored one that is valid (`checked_action`). That is 10
+        pushes of the accurate model per step, against the search's ~2,000 in the cheap one: a
+        multi-fidelity planner whose cheap model ranks, and whose accurate model vets only the
+        next push, where a cheap model's error ends a trial (an object carried out of the
+        workspace; benchmarks/results/README.md, issue 26). Ignored without ``planning_physics``
+        (the search's own model is then the accurate one).
     """
 
     planner: mcts_lib.Planner = mcts_lib.MCTSConfig()
@@ -167,6 +176,7 @@ class PlannerConfig:
     rollout_policy: RolloutPolicyFn = uniform_rollout
     reward_fn: Callable[..., jax.Array] = reward
     planning_physics: world_lib.PhysicsConfig | None = added_field(None)
+    check_action: bool = added_field(False)
 
     @property
     def trap_test(self) -> bool:
@@ -183,6 +193,8 @@ class PlannerConfig:
             raise ValueError(f"reward_fn: must be callable, got {self.reward_fn!r}")
         if not callable(self.rollout_policy):
             raise ValueError(f"rollout_policy: must be callable, got {self.rollout_policy!r}")
+        if not isinstance(self.check_action, bool):
+            raise ValueError(f"check_action: must be True or False, got {self.check_action!r}")
         if self.planning_physics is not None and not isinstance(self.planning_physics, world_lib.PhysicsConfig):
             raise ValueError(f"planning_physics: must be a world.PhysicsConfig or None, got "
                              f"{type(self.planning_physics).__name__}")
@@ -352,6 +364,8 @@ def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, e
     trapped = config.trap_test & (out.improvement < config.trap_threshold)
     no_action = out.no_valid_action
     action = jnp.maximum(out.action, 0)
+    if config.check_action and plan_world is not world:  # static: the accurate model vets a*
+        action = checked_action(problem.plan_push, world, arrays, carry.state, action, out.q_values)
     execute = problem.execute_push or problem.plan_push
     nxt, info = execute(world, execute_arrays, carry.state, action)
     go = ~trapped & ~no_action
@@ -389,6 +403,17 @@ def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, e
         memory=memory,
     )
     return jax.tree.map(lambda new, old: jnp.where(carry.done, old, new), updated, carry)
+
+
+def checked_action(push_fn: PushFn, world: World, arrays: SceneArrays, state: WorldState, action: jax.Array,
+                   q_values: jax.Array) -> jax.Array:
+    """``action`` if it is valid in ``world`` (every action pushed once there, vmapped), else
+    the valid action of the highest ``q_values`` (lowest index on ties); ``action`` itself if
+    none is valid (the loop then fails as it would have). `PlannerConfig.check_action`."""
+    actions = jnp.arange(world_lib.NUM_ACTIONS)
+    _, info = jax.vmap(lambda a: push_fn(world, arrays, state, a))(actions)
+    fallback = jnp.argmax(jnp.where(info.valid, q_values, -jnp.inf))
+    return jnp.where(info.valid[action] | ~jnp.any(info.valid), action, fallback).astype(action.dtype)
 
 
 def run_episode(problem: Problem, config: PlannerConfig, arrays: SceneArrays, state: WorldState, key: jax.Array,

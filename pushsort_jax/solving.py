@@ -49,20 +49,23 @@ def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, o
                 raise ValueError(f"policy: {err}") from None
             config = dataclasses.replace(config, rollout_policy=rollout)
         spec = sample_scene(dist, seed=seed)
-        if isinstance(config.planner, mcts_lib.MCTSConfig):  # before the tree is allocated
-            config.planner.check_memory(world_lib.initial_state(spec), world_lib.NUM_ACTIONS)
+        search, trees = config.planner, 1
+        if isinstance(search, mcts_lib.RootParallelMCTS):
+            search, trees = search.search, search.num_trees
+        if isinstance(search, mcts_lib.MCTSConfig):  # before the trees are allocated
+            search.check_memory(world_lib.initial_state(spec), world_lib.NUM_ACTIONS, lanes=trees)
         files.make_dir(out)
     except ValueError as err:
         raise InputError(str(err)) from None
-    search = config.planner
     log(f"engine: {engine}   device: {jax.devices()[0].platform}   scene: {spec.num_objects} objects, "
         f"{spec.num_classes} classes, {len(spec.obstacles)} obstacles, seed {seed}")
-    log(f"planner: n_max {search.max_iterations}, K {search.num_leaves}, d_max {search.rollout_depth}, "
+    log(f"planner: {f'{trees} root-parallel trees of ' if trees > 1 else ''}n_max {search.max_iterations}, K {search.num_leaves}, d_max {search.rollout_depth}, "
         f"variant {search.variant}, lambda {config.lam}, rollout policy {policy or 'uniform'}, trap test "
         f"{'on' if config.use_trap_test else 'off'}  (the first step includes compilation)")
     if config.planning_physics is not None:
         log(f"planning physics: {config.planning_physics.overrides()} ({config.planning_physics.num_substeps} "
-            f"substeps of {config.planning_physics.timestep * 1000:g} ms); executing in the default model")
+            f"substeps of {config.planning_physics.timestep * 1000:g} ms); executing in the default model"
+            f"{', which checks every chosen action first' if config.check_action else ''}")
 
     def line(row):
         log(f"step {row['step']:3d}  g(x) {row['reward']:+9.4f}  g_hat {row['best_reward']:+9.4f}  "

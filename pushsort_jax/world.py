@@ -125,6 +125,15 @@ class PhysicsConfig:
         other or into an obstacle) makes the resulting state invalid (Sec. II).
       divergence_speed: any joint speed above this (m/s or rad/s) after a push counts as
         divergence of the physics.
+      edge_margin: how near the workspace's edge a push may carry an object in this model (m):
+        a push that ends with an object's footprint within ``edge_margin`` of an edge, nearer
+        to it than before by more than `EDGE_APPROACH`, is invalid (`objects_in_bounds`).
+        0 (default): only leaving the workspace is. Meant for a planning model
+        (`episode.PlannerConfig.planning_physics`): its pushes carry objects a few millimetres
+        farther or shorter than the executed ones (benchmarks/model_agreement.py), and where an
+        executed push carries an object out of the workspace the trial fails (invalid_state),
+        so the search keeps that safety distance from the edge. Objects resting near the edge
+        do not block pushes that leave them there.
     """
 
     timestep: float = 0.005
@@ -150,6 +159,7 @@ class PhysicsConfig:
     max_contact_points: int | None = None
     penetration_tolerance: float = 0.002
     divergence_speed: float = 20.0
+    edge_margin: float = added_field(0.0)
 
     def __post_init__(self):
         positive = ("timestep", "object_mass", "pusher_mass", "ground_friction", "penetration_tolerance", "divergence_speed")
@@ -161,6 +171,9 @@ class PhysicsConfig:
                 raise ValueError(f"{name}: must be at least 1, got {getattr(self, name)}")
         if self.settle_steps < 0:
             raise ValueError(f"settle_steps: must be non-negative, got {self.settle_steps}")
+        if not (isinstance(self.edge_margin, (int, float)) and not isinstance(self.edge_margin, bool)
+                and 0 <= self.edge_margin < math.inf):
+            raise ValueError(f"edge_margin: must be a non-negative distance in m, got {self.edge_margin!r}")
         if self.ground_friction_directions not in (2, 4) or isinstance(self.ground_friction_directions, bool):
             raise ValueError(f"ground_friction_directions: must be 2 or 4, got {self.ground_friction_directions!r}")
         if not isinstance(self.ground_friction_hard, bool):
@@ -681,6 +694,26 @@ def action_mask(world: World, arrays: SceneArrays, state: WorldState) -> jax.Arr
     return ~jax.vmap(lambda a: path_blocked(world, arrays, state.pusher_pose, a))(jnp.arange(NUM_ACTIONS))
 
 
-def objects_in_bounds(world: World, state: WorldState) -> jax.Array:
-    """True if every object's footprint lies inside the workspace."""
-    return _inside(object_footprints(world, state), world.layout.workspace)
+EDGE_APPROACH = 0.001
+"""How much nearer to the edge (m) an object must end than it started for
+`PhysicsConfig.edge_margin` to judge it: objects only nudged by a push stay allowed."""
+
+
+def edge_clearance(world: World, state: WorldState) -> jax.Array:
+    """``[N]`` each object's distance (m) from the workspace's nearest edge, over its footprint's
+    vertices; negative where the footprint leaves the workspace."""
+    w, h = world.layout.workspace
+    points = object_footprints(world, state)
+    return jnp.min(jnp.minimum(w / 2 - jnp.abs(points[..., 0]), h / 2 - jnp.abs(points[..., 1])), axis=-1)
+
+
+def objects_in_bounds(world: World, state: WorldState, before: WorldState | None = None) -> jax.Array:
+    """True if every object's footprint lies inside the workspace, and, with the world's
+    ``physics.edge_margin`` and the state ``before`` the push, no object ended within that
+    margin of an edge more than `EDGE_APPROACH` nearer to it than it started."""
+    inside = _inside(object_footprints(world, state), world.layout.workspace)
+    margin = world.physics.edge_margin
+    if before is None or not margin:  # static: the default judges as it always did
+        return inside
+    clearance, start = edge_clearance(world, state), edge_clearance(world, before)
+    return inside & ~jnp.any((clearance < margin) & (clearance < start - EDGE_APPROACH))

@@ -10,6 +10,7 @@ import pytest
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
 import box2d_fidelity  # noqa: E402
 import failures  # noqa: E402
+import model_agreement  # noqa: E402
 import planning_speed  # noqa: E402
 import search_probe  # noqa: E402
 import wall_trap  # noqa: E402
@@ -131,3 +132,48 @@ def test_search_probe_exhaustive_best_tries_every_sequence_and_stops_at_invalid_
     assert best == [1.0, 2.0, 2.0]
     # From 2.0 every push of action 1 is invalid; 2 - 0.5 + 1 = 2.5 invalid; the best stays the start.
     assert search_probe.exhaustive_best(step_fn, 2.0, jnp.float32(2.0), 2, 2) == [2.0, 2.0]
+
+
+def test_model_agreement_ranking_against_hand_counts():
+    g0 = np.array([-2.0, -4.0, -1.0])
+    # State 0: both pick action 1 (top1, no regret); pairs (0,1) (0,2) (1,2): the model swaps (0,2).
+    # State 1: the model picks action 2, worth -3.5 in the reference whose best is -3.0 (regret 0.5 / 4).
+    # State 2: the model's pick (action 0) is invalid in the reference.
+    g_ref = np.array([[-1.5, -1.0, -1.8], [-3.0, -3.9, -3.5], [-0.5, -0.9, -0.8]])
+    valid_ref = np.array([[True, True, True], [True, True, True], [False, True, True]])
+    g = np.array([[-1.9, -0.5, -1.2], [-3.6, -3.9, -3.1], [-0.1, -0.9, -0.8]])
+    valid = np.ones((3, 3), bool)
+    r = model_agreement.ranking_agreement(g0, g_ref, valid_ref, g, valid)
+    assert r["states"] == 3
+    assert r["top1"] == pytest.approx(1 / 3)
+    assert r["invalid_pick"] == pytest.approx(1 / 3)
+    assert r["regret"] == pytest.approx(np.mean([0.0, 0.5 / 4]))
+    # Concordant pairs: state 0: (0,1) yes, (0,2) no, (1,2) yes; state 1: (0,1) yes, (0,2) no, (1,2) yes;
+    # state 2 (actions 1, 2 valid in both): (1,2) yes. 5 of 7.
+    assert r["concordance"] == pytest.approx(5 / 7)
+
+
+def test_model_agreement_pushes_against_hand_counts():
+    start = np.zeros((4, 2, 3))
+    ref = dict(poses=np.zeros((4, 2, 3)), valid=np.array([True, True, False, True]),
+               contact=np.array([True, True, True, False]), blocked=np.array([False, False, False, True]))
+    ref["poses"][0, 0, 0] = 0.02  # pushes 0 and 1 move object 0 by 2 cm and 1 cm
+    ref["poses"][1, 0, 0] = 0.01
+    out = dict(poses=ref["poses"].copy(), valid=np.array([True, False, True, True]),
+               contact=np.array([True, True, False, False]), blocked=ref["blocked"])
+    out["poses"][0, 0, 0] = 0.03  # 1 cm farther than the reference
+    r = model_agreement.push_agreement(start, ref, out)
+    assert r["pushes"] == 3 and r["contact_pushes"] == 3  # push 3 is blocked: not counted
+    assert r["false_invalid"] == pytest.approx(1 / 3)  # push 1
+    assert r["missed_invalid"] == pytest.approx(1 / 3)  # push 2
+    assert r["contact_disagree"] == pytest.approx(1 / 3)  # push 2
+    assert r["travel_ratio"] == pytest.approx(1.5)  # push 0 only: 3 cm against 2 cm
+    assert r["err_p50_mm"] == pytest.approx(10.0)
+
+
+def test_model_agreement_reads_the_sweep_names():
+    assert model_agreement.resolve_model("exact") == ("exact", None)
+    text, physics = model_agreement.resolve_model("14 substeps of 10 ms")
+    assert physics == world_lib.PhysicsConfig.parse(text) and physics.num_substeps == 14
+    with pytest.raises(ValueError, match="substeps"):
+        model_agreement.resolve_model("substeps=3")

@@ -32,6 +32,8 @@ BAD = [
     (["solve", "--iterations", "1000000000000", "--leaves", "1"], "--iterations"),
     (["solve", "--leaves", "0"], "--leaves"),
     (["solve", "--leaves", "300"], "--leaves (300) exceeds the iteration budget per block (min_iterations=200)"),
+    (["solve", "--trees", "0"], "--trees: must be a positive int, got 0"),
+    (["solve", "--trees", "2", "--variant", "ours"], "--variant"),
     (["solve", "--depth", "-1"], "--depth must be >= 0, got -1"),
     (["solve", "--max-steps", "0"], "--max-steps"),
     (["solve", "--lam", "0"], "--lam"),

@@ -18,7 +18,7 @@ import pushsort_jax as P
 from pushsort_jax import episode as E
 from pushsort_jax import mcts
 from pushsort_jax import world as world_lib
-from pushsort_jax.engines import mujoco_c
+from pushsort_jax.engines import common, mujoco_c
 from pushsort_jax.experiment import Experiment, Method, Task, to_jsonable
 from pushsort_jax.scene import SceneDistribution
 
@@ -145,6 +145,7 @@ def test_planning_physics_is_checked_and_hashed_only_when_set():
     "timestep=0.01,push_steps=9,settle_steps=1,solver_iterations=8,ls_iterations=8",
     "ground_friction_hard=True,ground_friction_timeconst=4.0,ground_friction_directions=4",
     "contact_solimp=0.9:0.95:0.001,cone=elliptic,max_geom_pairs=64",
+    "timestep=0.01,push_steps=12,settle_steps=2,edge_margin=0.01",
 ])
 def test_physics_overrides_read_back_as_the_same_config(text):
     """`PhysicsConfig.parse` reads every field type that `overrides` writes (bool, int, float,
@@ -159,7 +160,127 @@ def test_physics_overrides_read_back_as_the_same_config(text):
     ("ground_friction_hard=True,ground_friction_timeconst=x", "is not a valid float or None"),
     ("max_geom_pairs=many", "max_geom_pairs='many' is not a valid int or None"),
     ("ground_friction_timeconst=4", "ground_friction_timeconst: only applies with ground_friction_hard"),
+    ("edge_margin=-0.01", "edge_margin: must be a non-negative distance in m, got -0.01"),
+    ("edge_margin=inf", "edge_margin: must be a non-negative distance in m, got inf"),
 ])
 def test_bad_physics_overrides_name_the_field(text, message):
     with pytest.raises(ValueError, match=message):
         world_lib.PhysicsConfig.parse(text)
+
+
+# --------------------------------------------------------------------------------------------
+# PhysicsConfig.edge_margin: the planning model's safety distance from the workspace's edge
+
+
+def _cube_at_edge(spec, world, clearance_before, clearance_after):
+    """(before, after) states in which object 0 (an axis-aligned cube) moves along x from
+    ``clearance_before`` to ``clearance_after`` metres from the right edge; the others stay."""
+    w = world.layout.workspace[0]
+    half = float(np.max(np.abs(np.asarray(world.outlines[0])[:, 0])))
+    state = P.initial_state(spec)
+
+    def at(clear):
+        poses = np.asarray(state.object_poses).copy()
+        poses[0] = [w / 2 - half - clear, 0.0, 0.0]
+        return world_lib.WorldState(object_poses=jax.numpy.asarray(poses), pusher_pose=state.pusher_pose)
+
+    return at(clearance_before), at(clearance_after)
+
+
+@pytest.mark.parametrize("before, after, valid_with_margin", [
+    (0.03, 0.005, False),  # carried from 3 cm to 5 mm of the edge: inside the 1 cm margin
+    (0.03, 0.012, True),  # ends outside the margin
+    (0.005, 0.005, True),  # resting near the edge, not moved: allowed
+    (0.005, 0.0045, True),  # nudged 0.5 mm nearer (under EDGE_APPROACH): allowed
+    (0.005, 0.003, False),  # carried 2 mm nearer inside the margin
+    (0.004, 0.008, True),  # carried away from the edge, still inside the margin
+])
+def test_edge_margin_judges_objects_carried_near_the_edge(before, after, valid_with_margin):
+    spec = aimed_scene(1, num_objects=6)
+    exact = P.make_world(spec)
+    margin = world_lib.cached_world(exact.layout, dataclasses.replace(exact.physics, edge_margin=0.01))
+    start, end = _cube_at_edge(spec, exact, before, after)
+    assert float(world_lib.edge_clearance(exact, end)[0]) == pytest.approx(after, abs=1e-6)
+    assert bool(world_lib.objects_in_bounds(exact, end, before=start))  # no margin: inside is enough
+    assert bool(world_lib.objects_in_bounds(margin, end, before=start)) == valid_with_margin
+    # Every engine judges through `finish_push`: the margin world's push result says the same.
+    poses = jax.numpy.concatenate([end.pusher_pose[None], end.object_poses])
+    f = lambda w: common.finish_push(w, start, jax.numpy.bool_(False), poses, jax.numpy.bool_(True),
+                                     jax.numpy.float32(0.0), jax.numpy.float32(0.0))[1].valid
+    assert bool(f(exact)) and bool(f(margin)) == valid_with_margin
+
+
+def test_edge_margin_never_lets_an_object_leave_the_workspace():
+    spec = aimed_scene(1, num_objects=6)
+    exact = P.make_world(spec)
+    margin = world_lib.cached_world(exact.layout, dataclasses.replace(exact.physics, edge_margin=0.01))
+    start, end = _cube_at_edge(spec, exact, -0.002, -0.002)  # already 2 mm outside, not moved
+    assert not bool(world_lib.objects_in_bounds(exact, end, before=start))
+    assert not bool(world_lib.objects_in_bounds(margin, end, before=start))
+    assert float(world_lib.edge_clearance(exact, end)[0]) == pytest.approx(-0.002, abs=1e-6)
+
+
+def test_edge_margin_leaves_the_config_hash_of_earlier_physics():
+    assert "edge_margin" not in to_jsonable(world_lib.PhysicsConfig())
+    assert to_jsonable(world_lib.PhysicsConfig(edge_margin=0.01))["edge_margin"] == 0.01
+
+
+# --------------------------------------------------------------------------------------------
+# PlannerConfig.check_action: the accurate model vets the cheap search's choice
+
+
+def _fake_push(valid_actions):
+    """A transition whose only effect is its validity: ``valid_actions`` (a set) are valid."""
+    mask = np.zeros(world_lib.NUM_ACTIONS, bool)
+    mask[list(valid_actions)] = True
+
+    def push(world, arrays, state, action):
+        f = jax.numpy.bool_(False)
+        info = world_lib.PushInfo(contact=f, valid=jax.numpy.asarray(mask)[action], path_blocked=f, diverged=f,
+                                  penetration=jax.numpy.float32(0.0), overflow=f, solver_limit=f)
+        return state, info
+    return push
+
+
+@pytest.mark.parametrize("valid, action, expected", [
+    ({0, 2, 5}, 2, 2),  # the choice is valid in the accurate model: kept
+    ({0, 2, 5}, 3, 5),  # invalid: the valid action of the highest q (q[5] = 0.8 > q[0] = 0.1 > q[2] = 0)
+    ({0, 2}, 3, 0),  # q[0] = 0.1 beats q[2] = 0
+    ({2, 4}, 3, 2),  # q[2] = q[4] = 0: the lower index
+    (set(), 3, 3),  # nothing valid: the choice stands (and fails when executed, as without the check)
+])
+def test_checked_action_against_hand_picks(setting, valid, action, expected):
+    spec, _, world, _ = setting
+    q = np.zeros(world_lib.NUM_ACTIONS, np.float32)
+    q[[0, 3, 5]] = [0.1, 0.9, 0.8]
+    got = E.checked_action(_fake_push(valid), world, P.scene_arrays(spec), P.initial_state(spec),
+                           jax.numpy.int32(action), jax.numpy.asarray(q))
+    assert int(got) == expected
+
+
+def test_check_action_executes_only_pushes_valid_in_the_accurate_model(setting):
+    """With the check on, the closed loop (the C engine, a real cheap planning model) executes
+    only pushes that the execution model finds valid, and the check costs at most 10 pushes a
+    search in the execution world (the replacement rule itself: the hand picks above)."""
+    spec, engine, world, problem = setting
+    config = E.PlannerConfig(planner=SEARCH, max_steps=STEPS, planning_physics=PLANNING, check_action=True)
+    before = engine.simulator(world).num_simulated
+    carry = _run(problem, config, spec)
+    steps = int(carry.step)
+    assert steps >= 1 and E.FailureReason(int(carry.failure)) != E.FailureReason.INVALID_STATE
+    searches = E.FailureReason(int(carry.failure)).searches(steps)
+    simulated = engine.simulator(world).num_simulated - before
+    assert simulated <= steps + searches * world_lib.NUM_ACTIONS  # blocked actions are not simulated
+    arrays = P.scene_arrays(spec)
+    push = jax.jit(functools.partial(engine, world))
+    for t in range(steps):
+        state = world_lib.WorldState(object_poses=carry.object_poses[t], pusher_pose=carry.pusher_poses[t])
+        _, info = jax.device_get(push(arrays, state, np.int32(carry.actions[t])))
+        assert bool(info.valid), f"action {t} was executed though invalid in the accurate model"
+
+
+def test_check_action_is_checked_and_hashed_only_when_set():
+    assert "check_action" not in to_jsonable(E.PlannerConfig())
+    assert to_jsonable(E.PlannerConfig(check_action=True))["check_action"] is True
+    with pytest.raises(ValueError, match="check_action: must be True or False, got 1"):
+        E.PlannerConfig(check_action=1)

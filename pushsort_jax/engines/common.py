@@ -106,7 +106,8 @@ def finish_push(world: World, state: WorldState, blocked: jax.Array, poses: jax.
 
     ``poses`` is ``[1 + N, 3]``: the simulated pusher pose, then every object's. A blocked push
     keeps ``state`` and is invalid; otherwise the result is valid unless an object left the
-    workspace, objects are jammed deeper than the penetration tolerance, or the physics
+    workspace (or, with ``physics.edge_margin``, came too near its edge: `world.objects_in_bounds`),
+    objects are jammed deeper than the penetration tolerance, or the physics
     diverged (non-finite poses or a joint speed at ``divergence_speed`` or above), or the
     engine's buffers ``overflow``-ed (contacts were dropped: a failed push, never a silent one).
     ``solver_limit`` (the solver stopped at its iteration limit) is reported, not judged.
@@ -115,7 +116,7 @@ def finish_push(world: World, state: WorldState, blocked: jax.Array, poses: jax.
     poses = jnp.concatenate([poses[:, :2], yaw[:, None]], 1)
     diverged = ~jnp.all(jnp.isfinite(poses)) | ~(speed < world.physics.divergence_speed)
     new = WorldState(object_poses=poses[1:], pusher_pose=poses[0])
-    in_bounds = world_lib.objects_in_bounds(world, new)
+    in_bounds = world_lib.objects_in_bounds(world, new, before=state)
     overflow = jnp.asarray(overflow, bool) & ~blocked
     valid = ~blocked & ~diverged & ~overflow & in_bounds & (penetration <= world.physics.penetration_tolerance)
     # Blocked pushes are not simulated through; invalid results are reported, and the caller
