@@ -59,7 +59,8 @@ def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, o
         raise InputError(str(err)) from None
     log(f"engine: {engine}   device: {jax.devices()[0].platform}   scene: {spec.num_objects} objects, "
         f"{spec.num_classes} classes, {len(spec.obstacles)} obstacles, seed {seed}")
-    log(f"planner: {f'{trees} root-parallel trees of ' if trees > 1 else ''}n_max {search.max_iterations}, K {search.num_leaves}, d_max {search.rollout_depth}, "
+    forest = f"{trees} root-parallel trees of " if trees > 1 else ""
+    log(f"planner: {forest}n_max {search.max_iterations}, K {search.num_leaves}, d_max {search.rollout_depth}, "
         f"variant {search.variant}, lambda {config.lam}, rollout policy {policy or 'uniform'}, trap test "
         f"{'on' if config.use_trap_test else 'off'}  (the first step includes compilation)")
     if config.planning_physics is not None:
