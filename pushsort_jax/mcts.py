@@ -883,6 +883,12 @@ class RootParallelMCTS:
     def init_memory(self, state: State, num_actions: int):
         return ()
 
+    def check_memory(self, root_state: State, num_actions: int, *, lanes: int = 1, device=None,
+                     field: str = "max_iterations") -> int:
+        """`MCTSConfig.check_memory` for ``lanes`` x ``num_trees`` trees of ``search``."""
+        return self.search.check_memory(root_state, num_actions, lanes=lanes * self.num_trees, device=device,
+                                        field=field)
+
     def plan(self, model: "SearchModel", key: jax.Array, state: State, memory, rollout_policy: "RolloutPolicy"):
         """``a*, g_hat <- MCTS(x)`` of Algorithm 1 over ``num_trees`` trees."""
         keys = jax.random.split(key, self.num_trees)

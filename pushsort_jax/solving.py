@@ -49,11 +49,11 @@ def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, o
                 raise ValueError(f"policy: {err}") from None
             config = dataclasses.replace(config, rollout_policy=rollout)
         spec = sample_scene(dist, seed=seed)
+        if isinstance(config.planner, (mcts_lib.MCTSConfig, mcts_lib.RootParallelMCTS)):  # before allocating
+            config.planner.check_memory(world_lib.initial_state(spec), world_lib.NUM_ACTIONS)
         search, trees = config.planner, 1
-        if isinstance(search, mcts_lib.RootParallelMCTS):
+        if isinstance(search, mcts_lib.RootParallelMCTS):  # the log names the trees' own search
             search, trees = search.search, search.num_trees
-        if isinstance(search, mcts_lib.MCTSConfig):  # before the trees are allocated
-            search.check_memory(world_lib.initial_state(spec), world_lib.NUM_ACTIONS, lanes=trees)
         files.make_dir(out)
     except ValueError as err:
         raise InputError(str(err)) from None

@@ -84,3 +84,14 @@ def test_four_trees_merge_at_the_root(index):
 def test_bad_settings_are_refused_by_name(kwargs, field):
     with pytest.raises(ValueError, match=f"^{field}:"):
         RootParallelMCTS(**kwargs)
+
+
+def test_memory_check_counts_every_tree():
+    import pushsort_jax as P
+    from pushsort_jax import scene as S
+
+    state = P.initial_state(S.sample_scene(S.SceneDistribution(num_objects=4, num_classes=2), seed=0))
+    search = MCTSConfig(max_iterations=16, num_leaves=4)
+    forest = RootParallelMCTS(search, num_trees=3)
+    assert forest.check_memory(state, P.NUM_ACTIONS, lanes=2) == search.check_memory(state, P.NUM_ACTIONS, lanes=6)
+    assert forest.check_memory(state, P.NUM_ACTIONS) == 3 * search.check_memory(state, P.NUM_ACTIONS)

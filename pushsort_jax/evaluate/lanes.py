@@ -56,7 +56,7 @@ def pending_trials(exp: Experiment, rows: list[dict], seeds) -> dict[tuple[str, 
 
 def check_memory(exp: Experiment, lanes: int, device=None) -> None:
     """Every MCTS method's ``lanes`` search trees, on every task's scenes, fit the free memory
-    of ``device`` (`mcts.MCTSConfig.check_memory`); a ValueError naming ``batch_size`` and the
+    of ``device`` (`mcts.MCTSConfig.check_memory`; root-parallel: every tree); a ValueError naming ``batch_size`` and the
     cell otherwise, before anything is allocated or compiled."""
     from pushsort_jax import mcts as mcts_lib
     from pushsort_jax import world as world_lib
@@ -66,7 +66,7 @@ def check_memory(exp: Experiment, lanes: int, device=None) -> None:
         state = None
         for method in exp.methods:
             search = method.planner.planner
-            if not isinstance(search, mcts_lib.MCTSConfig):
+            if not isinstance(search, (mcts_lib.MCTSConfig, mcts_lib.RootParallelMCTS)):
                 continue
             if state is None:
                 state = world_lib.initial_state(sample_scene(task.scene, seed=0))
