@@ -1,7 +1,7 @@
 """Pushes a Table I episode simulates that touch nothing, and what skipping them saves.
 
 The C engine answers a push whose pusher path clears every object by
-`world.contact_free_margin` without simulating it (`mujoco_c.MujocoEngine.skip_contact_free`).
+`world.CONTACT_FREE_SLACK` without simulating it (`mujoco_c.MujocoEngine.skip_contact_free`).
 This runs the same episodes (Table I: 20 cubes, 2 classes, n_max 500, K 8, d_max 3; the first
 ``--actions`` actions of each of ``--scenes`` scenes) with skipping on and off, interleaved
 scene by scene, on the same host, and reports per setting: pushes simulated, the share

@@ -34,13 +34,28 @@ seconds, so a long sweep ends cleanly with the rows it has.
 ``--models`` plans in other physics models than the one that executes
 (`episode.PlannerConfig.planning_physics`; each a `world.PhysicsConfig.parse` string, ``exact``
 for the execution model): every model's search is timed in the same run, rounds interleaved, and
-each row gets its ratio to the exact model's seconds per action (``speedup_vs_exact``). The issue's
-comparison at Table I's setting, on the CPU and on a GPU:
+each row gets its ratio to the exact model's seconds per action (``speedup_vs_exact``) and, on the
+host engines, the share of the search's pushes that were simulated (``simulated_share``: blocked
+pushes and, with ``skip_contact_free=true``, contact-free ones are not).
 
-    python benchmarks/planning_speed.py --engine mujoco --trials 1 --leaves 8 --repeats 5 \
-        --models exact push_steps=12,settle_steps=2 --json benchmarks/results/planning_model_cpu.json
-    python benchmarks/planning_speed.py --engine warp --trials 1 --leaves 8 64 --repeats 5 \
-        --models exact push_steps=12,settle_steps=2 --json out/planning_model_gpu.json
+``--trees T`` plans with T root-parallel trees of n_max each (`mcts.RootParallelMCTS`; 8 is
+configs/algorithm1.py's "Ours"), whose pushes share every engine call. ``--episode FOLDER``
+plans from the states a recorded episode visited (`benchmarks/failures.py`'s output, its first
+kept trial, at ``--at-steps``) instead of fresh scenes, one state at a time: a fresh scene's
+pusher starts clear of the objects, so more of its pushes touch nothing than mid-episode.
+
+The issue's comparison at Table I's setting (one tree, and the paper's 8 threads as 8 trees), on
+the CPU and, with ``pip install -e ".[cuda]"``, on a GPU:
+
+    python benchmarks/planning_speed.py --engine mujoco --trials 1 --leaves 8 --trees 1 8 --repeats 3 \
+        --episode benchmarks/results/failures_table1_20x2_cpu --at-steps 0 10 20 30 40 \
+        --models exact timestep=0.01,push_steps=12,settle_steps=2,skip_contact_free=true skip_contact_free=true \
+        --json benchmarks/results/planning_model_cpu.json
+    python benchmarks/planning_speed.py --engine warp --trials 1 --leaves 8 64 --trees 1 8 --repeats 3 \
+        --models exact timestep=0.01,push_steps=12,settle_steps=2 --json out/planning_model_gpu.json
+
+(Warp steps a whole batch at once, so ``skip_contact_free`` saves it nothing; it answers those
+pushes as the C engine does.)
 """
 
 from __future__ import annotations
@@ -59,6 +74,7 @@ import pushsort_jax as P
 from pushsort_jax.pytree import stack
 from pushsort_jax import engines, episode as E, mcts as M
 from pushsort_jax import scene as S
+from pushsort_jax import world as world_lib
 
 from gpu_engines import device_name, write_json
 
@@ -76,6 +92,9 @@ def main():
                    help="latency budget per action (the paper's: 2.16): print the largest n_max within it per engine, K "
                         "and trial count")
     p.add_argument("--depth", type=int, default=3)
+    p.add_argument("--trees", type=int, nargs="+", default=[1],
+                   help="root-parallel trees of n_max each (mcts.RootParallelMCTS; 1: one tree, mcts.search); "
+                        "configs/algorithm1.py's Ours is 8")
     p.add_argument("--leaves", type=int, nargs="+", default=[1, 8, 32, 128])
     p.add_argument("--trials", type=int, nargs="+", default=[1])
     p.add_argument("--time-budget", type=float, default=None, help="seconds; later configurations are skipped")
@@ -86,9 +105,15 @@ def main():
                         "model), timed in interleaved rounds; rows get speedup_vs_exact")
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--steps", type=float, default=36.1, help="steps per episode for episodes/hour")
+    p.add_argument("--episode", default=None,
+                   help="an output folder of benchmarks/failures.py: plan from the states its first kept trial visited "
+                        "(--at-steps) instead of fresh scenes; with --trials 1")
+    p.add_argument("--at-steps", type=int, nargs="+", default=[0, 10, 20, 30, 40],
+                   help="with --episode: the recorded steps to plan from; each row is the mean over them")
     p.add_argument("--json", default=None)
     args = p.parse_args()
-    for name, values in (("--trials", args.trials), ("--leaves", args.leaves), ("--iterations", args.iterations)):
+    for name, values in (("--trials", args.trials), ("--leaves", args.leaves), ("--iterations", args.iterations),
+                         ("--trees", args.trees)):
         if min(values) < 1:
             p.error(f"{name} must be at least 1, got {min(values)}")
     resolved = []
@@ -104,9 +129,16 @@ def main():
         models = [(text, P.PhysicsConfig.parse(text)) for text in args.models]
     except ValueError as err:
         p.error(f"--models: {err}")
-    dist = S.SceneDistribution(num_objects=args.objects, num_classes=args.classes)
-    specs_all = [S.sample_scene(dist, seed=s) for s in range(max(args.trials))]
-    world = P.make_world(specs_all[0])
+    episode_roots = None
+    if args.episode is not None:
+        if args.trials != [1]:
+            p.error("--episode plans from one recorded state at a time: use --trials 1")
+        specs_all, world, episode_roots = recorded_roots(args.episode, args.at_steps, p)
+        args.objects, args.classes = specs_all[0].num_objects, specs_all[0].num_classes
+    else:
+        dist = S.SceneDistribution(num_objects=args.objects, num_classes=args.classes)
+        specs_all = [S.sample_scene(dist, seed=s) for s in range(max(args.trials))]
+        world = P.make_world(specs_all[0])
     print(f"device: {device_name()}   host CPUs: {os.cpu_count()}   engines: {', '.join(e for e, _ in resolved)}   "
           f"{args.objects} objects, {args.classes} classes, n_max {' '.join(map(str, args.iterations))}, d_max {args.depth}", flush=True)
     rows = []
@@ -114,20 +146,24 @@ def main():
     for trials in args.trials:
         specs = specs_all[:trials]
         arrays = stack([P.scene_arrays(s) for s in specs])
-        states = stack([P.initial_state(s) for s in specs])
+        roots = episode_roots or [(arrays, stack([P.initial_state(s) for s in specs]))]
         keys = jax.random.split(jax.random.key(0), trials)
-        for k, n, (engine, push_fn) in itertools.product(args.leaves, args.iterations, resolved):
+        for k, n, trees, (engine, push_fn) in itertools.product(args.leaves, args.iterations, args.trees, resolved):
             if args.time_budget is not None and time.perf_counter() - start > args.time_budget:
-                print(f"time budget of {args.time_budget:.0f} s reached: skipping {engine} K {k} n_max {n}, "
-                      f"{trials} trial(s)", flush=True)
+                print(f"time budget of {args.time_budget:.0f} s reached: skipping {engine} K {k} n_max {n} x {trees} "
+                      f"tree(s), {trials} trial(s)", flush=True)
                 continue
-            for row in measure(world, models, engine, push_fn, arrays, states, keys, k, n, trials, args):
+            for row in measure(world, models, engine, push_fn, roots, keys, k, n, trials, args, trees):
                 rows.append(row)
                 model = f" [{row['model']}]" if len(models) > 1 else ""
+                forest = f" x {trees} trees" if trees > 1 else ""
                 ratio = f" | {row['speedup_vs_exact']:5.2f}x the exact model" if "speedup_vs_exact" in row else ""
-                print(f"{engine:10s}{model} {trials:5d} trial(s) K {k:4d} n_max {n:6d}: {row['seconds_per_action']:8.3f} "
+                share = row["simulated_share"]
+                simulated = "" if share is None else f"{100 * share:4.1f}% of pushes simulated | "
+                print(f"{engine:10s}{model} {trials:5d} trial(s) K {k:4d} n_max {n:6d}{forest}: {row['seconds_per_action']:8.3f} "
                       f"s/action (compile {row['compile_s']:.0f} s, {row['waves']} waves) | {row['trial_actions_per_s']:8.2f} "
                       f"trial-actions/s | physics {row['physics_seconds']:8.3f} s = {100 * row['physics_share']:5.1f}% | "
+                      f"{simulated}"
                       f"paper 2.16 s / ours = {row['speedup_vs_paper']:6.2f}x{ratio}", flush=True)
             if args.json:
                 write_json(args.json, dict(device=device_name(), host_cpus=os.cpu_count(), args=vars(args), rows=rows))
@@ -161,8 +197,33 @@ def largest_within(rows: list[dict], seconds: float) -> dict:
     return fits
 
 
-def measure(world, models, engine, push_fn, arrays, states, keys, k, iterations, trials, args) -> list[dict]:
+def recorded_roots(folder: str, steps: list[int], p: argparse.ArgumentParser):
+    """``(specs, world, roots)`` for ``--episode``: the first kept trial of a
+    `benchmarks/failures.py` folder, and one root ``(arrays [1], state [1])`` per recorded step."""
+    import failures
+
+    data, meta, exp, task, _ = failures.load_kept(folder)
+    spec = S.sample_scene(task.scene, seed=meta["seeds"][0])
+    last = int(data["step"][0])
+    if max(steps) > last or min(steps) < 0:
+        p.error(f"--at-steps: the recorded trial has steps 0-{last}, got {' '.join(map(str, steps))}")
+    world = world_lib.cached_world(world_lib.Layout.of(spec), task.physics or exp.physics)
+    arrays = stack([P.scene_arrays(spec)])
+    roots = [(arrays, stack([world_lib.WorldState(object_poses=jnp.asarray(data["object_poses"][0, t]),
+                                          pusher_pose=jnp.asarray(data["pusher_poses"][0, t]))]))
+             for t in steps]
+    print(f"planning from steps {' '.join(map(str, steps))} of {meta['task']} seed {meta['seeds'][0]} ({folder})", flush=True)
+    return [spec], world, roots
+
+
+def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, args, trees=1) -> list[dict]:
     """One search per trial (vmapped, timed after compilation) and its pushes alone, per model.
+
+    ``roots``: the ``(arrays, states)`` batches (``trials`` each) to plan from; a round times one
+    search from each, and seconds per action is the mean over them.
+
+    ``trees > 1``: each trial plans with ``trees`` root-parallel trees of ``iterations``
+    (`mcts.RootParallelMCTS`), whose pushes share every engine call (trials x trees x K wide).
 
     Each model's search simulates in that model's world (`episode.planning_world`) with the
     execution world's action mask, as the closed loop plans. The models' timing rounds are
@@ -170,6 +231,7 @@ def measure(world, models, engine, push_fn, arrays, states, keys, k, iterations,
     all of them alike; a model's seconds per action is the median of its rounds.
     """
     config = M.MCTSConfig(max_iterations=iterations, num_leaves=k, rollout_depth=args.depth)
+    forest = M.RootParallelMCTS(config, num_trees=trees) if trees > 1 else None
     runs = []
     for text, physics in models:
         plan_world = E.planning_world(world, E.PlannerConfig(planning_physics=physics))
@@ -177,27 +239,42 @@ def measure(world, models, engine, push_fn, arrays, states, keys, k, iterations,
         def plan(a, s, key, plan_world=plan_world):
             model = E.search_model(plan_world, a, push_fn, num_classes=args.classes, lam=E.DEFAULT_LAMBDA,
                                    mask_world=world)
-            out = M.search(model, config, key, s)
-            return out.action, out.best_reward, out.num_waves
+            if forest is None:
+                out = M.search(model, config, key, s)
+                return out.action, out.best_reward, out.num_waves
+            # The forest's waves: its trees run in lock step, one engine call per wave and step.
+            keys = jax.random.split(key, trees)
+            outs = jax.vmap(lambda k: M.search(model, config, k, s))(keys)
+            plan = M.merge_roots(outs, config.variant)
+            return plan.action, plan.best_reward, jnp.max(outs.num_waves)
 
         search = jax.jit(jax.vmap(plan))
         t0 = time.perf_counter()
-        _, _, waves = jax.block_until_ready(search(arrays, states, keys))
+        _, _, waves = jax.block_until_ready(search(*roots[0], keys))
         runs.append(dict(model=text, physics=physics, world=plan_world, search=search,
-                         compile_s=time.perf_counter() - t0, waves=int(np.max(np.asarray(waves))), times=[]))
+                         compile_s=time.perf_counter() - t0, waves=int(np.max(np.asarray(waves))), times=[],
+                         simulated=0, calls=0))
+    counted = hasattr(push_fn, "num_simulated")  # the host engines count the pushes they simulate
     for r in range(args.repeats):
         round_keys = jax.random.split(jax.random.key(r + 1), trials)
         for run in runs:
+            before = push_fn.num_simulated if counted else 0
             t0 = time.perf_counter()
-            jax.block_until_ready(run["search"](arrays, states, round_keys))
-            run["times"].append(time.perf_counter() - t0)
+            for arrays, states in roots:
+                _, _, waves = jax.block_until_ready(run["search"](arrays, states, round_keys))
+                run["calls"] += int(np.max(np.asarray(waves))) * (1 + args.depth)
+            run["times"].append((time.perf_counter() - t0) / len(roots))
+            run["simulated"] += push_fn.num_simulated - before if counted else 0
+    arrays, states = roots[0]
     rows = []
     for run in runs:
         search_s = float(np.median(run["times"]))
-        # Physics alone: as many batched push calls as the search made, each trials x K wide.
-        lanes = jax.tree.map(lambda x: jnp.repeat(x, k, axis=0), (arrays, states))
+        # Pushes simulated per push the search asked for (blocked and skipped contact-free ones are not).
+        simulated_share = run["simulated"] / (run["calls"] * trials * trees * k) if counted else None
+        # Physics alone: as many batched push calls as the search made, each trials x trees x K wide.
+        lanes = jax.tree.map(lambda x: jnp.repeat(x, k * trees, axis=0), (arrays, states))
         pushes = jax.jit(jax.vmap(functools.partial(push_fn, run["world"])))
-        actions = jnp.asarray(np.random.default_rng(0).integers(0, P.NUM_ACTIONS, trials * k), jnp.int32)
+        actions = jnp.asarray(np.random.default_rng(0).integers(0, P.NUM_ACTIONS, trials * trees * k), jnp.int32)
         jax.block_until_ready(pushes(*lanes, actions))
         calls = run["waves"] * (1 + args.depth)
         t0 = time.perf_counter()
@@ -206,10 +283,11 @@ def measure(world, models, engine, push_fn, arrays, states, keys, k, iterations,
         jax.block_until_ready(res)
         physics_s = time.perf_counter() - t0
         rows.append(dict(engine=engine, model=run["model"], substeps=run["physics"].num_substeps,
-                         timestep=run["physics"].timestep, leaves=k, iterations=iterations, trials=trials,
+                         timestep=run["physics"].timestep, leaves=k, iterations=iterations, trees=trees, trials=trials,
                          seconds_per_action=search_s, round_seconds=run["times"],
                          trial_actions_per_s=trials / search_s, physics_share=min(physics_s / search_s, 1.0),
                          compile_s=run["compile_s"], waves=run["waves"], physics_seconds=physics_s,
+                         simulated_share=simulated_share,
                          speedup_vs_paper=PAPER_SECONDS_PER_ACTION / search_s,
                          episodes_per_hour=trials * 3600.0 / (search_s * args.steps)))
     exact = [row for row in rows if row["model"] == "exact"]

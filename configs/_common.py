@@ -12,10 +12,16 @@ def cube_tasks(objects, classes, **scene):
                  for c in classes for n in objects)
 
 
-def methods(names, *, iterations=500, num_leaves=8, max_steps=1000, **planner):
-    """Table I's columns (`baselines.paper_methods`) as `Method`s with the same loop settings."""
+def methods(names, *, iterations=500, num_leaves=8, max_steps=1000, use_trap_test=False, **planner):
+    """Table I's columns (`baselines.paper_methods`) as `Method`s with the same loop settings.
+
+    The trap test is off unless asked for: the evaluation applies IsTrapped's nu afterwards,
+    exactly (`evaluate.with_trap_test`), so one trap-off run gives the results with and without
+    it. Said here rather than left to `episode.PlannerConfig`'s default, so that these configs
+    (and the results their hashes pin) do not change with that default."""
     table = baselines.paper_methods(iterations=iterations, num_leaves=num_leaves)
-    return tuple(Method(name, episode.PlannerConfig(planner=table[name], max_steps=max_steps, **planner))
+    return tuple(Method(name, episode.PlannerConfig(planner=table[name], max_steps=max_steps,
+                                                    use_trap_test=use_trap_test, **planner))
                  for name in names)
 
 

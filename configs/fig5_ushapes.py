@@ -13,5 +13,6 @@ EXPERIMENT = Experiment(
     tasks=tuple(Task(f"20 objs, {p}% U", SceneDistribution(num_objects=20, num_classes=2, u_share=p / 100))
                 for p in (10, 20, 30, 40, 50)),
     methods=(Method("Ours", episode.PlannerConfig(
-        planner=mcts.MCTSConfig(min_iterations=500, max_iterations=1500, num_leaves=8), max_steps=1000)),),
+        planner=mcts.MCTSConfig(min_iterations=500, max_iterations=1500, num_leaves=8), max_steps=1000,
+        use_trap_test=False)),),
 )

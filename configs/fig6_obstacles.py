@@ -16,6 +16,7 @@ EXPERIMENT = Experiment(
     tasks=tuple(Task(f"20 objs, {k} obstacles", SceneDistribution(num_objects=20, num_classes=2, num_obstacles=k))
                 for k in (1, 2, 3)),
     methods=tuple(Method(f"random {a}-{b}-{d}", episode.PlannerConfig(
-        planner=mcts.MCTSConfig(min_iterations=a, max_iterations=b, rollout_depth=d, num_leaves=8), max_steps=1000))
+        planner=mcts.MCTSConfig(min_iterations=a, max_iterations=b, rollout_depth=d, num_leaves=8), max_steps=1000,
+        use_trap_test=False))
         for a, b, d in SETTINGS),
 )

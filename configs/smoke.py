@@ -15,7 +15,8 @@ EXPERIMENT = Experiment(
     methods=(Method("Ours", episode.PlannerConfig(
                  planner=mcts.MCTSConfig(max_iterations=16, num_leaves=8, rollout_depth=2), max_steps=10,
                  use_trap_test=True)),
-             Method("Greedy-one-step", episode.PlannerConfig(planner=baselines.GreedyOneStep(), max_steps=10))),
+             Method("Greedy-one-step", episode.PlannerConfig(planner=baselines.GreedyOneStep(), max_steps=10,
+                                                             use_trap_test=False))),
     trials=3,
     batch_size=3,
 )

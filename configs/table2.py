@@ -18,7 +18,7 @@ EXPERIMENT = Experiment(
     tasks=cube_tasks(_OBJECTS, (2, 3, 4)),
     methods=(Method("Ours", episode.PlannerConfig(
         planner=mcts.MCTSConfig(min_iterations=500, max_iterations=1500, improvement_threshold=0.2, num_leaves=8),
-        max_steps=1000)),),
+        max_steps=1000, use_trap_test=False)),),
     paper=paper_cells((f"{n} objs, {c} classes", "Ours", *cell)
                       for c, row in _PAPER.items() for n, cell in zip(_OBJECTS, row)),
 )

@@ -75,6 +75,37 @@ def polygons_overlap(a, b, gap: float = 0.0, xp=jnp):
     return ~(separated[0] | separated[1])
 
 
+def _edge_normals(poly: jax.Array) -> jax.Array:
+    """``[K, 2]`` unit outward normals of a counter-clockwise convex polygon's edges."""
+    edges = jnp.roll(poly, -1, axis=0) - poly
+    normals = jnp.stack([edges[:, 1], -edges[:, 0]], 1)
+    return normals / jnp.linalg.norm(normals, axis=1, keepdims=True)
+
+
+def swept_overlap(a: jax.Array, shift: jax.Array, b: jax.Array, gap: float = 0.0) -> jax.Array:
+    """`polygons_overlap` for convex polygon ``a [K, 2]`` swept along the straight translation
+    ``shift [2]`` (every point it passes: the Minkowski sum of ``a`` and the segment from 0 to
+    ``shift``) against convex polygon ``b [L, 2]``.
+
+    The swept shape's edge normals are ``a``'s and the normal of ``shift``, so the separating
+    axes are those, ``b``'s, and that normal; on each, ``a``'s projection widens by the
+    shift's. Exact for ``gap = 0`` and, like `polygons_overlap`, conservative for a positive
+    gap (True unless some axis separates them by more than ``gap``). ``shift = 0`` gives
+    `polygons_overlap(a, b, gap)`.
+    """
+    _check_shape("a", a, (None, 2))
+    _check_shape("shift", shift, (2,))
+    _check_shape("b", b, (None, 2))
+    normals_a = _edge_normals(a)
+    length = jnp.linalg.norm(shift)
+    moving = length > 0
+    across = jnp.where(moving, jnp.stack([shift[1], -shift[0]]) / jnp.where(moving, length, 1.0), normals_a[0])
+    axes = jnp.concatenate([normals_a, _edge_normals(b), across[None]])
+    pa, pb, ps = a @ axes.T, b @ axes.T, axes @ shift
+    lo, hi = pa.min(0) + jnp.minimum(ps, 0.0), pa.max(0) + jnp.maximum(ps, 0.0)
+    return ~jnp.any((lo - pb.max(0) > gap) | (pb.min(0) - hi > gap))
+
+
 def _cross(a: jax.Array, b: jax.Array) -> jax.Array:
     return a[0] * b[1] - a[1] * b[0]
 

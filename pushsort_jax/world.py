@@ -40,7 +40,7 @@ import numpy as np
 
 from pushsort_jax import scene as scene_lib
 from pushsort_jax.fields import added_field
-from pushsort_jax.geometry import box_footprint, polygons_overlap
+from pushsort_jax.geometry import box_footprint, polygons_overlap, swept_overlap
 from pushsort_jax.pytree import pytree_dataclass
 from pushsort_jax.scene import SceneSpec
 
@@ -134,6 +134,13 @@ class PhysicsConfig:
         executed push carries an object out of the workspace the trial fails (invalid_state),
         so the search keeps that safety distance from the edge. Objects resting near the edge
         do not block pushes that leave them there.
+      skip_contact_free: answer a push whose pusher path keeps `CONTACT_FREE_SLACK` from
+        every object (`push_touches_nothing`) without simulating it: the pusher ends at its
+        target, every object stays where it was, no contact. Simulated, such a push moves
+        the resting objects by a fraction of a millimetre (tests/test_contact_free.py), and a
+        third to a half of a search's pushes are such pushes. Meant for a planning model: the
+        host engines (MuJoCo C, Box2D) then skip those pushes; MJX and Warp, which step a whole
+        batch at once, simulate them and give the same answer (`engines.common.contact_free`).
     """
 
     timestep: float = 0.005
@@ -160,6 +167,7 @@ class PhysicsConfig:
     penetration_tolerance: float = 0.002
     divergence_speed: float = 20.0
     edge_margin: float = added_field(0.0)
+    skip_contact_free: bool = added_field(False)
 
     def __post_init__(self):
         positive = ("timestep", "object_mass", "pusher_mass", "ground_friction", "penetration_tolerance", "divergence_speed")
@@ -176,8 +184,9 @@ class PhysicsConfig:
             raise ValueError(f"edge_margin: must be a non-negative distance in m, got {self.edge_margin!r}")
         if self.ground_friction_directions not in (2, 4) or isinstance(self.ground_friction_directions, bool):
             raise ValueError(f"ground_friction_directions: must be 2 or 4, got {self.ground_friction_directions!r}")
-        if not isinstance(self.ground_friction_hard, bool):
-            raise ValueError(f"ground_friction_hard: must be True or False, got {self.ground_friction_hard!r}")
+        for name in ("ground_friction_hard", "skip_contact_free"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name}: must be True or False, got {getattr(self, name)!r}")
         if self.ground_friction_timeconst is not None:
             value = self.ground_friction_timeconst
             if not self.ground_friction_hard:
@@ -655,38 +664,32 @@ def path_blocked(world: World, arrays: SceneArrays, pusher_pose: jax.Array, acti
 
 
 CONTACT_FREE_SLACK = 1e-3
-"""Extra clearance (m) a push must keep from every object to be answered without simulation:
-it covers the pusher's tracking error (about 0.1 mm) with a wide margin."""
-
-
-def contact_free_margin(world: World) -> float:
-    """Clearance (m) that makes the sampled pusher path a superset of the swept one.
-
-    `push_touches_nothing` checks the pusher at ``push_steps + 1`` poses. Between two of them
-    no point of the pusher moves farther than the largest step of any action: its translation
-    plus its turn times the pusher's corner radius, divided by ``push_steps``.
-    """
-    radius = math.hypot(*world.layout.pusher_half_extents)
-    table = np.asarray(world.actions, np.float64)
-    step = np.max(np.hypot(table[:, 0], table[:, 1]) + np.abs(table[:, 2]) * radius) / world.physics.push_steps
-    return float(step + CONTACT_FREE_SLACK)
+"""Clearance (m) a push must keep from every object to be answered without simulation: it
+covers the pusher's tracking error (about 0.1 mm) with a wide margin."""
 
 
 def push_touches_nothing(world: World, state: WorldState, end: jax.Array) -> jax.Array:
-    """True if the pusher's straight motion from ``state.pusher_pose`` to ``end`` keeps at
-    least `contact_free_margin` from every object's footprint hull.
+    """True if the pusher's straight motion from ``state.pusher_pose`` to ``end`` keeps more
+    than `CONTACT_FREE_SLACK` from every object's footprint hull.
 
     Such a push has a known outcome without simulation: the pusher ends at ``end`` and every
-    object stays where it is (objects at rest, no contact: Gamma leaves them). Conservative:
-    False does not mean that the push touches something. Obstacles are `path_blocked`'s matter.
+    object stays where it is (objects at rest, no contact: Gamma leaves them). The region the
+    pusher sweeps: for a translation, its rectangle swept along the shift (exact,
+    `geometry.swept_overlap`); with a turn, the regular octagon around its centre that holds
+    the disc of its corner radius, swept along the shift. Conservative: False does not mean
+    that the push touches something. Obstacles are `path_blocked`'s matter.
     """
-    fractions = jnp.linspace(0.0, 1.0, world.physics.push_steps + 1)
-    poses = pusher_path(state.pusher_pose, end, fractions)
-    half = jnp.asarray(world.layout.pusher_half_extents) + contact_free_margin(world)
-    pusher = jax.vmap(rect_vertices, in_axes=(0, None))(poses, half)  # [S, 4, 2]
+    start = state.pusher_pose
+    shift = end[:2] - start[:2]
+    turn = jnp.arctan2(jnp.sin(end[2] - start[2]), jnp.cos(end[2] - start[2]))
+    half = world.layout.pusher_half_extents
+    rect = rect_vertices(start, jnp.asarray(half, start.dtype))
+    corners = np.arange(8) * (np.pi / 4) + np.pi / 8
+    reach = math.hypot(*half) / math.cos(math.pi / 8)  # the octagon's apothem is the corner radius
+    disc = start[:2] + jnp.asarray(reach * np.stack([np.cos(corners), np.sin(corners)], 1), start.dtype)
     objects = object_footprints(world, state)  # [N, 4, 2]
-    hits = jax.vmap(lambda r: jax.vmap(lambda o: polygons_overlap(r, o))(objects))(pusher)
-    return ~jnp.any(hits)
+    hits = lambda shape: jax.vmap(lambda o: swept_overlap(shape, shift, o, CONTACT_FREE_SLACK))(objects)
+    return ~jnp.any(jnp.where(jnp.abs(turn) > 0, hits(disc), hits(rect)))
 
 
 def action_mask(world: World, arrays: SceneArrays, state: WorldState) -> jax.Array:

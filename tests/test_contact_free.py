@@ -1,5 +1,6 @@
 """Contact-free pushes: `world.push_touches_nothing` against simulation, and the C engine
-that answers such pushes without simulating them (`mujoco_c.MujocoEngine.skip_contact_free`).
+that answers such pushes without simulating them (`mujoco_c.MujocoEngine.skip_contact_free`),
+as every host engine does in a world whose ``physics.skip_contact_free`` is on (a planning model).
 
 Oracle: the same engine with every unblocked push simulated. On dense scenes of cubes and
 U-shapes with the pusher aimed at the clump, all 10 actions from each scene (aimed pushes
@@ -14,7 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import dataclasses
+
 import pushsort_jax as P
+from pushsort_jax import engines
 from pushsort_jax import scene as S
 from pushsort_jax import world as W
 from pushsort_jax.engines import mujoco_c
@@ -88,3 +92,38 @@ def test_skipping_answers_contact_free_pushes_like_simulation_and_simulates_the_
     np.testing.assert_array_equal(fast.pusher_pose[free], end[free])
     np.testing.assert_allclose(fast.object_poses[free], jax.device_get(states.object_poses)[free], atol=1e-6)  # yaw re-wrap
     np.testing.assert_allclose(fast.object_poses[free], sim.object_poses[free], atol=STILL_TOL)
+
+
+HOST_ENGINES = [name for name in ("mujoco", "box2d") if engines.availability(name) is None]
+
+
+@pytest.mark.parametrize("name", HOST_ENGINES)
+def test_a_skip_contact_free_world_skips_those_pushes_in_every_host_engine(results, batch, name):
+    """``PhysicsConfig.skip_contact_free``: the plain engine on the planning model's world gives
+    the unskipped pushes bit for bit as on the default world, answers the contact-free ones as
+    the C engine's own switch does, and does not simulate them."""
+    world, arrays, states, actions = batch
+    blocked, free, end, out = results
+    skip_world = W.cached_world(world.layout, dataclasses.replace(world.physics, skip_contact_free=True))
+    engine = engines.ENGINES[name]
+    run = jax.jit(jax.vmap(lambda w, a, s, x: engine(w, a, s, x), in_axes=(None, 0, 0, 0)), static_argnums=0)
+    (plain, plain_info), (fast, fast_info) = (jax.device_get(run(w, arrays, states, actions)) for w in (world, skip_world))
+    rest = ~free
+    np.testing.assert_array_equal(fast.object_poses[rest], plain.object_poses[rest])
+    np.testing.assert_array_equal(fast.pusher_pose[rest], plain.pusher_pose[rest])
+    for field in ("contact", "valid", "path_blocked", "diverged", "penetration"):
+        np.testing.assert_array_equal(getattr(fast_info, field)[rest], getattr(plain_info, field)[rest], err_msg=field)
+    switch, switch_info, _ = out[True]  # the C engine's own switch on the default world
+    np.testing.assert_array_equal(fast.pusher_pose[free], switch.pusher_pose[free])
+    np.testing.assert_array_equal(fast.object_poses[free], switch.object_poses[free])
+    assert np.all(fast_info.valid[free]) and not np.any(fast_info.contact[free])
+    if name == "mujoco":
+        assert engine.simulator(skip_world).num_simulated == (~blocked & ~free).sum()
+
+
+def test_skip_contact_free_is_a_bool_and_parses():
+    assert P.PhysicsConfig.parse("skip_contact_free=true").skip_contact_free is True
+    with pytest.raises(ValueError, match="skip_contact_free"):
+        P.PhysicsConfig(skip_contact_free=1)
+    with pytest.raises(ValueError, match="skip_contact_free"):
+        P.PhysicsConfig.parse("skip_contact_free=maybe")

@@ -191,3 +191,31 @@ def test_warp_plans_in_the_planning_model_and_executes_in_the_exact_one(world, s
     executed, _ = jax.device_get(jax.jit(functools.partial(warp_engine.push, world))(arrays, state, out.action))
     np.testing.assert_array_equal(carry.object_poses[1], executed.object_poses)
     np.testing.assert_array_equal(carry.pusher_poses[1], executed.pusher_pose)
+
+
+def test_a_skip_contact_free_world_is_answered_without_its_contact_free_pushes(world, dense, warp_and_c):
+    """``PhysicsConfig.skip_contact_free`` on Warp, which simulates a whole batch anyway: the
+    contact-free pushes (`world.push_touches_nothing`) come back with the pusher at its target and
+    the objects where they were, as the host engines answer them; every other push is Warp's own
+    answer in the default world, bit for bit."""
+    import dataclasses
+
+    specs, actions, friction = dense
+    arrays, states, acts = _batch(specs, actions, friction)
+    skip_world = W.cached_world(world.layout, dataclasses.replace(world.physics, skip_contact_free=True))
+
+    def push_and_free(a, s, x):
+        end = W.target_pose(world, s.pusher_pose, x)
+        return warp_engine.push(skip_world, a, s, x), W.push_touches_nothing(world, s, end), end
+
+    (new, info), free, end = jax.device_get(jax.jit(jax.vmap(push_and_free))(arrays, states, acts))
+    (plain, plain_info), _ = warp_and_c
+    free = np.asarray(free) & ~np.asarray(info.path_blocked)
+    assert 1 <= free.sum() < len(free), free  # both kinds of push are in the batch
+    np.testing.assert_array_equal(new.pusher_pose[free], np.asarray(end)[free])
+    np.testing.assert_allclose(new.object_poses[free], np.asarray(states.object_poses)[free], atol=1e-6)  # yaw re-wrap
+    assert np.all(info.valid[free]) and not np.any(info.contact[free])
+    rest = ~free
+    np.testing.assert_array_equal(new.object_poses[rest], plain.object_poses[rest])
+    for field in ("contact", "valid", "path_blocked"):
+        np.testing.assert_array_equal(getattr(info, field)[rest], getattr(plain_info, field)[rest], err_msg=field)

@@ -244,8 +244,9 @@ class Box2DEngine:
         every engine's push is (blocked pushes come back unsimulated and invalid)."""
         blocked = world_lib.path_blocked(world, arrays, state.pusher_pose, action)
         end = world_lib.target_pose(world, state.pusher_pose, action)
-        poses, touched, penetration, speed = common.host_simulate(
-            self.simulator(world).host_push, world, arrays, state, end, blocked)
+        free = common.contact_free(world, state, end, blocked)
+        out = common.host_simulate(self.simulator(world).host_push, world, arrays, state, end, blocked | free)
+        poses, touched, penetration, speed = common.contact_free_result(free, state, end, *out)
         return common.finish_push(world, state, blocked, poses, touched, penetration, speed)
 
 

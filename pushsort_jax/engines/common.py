@@ -12,6 +12,8 @@ same way for all of them. Path checking and the action geometry live in `world`.
   poses of a push at those fractions.
 * `yaw_quat`, `state_to_qpos`: the JAX conversions between poses and MuJoCo's quaternions
   and ``qpos``.
+* `contact_free`, `contact_free_result`: which pushes `PhysicsConfig.skip_contact_free`
+  answers without simulation, and that answer.
 * `finish_push`: wrap yaw, judge validity, keep blocked pushes unsimulated.
 * `host_simulate`: the ``jax.pure_callback`` through which the host engines (MuJoCo C, Box2D)
   simulate a push, and `HOST_CORE_NDIM`, the core ranks of its arguments.
@@ -19,6 +21,7 @@ same way for all of them. Path checking and the action geometry live in `world`.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -99,6 +102,31 @@ def state_to_qpos(state: WorldState) -> jax.Array:
     return jnp.concatenate([state.pusher_pose, state.object_poses.reshape(-1)])
 
 
+def contact_free(world: World, state: WorldState, end: jax.Array, blocked: jax.Array,
+                 always: bool = False) -> jax.Array | bool:
+    """``[]`` bool: whether this push is answered without simulation. False (a Python bool:
+    nothing to answer) unless the world's ``physics.skip_contact_free`` (or ``always``, an
+    engine's own switch) is on; then the unblocked pushes that `world.push_touches_nothing`
+    clears. Host engines pass these to the host as skipped; batched ones simulate them anyway
+    and overwrite the result with `contact_free_result`, so that every engine answers alike."""
+    if not (always or world.physics.skip_contact_free):
+        return False
+    return ~blocked & world_lib.push_touches_nothing(world, state, end)
+
+
+def contact_free_result(free: jax.Array | bool, state: WorldState, end: jax.Array, poses: jax.Array,
+                        touched: jax.Array, penetration: jax.Array, speed: jax.Array):
+    """An engine's ``(poses [1 + N, 3], touched, penetration, speed)`` with a `contact_free`
+    push answered as it would be simulated, up to the objects' sub-millimetre creep: the
+    pusher at ``end``, every object where it was, no contact, no penetration, at rest."""
+    if free is False:
+        return poses, touched, penetration, speed
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    still = jnp.concatenate([f32(end)[None], f32(state.object_poses)])
+    return (jnp.where(free, still, poses), touched & ~free, jnp.where(free, 0.0, penetration),
+            jnp.where(free, 0.0, speed))
+
+
 def finish_push(world: World, state: WorldState, blocked: jax.Array, poses: jax.Array, touched: jax.Array,
                 penetration: jax.Array, speed: jax.Array, overflow: jax.Array | bool = False,
                 solver_limit: jax.Array | bool = False) -> tuple[WorldState, PushInfo]:
@@ -145,22 +173,38 @@ def host_simulate(host_fn, world: World, arrays, state: WorldState, end: jax.Arr
     """One push simulated on the host by ``host_fn`` through ``jax.pure_callback``.
 
     ``vmap_method="expand_dims"``: under ``jax.vmap`` (and a vmap of vmaps: trials x K leaves)
-    the whole batch is ONE host call, whose arguments carry the batch axes in front of
-    `HOST_CORE_NDIM`. Returns the simulated poses ``[1 + N, 3]`` (pusher first), whether the
-    pusher touched an object, the final penetration and the final maximum joint speed; a push
-    marked ``skip`` comes back as it went in (the host does not simulate it).
+    the whole batch is ONE host call. ``host_fn`` gets the arguments of `HOST_CORE_NDIM`, each
+    with the batch axes in front, and returns the simulated poses ``[*batch, 1 + N, 3]`` (pusher
+    first), whether the pusher touched an object, the final penetration and the final maximum
+    joint speed; a push marked ``skip`` comes back as it went in (the host does not simulate it).
+
+    The callback moves one packed float32 array each way (`_host_packed`): every operand and
+    result of a ``pure_callback`` costs the CPU runtime about 0.05 ms a call, 7 + 4 of them about
+    0.5 ms, and a search makes one call per wave and rollout step (252 an action at Table I's
+    setting). All the values are float32 already, and the flags 0 or 1, so packing is exact.
     """
     n = world.num_objects
-    result_shapes = (
-        jax.ShapeDtypeStruct((1 + n, 3), jnp.float32),  # poses, pusher first
-        jax.ShapeDtypeStruct((), jnp.bool_),  # touched
-        jax.ShapeDtypeStruct((), jnp.float32),  # penetration
-        jax.ShapeDtypeStruct((), jnp.float32),  # max joint speed
-    )
-    f32 = lambda x: jnp.asarray(x, jnp.float32)
-    return jax.pure_callback(
-        host_fn, result_shapes,
-        f32(arrays.obstacle_poses), f32(arrays.obstacle_half_extents), f32(arrays.friction_scale),
-        f32(state.object_poses), f32(state.pusher_pose), f32(end), skip,
-        vmap_method="expand_dims",
-    )
+    m = arrays.obstacle_poses.shape[0]
+    f32 = lambda x: jnp.asarray(x, jnp.float32).reshape(-1)
+    packed = jnp.concatenate([f32(arrays.obstacle_poses), f32(arrays.obstacle_half_extents), f32(arrays.friction_scale),
+                              f32(state.object_poses), f32(state.pusher_pose), f32(end), f32(skip)])
+    out = jax.pure_callback(functools.partial(_host_packed, host_fn, m, n),
+                            jax.ShapeDtypeStruct((3 * (1 + n) + 3,), jnp.float32), packed, vmap_method="expand_dims")
+    poses = out[:3 * (1 + n)].reshape(1 + n, 3)
+    return poses, out[3 * (1 + n)] > 0.5, out[3 * (1 + n) + 1], out[3 * (1 + n) + 2]
+
+
+def _host_packed(host_fn, num_obstacles: int, num_objects: int, packed) -> np.ndarray:
+    """The host side of `host_simulate`: ``packed [*batch, L]`` split into ``host_fn``'s
+    arguments, its results packed as ``[*batch, 3 (1 + N) + 3]`` float32."""
+    packed = np.asarray(packed)
+    batch = packed.shape[:-1]
+    m, n = num_obstacles, num_objects
+    sizes = (3 * m, 2 * m, n, 3 * n, 3, 3, 1)
+    cores = ((m, 3), (m, 2), (n,), (n, 3), (3,), (3,), ())
+    parts = np.split(packed, np.cumsum(sizes)[:-1], axis=-1)
+    args = [part.reshape(batch + core) for part, core in zip(parts, cores)]
+    args[-1] = args[-1] > 0.5  # skip
+    poses, touched, penetration, speed = host_fn(*args)
+    scalars = [np.asarray(x, np.float32)[..., None] for x in (touched, penetration, speed)]
+    return np.concatenate([np.asarray(poses, np.float32).reshape(batch + (-1,)), *scalars], -1)

@@ -117,5 +117,7 @@ def push(world: World, arrays: SceneArrays, state: WorldState, action: jax.Array
     """
     blocked = world_lib.path_blocked(world, arrays, state.pusher_pose, action)
     end = world_lib.target_pose(world, state.pusher_pose, action)
-    poses, touched, penetration, speed = simulate(world, arrays, state, end)
+    out = simulate(world, arrays, state, end)
+    poses, touched, penetration, speed = common.contact_free_result(
+        common.contact_free(world, state, end, blocked), state, end, *out)
     return common.finish_push(world, state, blocked, poses, touched, penetration, speed)

@@ -6,7 +6,8 @@ for ONE instance; callers vmap it. Path checking, the target pose and validity
 ``lax.scan`` of ``mjx.step``, goes to the host through ``jax.pure_callback`` with
 ``vmap_method="expand_dims"``. So ``jax.vmap(push)``, and a vmap of vmaps (trials x K leaves,
 as the search does), becomes ONE host call per batch, which steps every unblocked push with
-``mujoco.rollout`` on a pool of C threads (the GIL is released for the whole batch).
+``mujoco.rollout`` on a pool of C threads (the GIL is released for the whole batch); its
+arguments and results travel packed in one array each way (`common.host_simulate`).
 
 Design, measured in ``benchmarks/engine_speed.py``:
 
@@ -16,9 +17,8 @@ Design, measured in ``benchmarks/engine_speed.py``:
   its own inputs only: results are bit-identical whatever the thread count or the order in
   which threads pick pushes up.
 * Models: pushes of one trial share one ``MjModel`` (obstacles and friction written in by
-  `mj_model_for`), cached by the bytes of the trial's arrays (LRU). Under the search's
-  vmap of vmaps the trial arrays arrive with a size-1 leaf axis, so a call looks up one
-  model per trial, not one per push.
+  `mj_model_for`), cached by the bytes of the trial's arrays (LRU). A call groups its pushes
+  by their trial arrays first, so it looks up one model per trial, not one per push.
 * Contact flag and penetration: the engine's model is the world's MJCF plus two contact
   sensors (``data="dist" reduce="mindist"``), one on the pusher geom and one on every
   contact. Sensors are evaluated inside ``mj_step`` on the contacts of that step, before
@@ -47,7 +47,6 @@ import threading
 import weakref
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
@@ -301,6 +300,11 @@ class Simulator:
         trial_shape = np.broadcast_shapes(*leads[:_NUM_TRIAL_ARGS])
         trials = [flat(a, k, trial_shape) for a, k in zip(args[:_NUM_TRIAL_ARGS], _CORE_NDIM)]
         trial_of_push = np.broadcast_to(np.arange(len(trials[0])).reshape(trial_shape), batch_shape).reshape(-1)
+        # `common.host_simulate` packs every push with its trial's arrays: one model per distinct trial.
+        rows = np.concatenate([t.reshape(len(t), -1) for t in trials], 1)
+        _, first, group = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+        trial_of_push = group.reshape(-1)[trial_of_push]
+        trials = [t[first] for t in trials]
         objects, start, target, is_skipped = (flat(a, k, batch_shape) for a, k in
                                               zip(args[_NUM_TRIAL_ARGS:], _CORE_NDIM[_NUM_TRIAL_ARGS:]))
         size = len(trial_of_push)
@@ -333,14 +337,16 @@ class MujocoEngine:
     the world). ``nthread`` defaults to ``os.cpu_count()``.
 
     ``skip_contact_free``: a push whose pusher path clears every object by
-    `world.contact_free_margin` (`world.push_touches_nothing`) is answered without simulation,
+    `world.CONTACT_FREE_SLACK` (`world.push_touches_nothing`) is answered without simulation,
     as the simulation would answer it: the pusher at its target, the objects where they were,
     no contact. Simulated, such a push moves the resting objects by at most a few tenths of a
-    millimetre (tests/test_contact_free.py). Off by default: on Table I episodes it skipped
-    a quarter of the pushes (46% touch nothing; the test is conservative), but saved no
-    measurable time on a loaded 2-core host (``benchmarks/contact_free.py``), since a push
-    without pusher contact is also among the cheapest to simulate; and it makes the engine
-    differ from its oracle `simulate_c` by those sub-millimetre amounts.
+    millimetre (tests/test_contact_free.py). Off by default, because it makes the engine differ
+    from its oracle `simulate_c` by those amounts. The usual way to ask for it is a planning
+    model (`episode.PlannerConfig.planning_physics`) whose ``physics.skip_contact_free`` is on:
+    the search then skips those pushes, and the executed push is still simulated. Such a push
+    costs about 80 % of one that touches something (measured on one search's pushes: a step's
+    work is mostly the same for both, the ground's friction rows of every joint and the
+    collision pass). Every engine answers such a world's contact-free pushes so.
     """
 
     def __init__(self, nthread: int | None = None, model_cache_size: int = 256, max_chunk: int = 1024,
@@ -385,12 +391,10 @@ class MujocoEngine:
         """
         blocked = world_lib.path_blocked(world, arrays, state.pusher_pose, action)
         end = world_lib.target_pose(world, state.pusher_pose, action)
-        free = ~blocked & world_lib.push_touches_nothing(world, state, end) if self.skip_contact_free else False
-        poses, touched, penetration, speed = common.host_simulate(
-            self.simulator(world).host_push, world, arrays, state, end, blocked | free)
+        free = common.contact_free(world, state, end, blocked, always=self.skip_contact_free)
+        out = common.host_simulate(self.simulator(world).host_push, world, arrays, state, end, blocked | free)
         # The host returns an unsimulated push as it came in; a contact-free one ends at its target.
-        f32 = lambda x: jnp.asarray(x, jnp.float32)
-        poses = jnp.where(free, jnp.concatenate([f32(end)[None], f32(state.object_poses)]), poses)
+        poses, touched, penetration, speed = common.contact_free_result(free, state, end, *out)
         return common.finish_push(world, state, blocked, poses, touched, penetration, speed)
 
 

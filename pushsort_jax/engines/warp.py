@@ -325,8 +325,13 @@ class WarpEngine:
         out = call(f32(arrays.obstacle_poses), f32(arrays.obstacle_half_extents), f32(arrays.friction_scale),
                    f32(state.object_poses), f32(state.pusher_pose), f32(end))
         poses, touched, penetration, speed, overflow, solver_limit = (o[0] for o in out)
+        # A batched engine simulates contact-free pushes anyway; skip_contact_free only sets their answer.
+        free = common.contact_free(world, state, end, blocked)
+        poses, touched, penetration, speed = common.contact_free_result(free, state, end, poses, touched,
+                                                                        penetration, speed)
+        simulated = ~jnp.asarray(free, bool)
         return common.finish_push(world, state, blocked, poses, touched, penetration, speed,
-                                  overflow=overflow, solver_limit=solver_limit)
+                                  overflow=overflow & simulated, solver_limit=solver_limit & simulated)
 
 
 def make_push(settings: WarpSettings = WarpSettings()) -> WarpEngine:

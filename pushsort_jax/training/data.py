@@ -101,7 +101,9 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
                                   + " (collect into another --out)")
     else:
         files.write_json(manifest, dict(kind="collect", config=identity))
-    planner = episode_lib.PlannerConfig(planner=config.planner, lam=config.lam, max_steps=config.max_steps)
+    # Trap test off: an expert episode runs on until it sorts, and every step of it is data.
+    planner = episode_lib.PlannerConfig(planner=config.planner, lam=config.lam, max_steps=config.max_steps,
+                                        use_trap_test=False)
     written, totals = [], dict(transitions=0, episodes=0, solved=0)
     t_start, last_batch = time.perf_counter(), 0.0
     stopped = False
