@@ -177,3 +177,20 @@ def test_model_agreement_reads_the_sweep_names():
     assert physics == world_lib.PhysicsConfig.parse(text) and physics.num_substeps == 14
     with pytest.raises(ValueError, match="substeps"):
         model_agreement.resolve_model("substeps=3")
+
+
+def test_planning_speed_plans_from_the_recorded_states():
+    """``--episode``: one root per asked step, each the state the recorded trial was in then."""
+    import argparse
+
+    folder = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "results", "failures_table1_20x2_cpu")
+    parser = argparse.ArgumentParser()
+    specs, world, roots = planning_speed.recorded_roots(folder, [0, 7], parser)
+    data, meta, *_ = failures.load_kept(folder)
+    assert len(roots) == 2 and world.num_objects == specs[0].num_objects == data["object_poses"].shape[2]
+    for (arrays, states), step in zip(roots, [0, 7]):
+        np.testing.assert_array_equal(np.asarray(states.object_poses)[0], data["object_poses"][0, step])
+        np.testing.assert_array_equal(np.asarray(states.pusher_pose)[0], data["pusher_poses"][0, step])
+        assert np.asarray(arrays.classes).shape == (1, world.num_objects)
+    with pytest.raises(SystemExit):  # a step the trial never reached: argparse's one-line error
+        planning_speed.recorded_roots(folder, [int(data["step"][0]) + 1], parser)
