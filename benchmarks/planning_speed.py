@@ -242,9 +242,8 @@ def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, 
             if forest is None:
                 out = M.search(model, config, key, s)
                 return out.action, out.best_reward, out.num_waves
-            # The forest's waves: its trees run in lock step, one engine call per wave and step.
-            keys = jax.random.split(key, trees)
-            outs = jax.vmap(lambda k: M.search(model, config, k, s))(keys)
+            # The forest's trees run in lock step: one engine call per wave and step of the longest.
+            outs = forest.searches(model, key, s)
             plan = M.merge_roots(outs, config.variant)
             return plan.action, plan.best_reward, jnp.max(outs.num_waves)
 

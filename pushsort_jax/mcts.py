@@ -889,11 +889,17 @@ class RootParallelMCTS:
         return self.search.check_memory(root_state, num_actions, lanes=lanes * self.num_trees, device=device,
                                         field=field)
 
+    def searches(self, model: "SearchModel", key: jax.Array, state: State,
+                 rollout_policy: "RolloutPolicy" = uniform_rollout_policy) -> SearchOutput:
+        """The ``num_trees`` searches of ``state``, unmerged: a `SearchOutput` with a leading tree
+        axis (tree t searches with ``split(key, num_trees)[t]``), vmapped here, so their pushes
+        share every engine call."""
+        keys = jax.random.split(key, self.num_trees)
+        return jax.vmap(lambda k: search(model, self.search, k, state, rollout_policy))(keys)
+
     def plan(self, model: "SearchModel", key: jax.Array, state: State, memory, rollout_policy: "RolloutPolicy"):
         """``a*, g_hat <- MCTS(x)`` of Algorithm 1 over ``num_trees`` trees."""
-        keys = jax.random.split(key, self.num_trees)
-        outs = jax.vmap(lambda k: search(model, self.search, k, state, rollout_policy))(keys)
-        return merge_roots(outs, self.search.variant), memory
+        return merge_roots(self.searches(model, key, state, rollout_policy), self.search.variant), memory
 
 
 def merge_roots(outs: SearchOutput, variant: str) -> Plan:

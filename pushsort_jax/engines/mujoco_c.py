@@ -295,15 +295,12 @@ class Simulator:
             core = a.shape[a.ndim - k:]
             return np.broadcast_to(a, shape + core).reshape((math.prod(shape),) + core)
 
-        # Trials: the broadcast shape of the trial arrays alone, typically [T, 1] under the
-        # search's vmap over trials of a vmap over leaves.
-        trial_shape = np.broadcast_shapes(*leads[:_NUM_TRIAL_ARGS])
-        trials = [flat(a, k, trial_shape) for a, k in zip(args[:_NUM_TRIAL_ARGS], _CORE_NDIM)]
-        trial_of_push = np.broadcast_to(np.arange(len(trials[0])).reshape(trial_shape), batch_shape).reshape(-1)
-        # `common.host_simulate` packs every push with its trial's arrays: one model per distinct trial.
+        # Pushes of one trial share a model: group them by their trial arrays (`common.host_simulate`
+        # packs every push with its trial's), so a call looks up one model per distinct trial.
+        trials = [flat(a, k, batch_shape) for a, k in zip(args[:_NUM_TRIAL_ARGS], _CORE_NDIM)]
         rows = np.concatenate([t.reshape(len(t), -1) for t in trials], 1)
-        _, first, group = np.unique(rows, axis=0, return_index=True, return_inverse=True)
-        trial_of_push = group.reshape(-1)[trial_of_push]
+        _, first, trial_of_push = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+        trial_of_push = trial_of_push.reshape(-1)
         trials = [t[first] for t in trials]
         objects, start, target, is_skipped = (flat(a, k, batch_shape) for a, k in
                                               zip(args[_NUM_TRIAL_ARGS:], _CORE_NDIM[_NUM_TRIAL_ARGS:]))
