@@ -131,6 +131,13 @@ SOLVE_FLAGS = {"max_iterations": "--iterations", "num_leaves": "--leaves", "roll
                "planning_physics": "--planning-physics"}  # library field -> flag of `pushsort solve`
 
 
+# `pushsort solve`'s planning model on the C engine when --planning-physics is not given: the execution
+# model with its resting objects asleep and contact-free pushes skipped (configs/planning_sleep.py: on 32
+# paired seeds of Table I's 20 x 2 it sorted 100 % against the exact model's 97 %, in 1.1 fewer steps, and
+# it plans 1.26-1.42x faster). MJX and Warp step whole batches, so neither shortcut saves them anything.
+HOST_PLANNING_PHYSICS = "sleep_resting=true,skip_contact_free=true"
+
+
 def cmd_solve(args, parser) -> int:
     """Sort one random scene with MCTS (Algorithm 1) and write result.json and episode.gif."""
     dist = _distribution(args, parser)
@@ -139,8 +146,12 @@ def cmd_solve(args, parser) -> int:
 
     from pushsort_jax.world import PhysicsConfig
 
+    engine, _ = _engine(args, parser)
+    text = args.planning_physics
+    if text is None:
+        text = HOST_PLANNING_PHYSICS if engine == "mujoco" else "exact"
     try:  # the dataclasses check the values; their field names become the flags
-        planning = None if args.planning_physics is None else PhysicsConfig.parse(args.planning_physics)
+        planning = PhysicsConfig.parse(text)
         search = mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves,
                                      rollout_depth=args.depth, variant=args.variant)
         # --trees 1 is the single tree itself, not a one-tree merge: the same search, the same keys.
@@ -155,7 +166,6 @@ def cmd_solve(args, parser) -> int:
         )
     except ValueError as err:
         _library_error(parser, err, SOLVE_FLAGS)
-    engine, _ = _engine(args, parser)
     try:
         result = solving.solve_and_save(dist, config, args.out, seed=args.seed, engine=engine, policy=args.policy,
                                         log=lambda line: print(line, flush=True))
@@ -290,8 +300,11 @@ def main(argv=None) -> int:
     p.add_argument("--planning-physics", default=None, metavar="FIELD=VALUE,...",
                    help="plan in a cheaper physics model than the one that executes (PlannerConfig.planning_physics), "
                         "given as world.PhysicsConfig fields that differ from the default, e.g. "
-                        "'push_steps=12,settle_steps=2'; the executed action and the reported states keep the default "
-                        "model (default: plan in the execution model)")
+                        "'push_steps=12,settle_steps=2', or 'exact' for the execution model itself; the executed action "
+                        "and the reported states keep the default model (default: with --engine mujoco, "
+                        f"'{HOST_PLANNING_PHYSICS}', the execution model with its resting objects asleep and "
+                        "contact-free pushes skipped, which sorts as well and plans faster; on the other engines the "
+                        "execution model)")
     p.add_argument("--check-action", action=argparse.BooleanOptionalAction, default=_default(P, "check_action"),
                    help="with --planning-physics: push every action once in the execution model before executing and "
                         "replace a chosen action that is invalid there by the best valid one "

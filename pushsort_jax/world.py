@@ -141,6 +141,16 @@ class PhysicsConfig:
         third to a half of a search's pushes are such pushes. Meant for a planning model: the
         host engines (MuJoCo C, Box2D) then skip those pushes; MJX and Warp, which step a whole
         batch at once, simulate them and give the same answer (`engines.common.contact_free`).
+      sleep_resting: let MuJoCo C put an object to sleep once it has been exactly at rest
+        (zero velocity) for 10 substeps, and skip it in every stage of the step until something
+        awake touches it (MuJoCo's sleeping, ``mjENBL_SLEEP`` with ``sleep_tolerance`` 0). An
+        object at rest with nothing touching it feels no force, so it would not have moved: the
+        result is the simulated one up to the solver's round-off (1e-15 m on dense pushes,
+        tests/test_sleep_resting.py), and every push starts with all objects awake, so it does
+        not depend on which push a thread stepped before. Most objects of a push rest: a
+        search at Table I's setting runs 1.1-1.2 times faster (benchmarks/results/planning_sleep_cpu.txt).
+        Only the C engine sleeps; MJX, Warp and Box2D simulate resting objects, which gives the
+        same answer.
     """
 
     timestep: float = 0.005
@@ -168,6 +178,7 @@ class PhysicsConfig:
     divergence_speed: float = 20.0
     edge_margin: float = added_field(0.0)
     skip_contact_free: bool = added_field(False)
+    sleep_resting: bool = added_field(False)
 
     def __post_init__(self):
         positive = ("timestep", "object_mass", "pusher_mass", "ground_friction", "penetration_tolerance", "divergence_speed")
@@ -184,7 +195,7 @@ class PhysicsConfig:
             raise ValueError(f"edge_margin: must be a non-negative distance in m, got {self.edge_margin!r}")
         if self.ground_friction_directions not in (2, 4) or isinstance(self.ground_friction_directions, bool):
             raise ValueError(f"ground_friction_directions: must be 2 or 4, got {self.ground_friction_directions!r}")
-        for name in ("ground_friction_hard", "skip_contact_free"):
+        for name in ("ground_friction_hard", "skip_contact_free", "sleep_resting"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}: must be True or False, got {getattr(self, name)!r}")
         if self.ground_friction_timeconst is not None:

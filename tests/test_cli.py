@@ -23,14 +23,19 @@ def test_solve_writes_result_and_gif(tmp_path):
         assert key in result
     assert result["engine"] == "mujoco" and result["versions"]["mujoco"] == importlib.metadata.version("mujoco")
     assert (tmp_path / "episode.gif").stat().st_size > 1000
+    # On the C engine it plans by default in the execution model with its shortcuts (cli.HOST_PLANNING_PHYSICS).
+    planning = result["config"]["planning_physics"]
+    assert planning["sleep_resting"] is True and planning["skip_contact_free"] is True
+    assert planning["push_steps"] == 24 and planning["timestep"] == 0.005  # otherwise the execution model
 
 
 def test_solve_with_root_parallel_trees(tmp_path, capsys):
     argv = ["solve", "--objects", "4", "--iterations", "8", "--leaves", "4", "--depth", "1", "--trees", "2",
-            "--max-steps", "2", "--engine", "mujoco", "--out", str(tmp_path)]
+            "--max-steps", "2", "--engine", "mujoco", "--planning-physics", "exact", "--out", str(tmp_path)]
     code = cli.main(argv)
     result = json.loads((tmp_path / "result.json").read_text())
     assert code == (0 if result["success"] else 1)
     assert result["config"]["planner"]["num_trees"] == 2
+    assert result["config"].get("planning_physics") is None  # --planning-physics exact: the execution model itself
     assert result["config"]["planner"]["search"]["max_iterations"] == 8
     assert "2 root-parallel trees of n_max 8" in capsys.readouterr().out

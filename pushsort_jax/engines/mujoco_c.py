@@ -26,6 +26,10 @@ Design, measured in ``benchmarks/engine_speed.py``:
   So the pusher touched an object iff its sensor read a negative distance at some step, and
   the final penetration is minus the other sensor's last reading: no extra collision pass.
   The final pose and speed come from the last recorded state.
+* Sleeping (`world.PhysicsConfig.sleep_resting`): the engine's model then lets MuJoCo put a tree
+  that has been exactly at rest for 10 substeps to sleep (tolerance 0), and every push starts
+  with velocities of -0.0, so that all trees wake at its first substep whatever the thread's
+  MjData held before: a push still depends on its own inputs only (`simulate_c` does the same).
 * Divergence: MuJoCo C never returns NaN; on a bad acceleration it warns and resets the data,
   and ``rollout`` stops stepping a push at its first warning. Either way the last state's time
   falls short of the full push duration, and such a push is reported as diverged.
@@ -73,7 +77,24 @@ def engine_model(world: World) -> mujoco.MjModel:
     spec.add_sensor(name="pusher_contact", type=mujoco.mjtSensor.mjSENS_CONTACT,
                     objtype=mujoco.mjtObj.mjOBJ_GEOM, objname="pusher", intprm=dist_only)
     spec.add_sensor(name="any_contact", type=mujoco.mjtSensor.mjSENS_CONTACT, intprm=dist_only)
-    return spec.compile()
+    model = spec.compile()
+    if world.physics.sleep_resting:
+        # Tolerance 0: only a tree whose velocity is exactly zero may sleep.
+        model.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
+        model.opt.sleep_tolerance = 0.0
+    return model
+
+
+def sleeps(model: mujoco.MjModel) -> bool:
+    """Whether ``model`` lets resting trees sleep (`PhysicsConfig.sleep_resting`)."""
+    return bool(model.opt.enableflags & mujoco.mjtEnableBit.mjENBL_SLEEP)
+
+
+# A push starts at rest, with velocities of -0.0 where a model sleeps: physically zero, but not
+# zero bytes, which is what MuJoCo asks of a sleeping tree. So every tree wakes at the push's first
+# substep, whatever sleep state the previous push left in a thread's MjData (``mujoco.rollout``
+# does not reset it), and a push depends on its own inputs only.
+_WAKING_REST = -0.0
 
 
 def trial_model(world: World, arrays: SceneArrays, base: mujoco.MjModel | None = None) -> mujoco.MjModel:
@@ -121,6 +142,8 @@ def simulate_c(world: World, model: mujoco.MjModel, data: mujoco.MjData, object_
     mujoco.mj_resetData(model, data)
     data.qpos[:3] = start
     data.qpos[3:] = np.asarray(object_poses, np.float64).reshape(-1)
+    if sleeps(model):
+        data.qvel[:] = _WAKING_REST
     fractions = common.substep_fractions(world.physics)
     touched = False
     for control in common.host_mocap_controls(fractions, start[None], np.asarray(end, np.float64)[None])[0]:
@@ -183,6 +206,8 @@ class Simulator:
         data = mujoco.MjData(m)
         self._state0 = np.empty(self.nstate)
         mujoco.mj_getState(m, data, self._state0, _FULL_PHYSICS)
+        if sleeps(m):
+            self._state0[self._qvel_at:self._qvel_at + m.nv] = _WAKING_REST
         # MuJoCo advances time by repeated addition; a push that ran every step ends here.
         duration = 0.0
         for _ in range(world.physics.num_substeps):

@@ -1,0 +1,159 @@
+"""Resting objects asleep in the C engine (`world.PhysicsConfig.sleep_resting`).
+
+Oracle: the same push simulated with sleeping off (`mujoco_c.simulate_c` on the plain trial
+model), on dense scenes with the pusher aimed at the clump, all 10 actions from each scene.
+An object at rest that nothing touches feels no force, so sleeping it must not change the
+push beyond the solver's round-off; the objects that slept must end exactly where they
+started; and since every push starts with all trees awake (velocities of -0.0), a push must not
+depend on what the thread stepped before it: the batched simulator gives the oracle's bits in
+any order, on any number of threads. Each jitted function compiles once.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import pushsort_jax as P
+from pushsort_jax import scene as S
+from pushsort_jax import world as W
+from pushsort_jax.engines import mujoco_c
+from pushsort_jax.pytree import stack
+
+ROUND_OFF = 1e-9  # m or rad: how far sleeping may move a result (measured: about 1e-15)
+
+
+@pytest.fixture(scope="module")
+def batch():
+    dist = S.SceneDistribution(num_objects=12, num_classes=2, u_share=0.25)
+    specs = S.sample_aimed_scenes(dist, 4)
+    world = P.make_world(specs[0])
+    sleep_world = W.cached_world(world.layout, dataclasses.replace(world.physics, sleep_resting=True))
+    pushes = []  # (scene index, object poses, pusher pose, end)
+    for i, spec in enumerate(specs):
+        state = P.initial_state(spec)
+        for action in range(P.NUM_ACTIONS):
+            end = np.asarray(W.target_pose(world, state.pusher_pose, action), np.float64)
+            pushes.append((i, np.asarray(state.object_poses, np.float64), np.asarray(state.pusher_pose, np.float64), end))
+    return world, sleep_world, specs, pushes
+
+
+def _oracle(world, specs, pushes):
+    """Every push by `simulate_c` on ``world``'s trial models; also the awake trees at the end."""
+    base = mujoco_c.engine_model(world)
+    models = [mujoco_c.trial_model(world, P.scene_arrays(s), base) for s in specs]
+    datas = [mujoco.MjData(m) for m in models]
+    out = []
+    for i, objects, start, end in pushes:
+        poses, touched, penetration, speed = mujoco_c.simulate_c(world, models[i], datas[i], objects, start, end)
+        out.append((poses, touched, penetration, speed, datas[i].tree_awake.copy()))
+    return out
+
+
+@pytest.fixture(scope="module")
+def oracles(batch):
+    world, sleep_world, specs, pushes = batch
+    return _oracle(world, specs, pushes), _oracle(sleep_world, specs, pushes)
+
+
+def test_the_sleep_world_sleeps_and_the_plain_one_does_not(batch):
+    world, sleep_world, _, _ = batch
+    assert mujoco_c.sleeps(mujoco_c.engine_model(sleep_world))
+    assert not mujoco_c.sleeps(mujoco_c.engine_model(world))
+    assert mujoco_c.engine_model(sleep_world).opt.sleep_tolerance == 0.0
+
+
+def test_sleeping_resting_objects_gives_the_simulated_push(batch, oracles):
+    plain, sleeping = oracles
+    touched = 0
+    for (p_poses, p_touched, p_pen, p_speed, p_awake), (s_poses, s_touched, s_pen, s_speed, s_awake) in zip(plain, sleeping):
+        assert p_awake.all(), "sleeping is off, yet a tree slept"
+        np.testing.assert_allclose(s_poses, p_poses, rtol=0, atol=ROUND_OFF)
+        assert s_touched == p_touched
+        assert abs(s_pen - p_pen) < ROUND_OFF and abs(s_speed - p_speed) < 1e-6
+        touched += p_touched
+    assert touched >= 5  # aimed pushes touch: the comparison covers pushes that move objects
+
+
+def test_objects_that_slept_end_exactly_where_they_started(batch, oracles):
+    _, _, _, pushes = batch
+    _, sleeping = oracles
+    slept = 0
+    for (_, objects, _, _), (poses, _, _, _, awake) in zip(pushes, sleeping):
+        # Tree 0 is the pusher's, then one tree per object.
+        asleep = ~awake[1:].astype(bool)
+        np.testing.assert_array_equal(poses[1:][asleep], objects[asleep])
+        slept += asleep.sum()
+    assert slept >= len(pushes) * 5  # most objects of a push rest, so they do sleep
+
+
+def test_a_push_depends_on_its_own_inputs_only(batch, oracles):
+    """The batched simulator on 2 threads, in three orders and after another batch, returns the
+    oracle's bits: no sleep state carries over from the push a thread stepped before."""
+    _, sleep_world, specs, pushes = batch
+    _, sleeping = oracles
+    sim = mujoco_c.Simulator(sleep_world, nthread=2)
+    models = [sim.model_for(*(np.asarray(a, np.float32) for a in (arrays.obstacle_poses, arrays.obstacle_half_extents,
+                                                                   arrays.friction_scale)))
+              for arrays in (P.scene_arrays(s) for s in specs)]
+    index = np.array([p[0] for p in pushes])
+    objects, start, end = (np.stack([p[k] for p in pushes]) for k in (1, 2, 3))
+    expected = np.stack([o[0] for o in sleeping])
+    for order in (np.arange(len(pushes)), np.arange(len(pushes))[::-1], np.random.default_rng(0).permutation(len(pushes))):
+        poses, touched, _, _ = sim.simulate([models[i] for i in index[order]], objects[order], start[order], end[order])
+        np.testing.assert_array_equal(poses, expected[order])
+        np.testing.assert_array_equal(touched, np.array([o[1] for o in sleeping])[order])
+    sim.close()
+
+
+def test_the_c_engine_on_a_sleep_world_gives_the_plain_worlds_push(batch):
+    world, sleep_world, specs, _ = batch
+    actions = jnp.asarray(np.tile(np.arange(P.NUM_ACTIONS), len(specs)), jnp.int32)
+    pick = lambda xs: stack([xs[i // P.NUM_ACTIONS] for i in range(len(actions))])
+    arrays = pick([P.scene_arrays(s) for s in specs])
+    states = pick([P.initial_state(s) for s in specs])
+    run = jax.jit(jax.vmap(lambda w, a, s, x: mujoco_c.push(w, a, s, x), in_axes=(None, 0, 0, 0)), static_argnums=0)
+    (plain, plain_info), (asleep, asleep_info) = (jax.device_get(run(w, arrays, states, actions)) for w in (world, sleep_world))
+    np.testing.assert_allclose(asleep.object_poses, plain.object_poses, rtol=0, atol=1e-6)  # float32 results
+    np.testing.assert_allclose(asleep.pusher_pose, plain.pusher_pose, rtol=0, atol=1e-6)
+    for field in ("contact", "valid", "path_blocked", "diverged"):
+        np.testing.assert_array_equal(getattr(asleep_info, field), getattr(plain_info, field), err_msg=field)
+
+
+def test_sleep_resting_is_a_bool_and_parses():
+    assert P.PhysicsConfig.parse("sleep_resting=true").sleep_resting is True
+    assert P.PhysicsConfig().sleep_resting is False
+    with pytest.raises(ValueError, match="sleep_resting"):
+        P.PhysicsConfig(sleep_resting=1)
+    with pytest.raises(ValueError, match="sleep_resting"):
+        P.PhysicsConfig.parse("sleep_resting=maybe")
+
+
+def test_an_episode_planned_with_resting_objects_asleep_is_the_exact_models_episode():
+    """The closed loop (`episode.run_episode`, a small search) planning in the sleep model takes the
+    exact model's actions, and its states and rewards are the exact model's bit for bit."""
+    from pushsort_jax import episode as E
+    from pushsort_jax import mcts
+
+    from conftest import aimed_scene
+
+    spec = aimed_scene(1, num_objects=6)
+    world = P.make_world(spec)
+    problem = E.Problem(world=world, num_classes=spec.num_classes, eps=spec.eps, plan_push=mujoco_c.push)
+    search = mcts.MCTSConfig(max_iterations=12, num_leaves=4, rollout_depth=1)
+    sleep = dataclasses.replace(world.physics, sleep_resting=True)
+    carries = []
+    for planning in (None, sleep):
+        config = E.PlannerConfig(planner=search, max_steps=4, planning_physics=planning)
+        run = jax.jit(lambda a, s, k, config=config: E.run_episode(problem, config, a, s, k))
+        carries.append(jax.device_get(run(P.scene_arrays(spec), P.initial_state(spec), jax.random.key(0))))
+        plan_world = E.planning_world(world, config)
+        assert mujoco_c.sleeps(mujoco_c.push.simulator(plan_world).base_model) == (planning is not None)
+    raw = lambda x: jax.random.key_data(x) if jnp.issubdtype(x.dtype, jax.dtypes.prng_key) else x
+    exact, asleep = (jax.tree.map(raw, c) for c in carries)
+    assert int(exact.step) == 4  # four actions executed: the comparison covers the closed loop
+    for a, b in zip(jax.tree.leaves(exact), jax.tree.leaves(asleep)):
+        np.testing.assert_array_equal(a, b)
