@@ -18,10 +18,14 @@ import numpy as np
 import pytest
 
 import pushsort_jax as P
+from pushsort_jax import episode as E
+from pushsort_jax import mcts
 from pushsort_jax import scene as S
 from pushsort_jax import world as W
 from pushsort_jax.engines import mujoco_c
 from pushsort_jax.pytree import stack
+
+from conftest import aimed_scene
 
 ROUND_OFF = 1e-9  # m or rad: how far sleeping may move a result (measured: about 1e-15)
 
@@ -135,11 +139,6 @@ def test_sleep_resting_is_a_bool_and_parses():
 def test_an_episode_planned_with_resting_objects_asleep_is_the_exact_models_episode():
     """The closed loop (`episode.run_episode`, a small search) planning in the sleep model takes the
     exact model's actions, and its states and rewards are the exact model's bit for bit."""
-    from pushsort_jax import episode as E
-    from pushsort_jax import mcts
-
-    from conftest import aimed_scene
-
     spec = aimed_scene(1, num_objects=6)
     world = P.make_world(spec)
     problem = E.Problem(world=world, num_classes=spec.num_classes, eps=spec.eps, plan_push=mujoco_c.push)
