@@ -1,10 +1,11 @@
 """Issue 26's sweep, continued: the exact model with its resting objects asleep
 (`world.PhysicsConfig.sleep_resting`), alone and with contact-free pushes skipped.
 
-In a push most objects rest and nothing touches them. MuJoCo C then puts them to sleep after
-10 substeps and skips them in every stage of the step until something awake touches them. Such
-an object feels no force, so it would not have moved: the push comes out as simulated up to the
-solver's round-off (1e-15 m, tests/test_sleep_resting.py). The first model is therefore the
+In a push most objects rest and nothing touches them. MuJoCo C then puts them to sleep from the
+push's first substep and skips them in every stage of the step until something awake touches them
+(the committed cells ran when MuJoCo let them sleep after 10 substeps at rest; both give the
+simulated push up to round-off). Such an object feels no force, so it would not have moved: the
+push comes out as simulated up to the solver's round-off (1e-12 m, tests/test_sleep_resting.py). The first model is therefore the
 exact model, computed faster; its cell checks that on the task, trial by trial, against Table I's
 "Ours" on the same seeds (`eval_table1_cpu/`). The second one also answers contact-free pushes
 without simulating them (configs/planning_skip.py), which leaves resting objects where they were

@@ -141,15 +141,16 @@ class PhysicsConfig:
         third to a half of a search's pushes are such pushes. Meant for a planning model: the
         host engines (MuJoCo C, Box2D) then skip those pushes; MJX and Warp, which step a whole
         batch at once, simulate them and give the same answer (`engines.common.contact_free`).
-      sleep_resting: let MuJoCo C put an object to sleep once it has been exactly at rest
-        (zero velocity) for 10 substeps, and skip it in every stage of the step until something
-        awake touches it (MuJoCo's sleeping, ``mjENBL_SLEEP`` with ``sleep_tolerance`` 0). An
-        object at rest with nothing touching it feels no force, so it would not have moved: the
-        result is the simulated one up to the solver's round-off (1e-15 m on dense pushes,
-        tests/test_sleep_resting.py), and every push starts with all objects awake, so it does
-        not depend on which push a thread stepped before. Most objects of a push rest: a
-        search at Table I's setting runs 1.1-1.2 times faster (benchmarks/results/planning_sleep_cpu.txt).
-        Only the C engine sleeps; MJX, Warp and Box2D simulate resting objects, which gives the
+      sleep_resting: start every push in MuJoCo C with the objects that rest alone asleep,
+        and skip them in every stage of the step until something awake touches them (MuJoCo's
+        sleeping, ``mjENBL_SLEEP`` with ``sleep_tolerance`` 0; `engines.mujoco_c.start_asleep`
+        picks the objects that neither accelerate at the first substep nor share a constraint
+        with another object). Such an object feels no force, so it would not have moved: the
+        result is the simulated one up to the solver's round-off (1e-12 m on dense pushes,
+        tests/test_sleep_resting.py), and each push's sleep state is written afresh, so it does
+        not depend on which push a thread stepped before. Most objects of a push rest: a search at
+        Table I's setting runs faster (benchmarks/results/planning_sleep_cpu.txt). Only the C engine
+        sleeps; MJX, Warp and Box2D simulate resting objects, which gives the
         same answer.
     """
 

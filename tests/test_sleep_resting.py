@@ -1,12 +1,15 @@
 """Resting objects asleep in the C engine (`world.PhysicsConfig.sleep_resting`).
 
 Oracle: the same push simulated with sleeping off (`mujoco_c.simulate_c` on the plain trial
-model), on dense scenes with the pusher aimed at the clump, all 10 actions from each scene.
-An object at rest that nothing touches feels no force, so sleeping it must not change the
-push beyond the solver's round-off; the objects that slept must end exactly where they
-started; and since every push starts with all trees awake (velocities of -0.0), a push must not
-depend on what the thread stepped before it: the batched simulator gives the oracle's bits in
-any order, on any number of threads. Each jitted function compiles once.
+model), on dense scenes with the pusher aimed at the clump, all 10 actions from each scene's
+start and from the state its aimed push leaves (objects then rest against each other). A tree
+at rest that nothing touches feels no force, so sleeping it from the first substep
+(`mujoco_c.start_asleep`) must not change the push beyond the solver's round-off; the objects
+that slept must end exactly where they started; exactly the trees resting alone must sleep
+(checked against the plain model's accelerations and islands); objects pressed into each other
+at the start must stay awake; and since a push's sleep state is written afresh before it, a
+push must not depend on what the thread stepped before it: the batched simulator gives the
+oracle's bits in any order, on any number of threads. Each jitted function compiles once.
 """
 
 import dataclasses
@@ -22,12 +25,12 @@ from pushsort_jax import episode as E
 from pushsort_jax import mcts
 from pushsort_jax import scene as S
 from pushsort_jax import world as W
-from pushsort_jax.engines import mujoco_c
+from pushsort_jax.engines import common, mujoco_c
 from pushsort_jax.pytree import stack
 
-from conftest import aimed_scene
+from conftest import BACK, aimed_scene
 
-ROUND_OFF = 1e-9  # m or rad: how far sleeping may move a result (measured: about 1e-15)
+ROUND_OFF = 1e-9  # m or rad: how far sleeping may move a result (measured: about 1e-12)
 
 
 @pytest.fixture(scope="module")
@@ -36,12 +39,19 @@ def batch():
     specs = S.sample_aimed_scenes(dist, 4)
     world = P.make_world(specs[0])
     sleep_world = W.cached_world(world.layout, dataclasses.replace(world.physics, sleep_resting=True))
+    base = mujoco_c.engine_model(world)
     pushes = []  # (scene index, object poses, pusher pose, end)
     for i, spec in enumerate(specs):
+        model = mujoco_c.trial_model(world, P.scene_arrays(spec), base)
         state = P.initial_state(spec)
-        for action in range(P.NUM_ACTIONS):
-            end = np.asarray(W.target_pose(world, state.pusher_pose, action), np.float64)
-            pushes.append((i, np.asarray(state.object_poses, np.float64), np.asarray(state.pusher_pose, np.float64), end))
+        objects, pusher = np.asarray(state.object_poses, np.float64), np.asarray(state.pusher_pose, np.float64)
+        # From the start, and from where the aimed push (action 0) leaves the clump.
+        aimed = mujoco_c.simulate_c(world, model, mujoco.MjData(model), objects, pusher,
+                                    np.asarray(W.target_pose(world, state.pusher_pose, 0), np.float64))[0]
+        for objects, pusher in ((objects, pusher), (aimed[1:], aimed[0])):
+            for action in range(P.NUM_ACTIONS):
+                end = np.asarray(W.target_pose(world, jnp.asarray(pusher, jnp.float32), action), np.float64)
+                pushes.append((i, objects, pusher, end))
     return world, sleep_world, specs, pushes
 
 
@@ -92,6 +102,71 @@ def test_objects_that_slept_end_exactly_where_they_started(batch, oracles):
         np.testing.assert_array_equal(poses[1:][asleep], objects[asleep])
         slept += asleep.sum()
     assert slept >= len(pushes) * 5  # most objects of a push rest, so they do sleep
+
+
+def _push_start(world, model, objects, start, end):
+    """An MjData at a push's start (poses, zero velocities, the first mocap target)."""
+    data = mujoco.MjData(model)
+    data.qpos[:3], data.qpos[3:] = start, objects.reshape(-1)
+    first = common.host_mocap_controls(common.substep_fractions(world.physics), start[None], end[None])[0, 0]
+    data.mocap_pos[0], data.mocap_quat[0] = first[:3], first[3:]
+    return data
+
+
+def test_exactly_the_trees_resting_alone_sleep_from_the_first_substep(batch):
+    """`start_asleep` against the plain model: a tree sleeps iff it does not accelerate at the
+    first substep, shares no constraint island with another tree, and is not the pusher's; MuJoCo's
+    derived sleep arrays agree."""
+    world, sleep_world, specs, pushes = batch
+    plain_base, sleep_base = mujoco_c.engine_model(world), mujoco_c.engine_model(sleep_world)
+    plain = [mujoco_c.trial_model(world, P.scene_arrays(s), plain_base) for s in specs]
+    asleep_models = [mujoco_c.trial_model(sleep_world, P.scene_arrays(s), sleep_base) for s in specs]
+    pusher = mujoco_c.pusher_tree(world, plain_base)
+    shared_islands = slept_total = 0
+    for i, objects, start, end in pushes:
+        ref = _push_start(world, plain[i], objects, start, end)
+        mujoco.mj_forward(plain[i], ref)
+        ntree = plain[i].ntree
+        expected = np.ones(ntree, bool)
+        expected[plain[i].dof_treeid[ref.qacc != 0]] = False
+        expected[pusher] = False
+        for k in range(ref.nisland):
+            if ref.island_ntree[k] > 1:
+                at = ref.island_itreeadr[k]
+                expected[ref.map_itree2tree[at:at + ref.island_ntree[k]]] = False
+                shared_islands += 1
+
+        data = _push_start(sleep_world, asleep_models[i], objects, start, end)
+        slept = mujoco_c.start_asleep(asleep_models[i], data, pusher)
+        np.testing.assert_array_equal(data.tree_asleep, np.where(expected, np.arange(ntree), -(1 + mujoco.mjMINAWAKE)))
+        np.testing.assert_array_equal(data.tree_awake, ~expected)
+        assert slept == expected.sum() and data.ntree_awake == ntree - slept
+        slept_total += slept
+    assert shared_islands >= 3  # objects resting against each other are covered
+    assert slept_total >= len(pushes) * 5
+
+
+def test_objects_pressed_into_each_other_stay_awake_and_move_as_simulated(batch):
+    """Two objects that overlap at a push's start push apart in the plain simulation: their
+    island must not sleep, and the push must come out as simulated."""
+    world, sleep_world, specs, _ = batch
+    state = P.initial_state(specs[0])
+    objects = np.asarray(state.object_poses, np.float64).copy()
+    objects[1] = objects[0] + (S.CUBE_SIZE - 0.002) * np.array([np.cos(objects[0, 2]), np.sin(objects[0, 2]), 0.0])
+    objects[1, 2] = objects[0, 2]  # side by side, 2 mm into each other
+    start = np.asarray(state.pusher_pose, np.float64)
+    end = np.asarray(W.target_pose(world, state.pusher_pose, BACK), np.float64)  # away from the clump
+    results = []
+    for w in (world, sleep_world):
+        model = mujoco_c.trial_model(w, P.scene_arrays(specs[0]))
+        results.append(mujoco_c.simulate_c(w, model, mujoco.MjData(model), objects, start, end)[0])
+        if w is sleep_world:
+            data = _push_start(w, model, objects, start, end)
+            mujoco_c.start_asleep(model, data, mujoco_c.pusher_tree(w, model))
+            assert data.tree_awake[1] and data.tree_awake[2]  # trees of objects 0 and 1
+    plain, asleep = results
+    assert np.abs(plain[1:3] - objects[:2]).max() > 1e-4  # they did push apart
+    np.testing.assert_allclose(asleep, plain, rtol=0, atol=ROUND_OFF)
 
 
 def test_a_push_depends_on_its_own_inputs_only(batch, oracles):

@@ -26,10 +26,12 @@ Design, measured in ``benchmarks/engine_speed.py``:
   So the pusher touched an object iff its sensor read a negative distance at some step, and
   the final penetration is minus the other sensor's last reading: no extra collision pass.
   The final pose and speed come from the last recorded state.
-* Sleeping (`world.PhysicsConfig.sleep_resting`): the engine's model then lets MuJoCo put a tree
-  that has been exactly at rest for 10 substeps to sleep (tolerance 0), and every push starts
-  with velocities of -0.0, so that all trees wake at its first substep whatever the thread's
-  MjData held before: a push still depends on its own inputs only (`simulate_c` does the same).
+* Sleeping (`world.PhysicsConfig.sleep_resting`): every push starts with the trees that rest
+  alone asleep (`start_asleep`: one ``mj_forward``, then the sleep state MuJoCo itself would
+  give them), and MuJoCo wakes a tree when something awake touches it. The sleep state is
+  written afresh before every push, so a push still depends on its own inputs only; but that
+  takes a few host calls per push, so these models run one push per rollout call, on Python
+  threads that each own one MjData (the GIL is released inside MuJoCo).
 * Divergence: MuJoCo C never returns NaN; on a bad acceleration it warns and resets the data,
   and ``rollout`` stops stepping a push at its first warning. Either way the last state's time
   falls short of the full push duration, and such a push is reported as diverged.
@@ -45,6 +47,11 @@ placeholders and makes them collide as placed (``geom_sameframe = NONE``, a matc
 from __future__ import annotations
 
 import collections
+import concurrent.futures
+import ctypes
+import functools
+import glob
+import itertools
 import math
 import os
 import threading
@@ -90,11 +97,53 @@ def sleeps(model: mujoco.MjModel) -> bool:
     return bool(model.opt.enableflags & mujoco.mjtEnableBit.mjENBL_SLEEP)
 
 
-# A push starts at rest, with velocities of -0.0 where a model sleeps: physically zero, but not
-# zero bytes, which is what MuJoCo asks of a sleeping tree. So every tree wakes at the push's first
-# substep, whatever sleep state the previous push left in a thread's MjData (``mujoco.rollout``
-# does not reset it), and a push depends on its own inputs only.
-_WAKING_REST = -0.0
+# MuJoCo's ``tree_asleep`` of a tree that is awake and must rest 10 substeps before it may sleep
+# (``kAwake`` in engine_sleep.c).
+_AWAKE = -(1 + mujoco.mjMINAWAKE)
+
+
+@functools.cache
+def _mj_update_sleep():
+    """MuJoCo's ``mj_updateSleep`` (exported by libmujoco, declared in its engine_sleep.h only):
+    recomputes every derived sleep array (awake trees, bodies, dofs and their counts) from
+    ``tree_asleep``, as MuJoCo does after putting trees to sleep itself."""
+    here = os.path.dirname(mujoco.__file__)
+    found = [f for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll")
+             for f in sorted(glob.glob(os.path.join(here, pattern)))]
+    if not found:
+        raise RuntimeError(f"sleep_resting: no MuJoCo shared library in {here}, so mj_updateSleep cannot be called")
+    fn = ctypes.CDLL(found[0]).mj_updateSleep
+    fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+    fn.restype = None
+    return fn
+
+
+def start_asleep(model: mujoco.MjModel, data: mujoco.MjData, awake_tree: int) -> int:
+    """Put to sleep every tree that rests alone at a push's first substep; returns how many.
+
+    ``data`` holds the push's start: its poses, zero velocities and the first mocap target. One
+    ``mj_forward`` gives every tree's acceleration and the constraint islands. A tree with zero
+    acceleration that shares no constraint with another tree would not move in the plain
+    simulation until something that moves touches it: it goes to sleep now, as a sleep cycle of
+    its own (the state ``mj_sleep`` gives it), and MuJoCo wakes it when an awake tree touches it.
+    Trees that accelerate, trees in an island of several (objects pressed against each other, whose
+    soft contacts never leave them exactly at rest: none of 484 such islands in one search's
+    pushes was) and ``awake_tree`` (the pusher's) stay awake, with MuJoCo's full countdown.
+    MuJoCo's own sleeping sends a tree to sleep only after 10 substeps at zero velocity; this
+    sleeps it from the first substep, where that changes nothing.
+    """
+    mujoco.mj_forward(model, data)
+    ntree = model.ntree
+    rests = np.ones(ntree, bool)
+    rests[model.dof_treeid[data.qacc != 0]] = False  # velocities are zero at a push's start
+    rests[awake_tree] = False
+    sizes = data.island_ntree[:data.nisland]
+    for k in np.flatnonzero(sizes > 1).tolist():
+        at = data.island_itreeadr[k]
+        rests[data.map_itree2tree[at:at + sizes[k]]] = False
+    data.tree_asleep[:] = np.where(rests, np.arange(ntree), _AWAKE)  # a cycle of one: the tree itself
+    _mj_update_sleep()(model._address, data._address)
+    return int(rests.sum())
 
 
 def trial_model(world: World, arrays: SceneArrays, base: mujoco.MjModel | None = None) -> mujoco.MjModel:
@@ -142,11 +191,14 @@ def simulate_c(world: World, model: mujoco.MjModel, data: mujoco.MjData, object_
     mujoco.mj_resetData(model, data)
     data.qpos[:3] = start
     data.qpos[3:] = np.asarray(object_poses, np.float64).reshape(-1)
+    controls = common.host_mocap_controls(common.substep_fractions(world.physics), start[None],
+                                          np.asarray(end, np.float64)[None])[0]
     if sleeps(model):
-        data.qvel[:] = _WAKING_REST
-    fractions = common.substep_fractions(world.physics)
+        data.mocap_pos[0] = controls[0, :3]
+        data.mocap_quat[0] = controls[0, 3:]
+        start_asleep(model, data, pusher_tree(world, model))
     touched = False
-    for control in common.host_mocap_controls(fractions, start[None], np.asarray(end, np.float64)[None])[0]:
+    for control in controls:
         data.mocap_pos[0] = control[:3]
         data.mocap_quat[0] = control[3:]
         mujoco.mj_step(model, data)
@@ -158,6 +210,11 @@ def simulate_c(world: World, model: mujoco.MjModel, data: mujoco.MjData, object_
     penetration = float(max(0.0, -data.contact.dist[:n].min())) if n else 0.0
     speed = float(np.abs(data.qvel).max())
     return data.qpos.reshape(-1, 3).copy(), touched, penetration, speed
+
+
+def pusher_tree(world: World, model: mujoco.MjModel) -> int:
+    """The kinematic tree of the pusher in ``model``."""
+    return int(model.body_treeid[model.geom_bodyid[world.pusher_geom]])
 
 
 def _state_offset(model: mujoco.MjModel, component: int) -> int:
@@ -188,8 +245,16 @@ class Simulator:
         self.model_cache_size = model_cache_size
         self.max_chunk = max_chunk  # pushes per rollout call: bounds the trajectory buffer
         self.base_model = engine_model(world)
-        # nthread=0 runs on the calling thread: no pool to hand a single thread to.
-        self._pool = mj_rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)
+        # A sleeping model sets each push's sleep state on the host (`start_asleep`), so it steps
+        # one push per rollout call, on Python threads that own one MjData and one single-thread
+        # rollout each; any other model steps a whole batch per call of one pool of C threads
+        # (nthread=0 runs on the calling thread: no pool to hand a single thread to).
+        self._sleeping = sleeps(self.base_model)
+        if self._sleeping:
+            self._threads = concurrent.futures.ThreadPoolExecutor(max_workers=self.nthread)
+            self._pools = [mj_rollout.Rollout(nthread=0) for _ in range(self.nthread)]
+        else:
+            self._pools = [mj_rollout.Rollout(nthread=self.nthread if self.nthread > 1 else 0)]
         self._datas = [mujoco.MjData(self.base_model) for _ in range(self.nthread)]
         self._models: collections.OrderedDict[bytes, mujoco.MjModel] = collections.OrderedDict()
         self._lock = threading.Lock()
@@ -206,8 +271,7 @@ class Simulator:
         data = mujoco.MjData(m)
         self._state0 = np.empty(self.nstate)
         mujoco.mj_getState(m, data, self._state0, _FULL_PHYSICS)
-        if sleeps(m):
-            self._state0[self._qvel_at:self._qvel_at + m.nv] = _WAKING_REST
+        self._pusher_tree = pusher_tree(world, m)
         # MuJoCo advances time by repeated addition; a push that ran every step ends here.
         duration = 0.0
         for _ in range(world.physics.num_substeps):
@@ -222,10 +286,12 @@ class Simulator:
         return world
 
     def close(self):
-        """Stop the thread pool (also done when the simulator is collected)."""
-        if self._pool is not None:
-            self._pool.close()
-            self._pool = None
+        """Stop the thread pools (also done when the simulator is collected)."""
+        if self._sleeping and self._pools:
+            self._threads.shutdown()
+        for pool in self._pools:
+            pool.close()
+        self._pools = []
 
     # --------------------------------------------------------------------------------------
     # Models
@@ -288,11 +354,14 @@ class Simulator:
             for lo in range(0, batch, self.max_chunk):
                 hi = min(batch, lo + self.max_chunk)
                 state, sensor = self._trajectory_buffers(hi - lo)
-                # chunk_size=1: a push costs ~1 ms, far above the pool's per-job overhead, and
-                # the finest granularity balances threads best.
-                self._pool.rollout(models[lo:hi], self._datas, init[lo:hi], control[lo:hi],
-                                   control_spec=_CONTROL_SPEC, skip_checks=True, nstep=steps,
-                                   state=state, sensordata=sensor, chunk_size=1)
+                if self._sleeping:
+                    self._rollout_asleep(models[lo:hi], init[lo:hi], control[lo:hi], state, sensor)
+                else:
+                    # chunk_size=1: a push costs ~1 ms, far above the pool's per-job overhead, and
+                    # the finest granularity balances threads best.
+                    self._pools[0].rollout(models[lo:hi], self._datas, init[lo:hi], control[lo:hi],
+                                           control_spec=_CONTROL_SPEC, skip_checks=True, nstep=steps,
+                                           state=state, sensordata=sensor, chunk_size=1)
                 final[lo:hi] = state[:, -1]
                 touched[lo:hi] = np.any(sensor[:, :, 0] < 0, axis=1)
                 last_dist[lo:hi] = sensor[:, -1, 1]
@@ -302,6 +371,30 @@ class Simulator:
         speed = np.where(final[:, self._time_at] == self._duration, speed, np.inf)
         penetration = np.where(last_dist < 0, -last_dist, 0.0)
         return poses, touched, penetration, speed
+
+    def _rollout_asleep(self, models, init, control, state, sensor):
+        """The rollout of `simulate` for a sleeping model, into ``state`` and ``sensor``: on each
+        thread, one push at a time, set up by `start_asleep` and stepped by a single-threaded
+        rollout. Threads take the next push as they finish one; a push's result does not depend
+        on which thread steps it, since its sleep state is written afresh."""
+        steps = self.physics.num_substeps
+        taken = itertools.count()
+
+        def work(k: int):
+            data, pool = self._datas[k], self._pools[k]
+            while (i := next(taken)) < len(models):
+                model = models[i]
+                mujoco.mj_setState(model, data, init[i], _FULL_PHYSICS)
+                data.mocap_pos[0] = control[i, 0, :3]
+                data.mocap_quat[0] = control[i, 0, 3:]
+                start_asleep(model, data, self._pusher_tree)
+                pool.rollout([model], [data], init[i:i + 1], control[i:i + 1], control_spec=_CONTROL_SPEC,
+                             skip_checks=True, nstep=steps, state=state[i:i + 1], sensordata=sensor[i:i + 1],
+                             chunk_size=1)
+
+        workers = min(self.nthread, len(models))
+        for future in [self._threads.submit(work, k) for k in range(workers)]:
+            future.result()
 
     def host_push(self, obstacle_poses, obstacle_half_extents, friction_scale, object_poses, pusher_pose, end, skip):
         """The ``pure_callback`` body: any leading batch axes (size 1 where unbatched).
@@ -324,8 +417,11 @@ class Simulator:
         # packs every push with its trial's), so a call looks up one model per distinct trial.
         trials = [flat(a, k, batch_shape) for a, k in zip(args[:_NUM_TRIAL_ARGS], _CORE_NDIM)]
         rows = np.concatenate([t.reshape(len(t), -1) for t in trials], 1)
-        _, first, trial_of_push = np.unique(rows, axis=0, return_index=True, return_inverse=True)
-        trial_of_push = trial_of_push.reshape(-1)
+        if len(rows) and (rows == rows[:1]).all():  # one trial's pushes, the common call: skip the sort (~0.25 ms)
+            first, trial_of_push = np.zeros(1, int), np.zeros(len(rows), int)
+        else:
+            _, first, trial_of_push = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+            trial_of_push = trial_of_push.reshape(-1)
         trials = [t[first] for t in trials]
         objects, start, target, is_skipped = (flat(a, k, batch_shape) for a, k in
                                               zip(args[_NUM_TRIAL_ARGS:], _CORE_NDIM[_NUM_TRIAL_ARGS:]))
