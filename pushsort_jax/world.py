@@ -149,7 +149,7 @@ class PhysicsConfig:
         result is the simulated one up to the solver's round-off (1e-12 m on dense pushes,
         tests/test_sleep_resting.py), and each push's sleep state is written afresh, so it does
         not depend on which push a thread stepped before. Most objects of a push rest: a search at
-        Table I's setting runs faster (benchmarks/results/planning_sleep_cpu.txt). Only the C engine
+        Table I's setting runs faster (benchmarks/results/planning_presleep_cpu.txt). Only the C engine
         sleeps; MJX, Warp and Box2D simulate resting objects, which gives the
         same answer.
     """

@@ -28,7 +28,7 @@ from pushsort_jax import world as W
 from pushsort_jax.engines import common, mujoco_c
 from pushsort_jax.pytree import stack
 
-from conftest import BACK, aimed_scene
+from conftest import BACK, aimed_scene, grid_scene
 
 ROUND_OFF = 1e-9  # m or rad: how far sleeping may move a result (measured: about 1e-12)
 
@@ -166,6 +166,35 @@ def test_objects_pressed_into_each_other_stay_awake_and_move_as_simulated(batch)
             assert data.tree_awake[1] and data.tree_awake[2]  # trees of objects 0 and 1
     plain, asleep = results
     assert np.abs(plain[1:3] - objects[:2]).max() > 1e-4  # they did push apart
+    np.testing.assert_allclose(asleep, plain, rtol=0, atol=ROUND_OFF)
+
+
+def test_an_object_pressed_into_an_obstacle_stays_awake_and_moves_as_simulated():
+    """An object 2 mm into an obstacle at a push's start is pushed out in the plain simulation.
+    An obstacle is static, so the object's island is the object alone: only its acceleration
+    keeps it awake."""
+    spec = grid_scene()
+    world = P.make_world(spec)
+    sleep_world = W.cached_world(world.layout, dataclasses.replace(world.physics, sleep_resting=True))
+    state = P.initial_state(spec)
+    obstacle = spec.obstacles[0]
+    yaw = obstacle.yaw
+    objects = np.asarray(state.object_poses, np.float64).copy()
+    reach = obstacle.half_extents[0] + S.CUBE_SIZE / 2 - 0.002
+    objects[0] = (obstacle.center[0] + reach * np.cos(yaw), obstacle.center[1] + reach * np.sin(yaw), yaw)
+    start = np.asarray(state.pusher_pose, np.float64)
+    end = np.asarray(W.target_pose(world, state.pusher_pose, BACK), np.float64)
+    results = []
+    for w in (world, sleep_world):
+        model = mujoco_c.trial_model(w, P.scene_arrays(spec))
+        results.append(mujoco_c.simulate_c(w, model, mujoco.MjData(model), objects, start, end)[0])
+        if w is sleep_world:
+            data = _push_start(w, model, objects, start, end)
+            mujoco_c.start_asleep(model, data, mujoco_c.pusher_tree(w, model))
+            assert data.tree_awake[1]  # object 0's tree
+            assert not data.tree_awake[2:].all()  # the others, resting apart, sleep
+    plain, asleep = results
+    assert np.abs(plain[1] - objects[0]).max() > 1e-4  # it was pushed out
     np.testing.assert_allclose(asleep, plain, rtol=0, atol=ROUND_OFF)
 
 
