@@ -14,6 +14,12 @@ scenes, seeds and batch as configs/planning_model.py, so every cell pairs with T
     pushsort eval planning_sleep_substeps --engine mujoco --trials 32 --tasks "20 objs, 2 classes" \\
         --methods "21 substeps, resting objects asleep, contact-free skipped" \\
         --out benchmarks/results/eval_planning_sleep_substeps
+    pushsort eval planning_sleep_substeps --engine mujoco --trials 32 --tasks "20 objs, 2 classes" \\
+        --methods "18 substeps, resting objects asleep, contact-free skipped" \\
+        --out benchmarks/results/eval_planning_sleep_substeps_18
+
+(Two directories of one config only so that the two cells could run side by side: a results directory is
+locked by the run that writes it.)
 """
 
 import dataclasses
