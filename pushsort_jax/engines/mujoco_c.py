@@ -106,7 +106,9 @@ _AWAKE = -(1 + mujoco.mjMINAWAKE)
 def _mj_update_sleep():
     """MuJoCo's ``mj_updateSleep`` (exported by libmujoco, declared in its engine_sleep.h only):
     recomputes every derived sleep array (awake trees, bodies, dofs and their counts) from
-    ``tree_asleep``, as MuJoCo does after putting trees to sleep itself."""
+    ``tree_asleep``, as MuJoCo does after putting trees to sleep itself. Called through ctypes on
+    the bindings' ``_address`` pointers; tests/test_sleep_resting.py checks its effect, so a MuJoCo
+    release that changes either fails there."""
     here = os.path.dirname(mujoco.__file__)
     found = [f for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll")
              for f in sorted(glob.glob(os.path.join(here, pattern)))]
