@@ -146,25 +146,30 @@ def test_exactly_the_trees_resting_alone_sleep_from_the_first_substep(batch):
     assert slept_total >= len(pushes) * 5
 
 
+def _pressed_push(spec, world, sleep_world, objects):
+    """A push straight back (away from the clump) from ``objects``, in the plain world and the
+    sleep world (`simulate_c`), and which trees `start_asleep` left awake at its start."""
+    state = P.initial_state(spec)
+    start = np.asarray(state.pusher_pose, np.float64)
+    end = np.asarray(W.target_pose(world, state.pusher_pose, BACK), np.float64)
+    results = []
+    for w in (world, sleep_world):
+        model = mujoco_c.trial_model(w, P.scene_arrays(spec))
+        results.append(mujoco_c.simulate_c(w, model, mujoco.MjData(model), objects, start, end)[0])
+    data = _push_start(sleep_world, model, objects, start, end)
+    mujoco_c.start_asleep(model, data, mujoco_c.pusher_tree(sleep_world, model))
+    return results[0], results[1], data.tree_awake.copy()
+
+
 def test_objects_pressed_into_each_other_stay_awake_and_move_as_simulated(batch):
     """Two objects that overlap at a push's start push apart in the plain simulation: their
     island must not sleep, and the push must come out as simulated."""
     world, sleep_world, specs, _ = batch
-    state = P.initial_state(specs[0])
-    objects = np.asarray(state.object_poses, np.float64).copy()
+    objects = np.asarray(P.initial_state(specs[0]).object_poses, np.float64).copy()
     objects[1] = objects[0] + (S.CUBE_SIZE - 0.002) * np.array([np.cos(objects[0, 2]), np.sin(objects[0, 2]), 0.0])
     objects[1, 2] = objects[0, 2]  # side by side, 2 mm into each other
-    start = np.asarray(state.pusher_pose, np.float64)
-    end = np.asarray(W.target_pose(world, state.pusher_pose, BACK), np.float64)  # away from the clump
-    results = []
-    for w in (world, sleep_world):
-        model = mujoco_c.trial_model(w, P.scene_arrays(specs[0]))
-        results.append(mujoco_c.simulate_c(w, model, mujoco.MjData(model), objects, start, end)[0])
-        if w is sleep_world:
-            data = _push_start(w, model, objects, start, end)
-            mujoco_c.start_asleep(model, data, mujoco_c.pusher_tree(w, model))
-            assert data.tree_awake[1] and data.tree_awake[2]  # trees of objects 0 and 1
-    plain, asleep = results
+    plain, asleep, awake = _pressed_push(specs[0], world, sleep_world, objects)
+    assert awake[1] and awake[2]  # trees of objects 0 and 1
     assert np.abs(plain[1:3] - objects[:2]).max() > 1e-4  # they did push apart
     np.testing.assert_allclose(asleep, plain, rtol=0, atol=ROUND_OFF)
 
@@ -176,24 +181,14 @@ def test_an_object_pressed_into_an_obstacle_stays_awake_and_moves_as_simulated()
     spec = grid_scene()
     world = P.make_world(spec)
     sleep_world = W.cached_world(world.layout, dataclasses.replace(world.physics, sleep_resting=True))
-    state = P.initial_state(spec)
     obstacle = spec.obstacles[0]
     yaw = obstacle.yaw
-    objects = np.asarray(state.object_poses, np.float64).copy()
+    objects = np.asarray(P.initial_state(spec).object_poses, np.float64).copy()
     reach = obstacle.half_extents[0] + S.CUBE_SIZE / 2 - 0.002
     objects[0] = (obstacle.center[0] + reach * np.cos(yaw), obstacle.center[1] + reach * np.sin(yaw), yaw)
-    start = np.asarray(state.pusher_pose, np.float64)
-    end = np.asarray(W.target_pose(world, state.pusher_pose, BACK), np.float64)
-    results = []
-    for w in (world, sleep_world):
-        model = mujoco_c.trial_model(w, P.scene_arrays(spec))
-        results.append(mujoco_c.simulate_c(w, model, mujoco.MjData(model), objects, start, end)[0])
-        if w is sleep_world:
-            data = _push_start(w, model, objects, start, end)
-            mujoco_c.start_asleep(model, data, mujoco_c.pusher_tree(w, model))
-            assert data.tree_awake[1]  # object 0's tree
-            assert not data.tree_awake[2:].all()  # the others, resting apart, sleep
-    plain, asleep = results
+    plain, asleep, awake = _pressed_push(spec, world, sleep_world, objects)
+    assert awake[1]  # object 0's tree
+    assert not awake[2:].all()  # the others, resting apart, sleep
     assert np.abs(plain[1] - objects[0]).max() > 1e-4  # it was pushed out
     np.testing.assert_allclose(asleep, plain, rtol=0, atol=ROUND_OFF)
 
