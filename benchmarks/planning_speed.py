@@ -33,7 +33,8 @@ seconds, so a long sweep ends cleanly with the rows it has.
 
 ``--models`` plans in other physics models than the one that executes
 (`episode.PlannerConfig.planning_physics`; each a `world.PhysicsConfig.parse` string, ``exact``
-for the execution model): every model's search is timed in the same run, rounds interleaved, and
+for the execution model; ``PLANNING|ROLLOUTS`` also gives the truncated rollouts' own physics,
+`episode.PlannerConfig.rollout_physics`): every model's search is timed in the same run, rounds interleaved, and
 each row gets its ratio to the exact model's seconds per action (``speedup_vs_exact``) and, on the
 host engines, the share of the search's pushes that were simulated (``simulated_share``: blocked
 pushes and, with ``skip_contact_free=true``, contact-free ones are not).
@@ -126,7 +127,7 @@ def main():
         else:
             resolved.append((name, push_fn))
     try:
-        models = [(text, P.PhysicsConfig.parse(text)) for text in args.models]
+        models = [(text, parse_model(text)) for text in args.models]
     except ValueError as err:
         p.error(f"--models: {err}")
     episode_roots = None
@@ -182,6 +183,15 @@ def main():
                                                               for (e, t, k), r in fits.items()}))
 
 
+def parse_model(text: str) -> "E.PlannerConfig":
+    """A ``--models`` entry as the `episode.PlannerConfig` fields it sets: ``PLANNING`` (the
+    search's physics, `world.PhysicsConfig.parse`) or ``PLANNING|ROLLOUTS`` (the truncated rollouts'
+    own physics besides: `episode.PlannerConfig.rollout_physics`)."""
+    planning, _, rollouts = text.partition("|")
+    return E.PlannerConfig(planning_physics=P.PhysicsConfig.parse(planning),
+                           rollout_physics=P.PhysicsConfig.parse(rollouts) if rollouts else None)
+
+
 def largest_within(rows: list[dict], seconds: float) -> dict:
     """``{(engine, trials, K): the row of the largest n_max with seconds_per_action <= seconds}`` (None if none).
 
@@ -225,7 +235,8 @@ def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, 
     ``trees > 1``: each trial plans with ``trees`` root-parallel trees of ``iterations``
     (`mcts.RootParallelMCTS`), whose pushes share every engine call (trials x trees x K wide).
 
-    Each model's search simulates in that model's world (`episode.planning_world`) with the
+    Each model's search simulates in that model's world (`episode.planning_world`; its rollouts in
+    `episode.rollout_world`) with the
     execution world's action mask, as the closed loop plans. The models' timing rounds are
     interleaved (round r times every model once), so that a load on a shared machine falls on
     all of them alike; a model's seconds per action is the median of its rounds.
@@ -233,12 +244,13 @@ def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, 
     config = M.MCTSConfig(max_iterations=iterations, num_leaves=k, rollout_depth=args.depth)
     forest = M.RootParallelMCTS(config, num_trees=trees) if trees > 1 else None
     runs = []
-    for text, physics in models:
-        plan_world = E.planning_world(world, E.PlannerConfig(planning_physics=physics))
+    for text, planner in models:
+        plan_world = E.planning_world(world, planner)
+        roll_world = E.rollout_world(world, planner)
 
-        def plan(a, s, key, plan_world=plan_world):
+        def plan(a, s, key, plan_world=plan_world, roll_world=roll_world):
             model = E.search_model(plan_world, a, push_fn, num_classes=args.classes, lam=E.DEFAULT_LAMBDA,
-                                   mask_world=world)
+                                   mask_world=world, rollout_world=roll_world)
             if forest is None:
                 out = M.search(model, config, key, s)
                 return out.action, out.best_reward, out.num_waves
@@ -250,7 +262,8 @@ def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, 
         search = jax.jit(jax.vmap(plan))
         t0 = time.perf_counter()
         _, _, waves = jax.block_until_ready(search(*roots[0], keys))
-        runs.append(dict(model=text, physics=physics, world=plan_world, search=search,
+        runs.append(dict(model=text, physics=planner.planning_physics, world=plan_world, roll_world=roll_world,
+                         search=search,
                          compile_s=time.perf_counter() - t0, waves=int(np.max(np.asarray(waves))), times=[],
                          simulated=0, calls=0))
     counted = hasattr(push_fn, "num_simulated")  # the host engines count the pushes they simulate
@@ -270,18 +283,21 @@ def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, 
         search_s = float(np.median(run["times"]))
         # Pushes simulated per push the search asked for (blocked and skipped contact-free ones are not).
         simulated_share = run["simulated"] / (run["calls"] * trials * trees * k) if counted else None
-        # Physics alone: as many batched push calls as the search made, each trials x trees x K wide.
+        # Physics alone: as many batched push calls as the search made, each trials x trees x K wide:
+        # per wave one in the planning world (expansions) and d_max in the rollouts' world.
         lanes = jax.tree.map(lambda x: jnp.repeat(x, k * trees, axis=0), (arrays, states))
-        pushes = jax.jit(jax.vmap(functools.partial(push_fn, run["world"])))
         actions = jnp.asarray(np.random.default_rng(0).integers(0, P.NUM_ACTIONS, trials * trees * k), jnp.int32)
-        jax.block_until_ready(pushes(*lanes, actions))
-        calls = run["waves"] * (1 + args.depth)
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            res = pushes(*lanes, actions)
-        jax.block_until_ready(res)
-        physics_s = time.perf_counter() - t0
+        physics_s = 0.0
+        for in_world, per_wave in ((run["world"], 1), (run["roll_world"], args.depth)):
+            pushes = jax.jit(jax.vmap(functools.partial(push_fn, in_world)))
+            jax.block_until_ready(pushes(*lanes, actions))
+            t0 = time.perf_counter()
+            for _ in range(run["waves"] * per_wave):
+                res = pushes(*lanes, actions)
+            jax.block_until_ready(res)
+            physics_s += time.perf_counter() - t0
         rows.append(dict(engine=engine, model=run["model"], substeps=run["physics"].num_substeps,
+                         rollout_substeps=run["roll_world"].physics.num_substeps,
                          timestep=run["physics"].timestep, leaves=k, iterations=iterations, trees=trees, trials=trials,
                          seconds_per_action=search_s, round_seconds=run["times"],
                          trial_actions_per_s=trials / search_s, physics_share=min(physics_s / search_s, 1.0),

@@ -128,7 +128,7 @@ SOLVE_FLAGS = {"max_iterations": "--iterations", "num_leaves": "--leaves", "roll
                "num_trees": "--trees", "check_action": "--check-action",
                "variant": "--variant", "lam": "--lam", "max_steps": "--max-steps", "policy": "--policy",
                "out": "--out", "seed": "--seed", "physics": "--planning-physics",
-               "planning_physics": "--planning-physics"}  # library field -> flag of `pushsort solve`
+               "planning_physics": "--planning-physics", "rollout_physics": "--rollout-physics"}  # library field -> flag of `pushsort solve`
 
 
 # `pushsort solve`'s planning model on the C engine when --planning-physics is not given: the execution
@@ -153,6 +153,7 @@ def cmd_solve(args, parser) -> int:
         text = HOST_PLANNING_PHYSICS if engine == "mujoco" else "exact"
     try:  # the dataclasses check the values; their field names become the flags
         planning = PhysicsConfig.parse(text)
+        rollouts = None if args.rollout_physics is None else PhysicsConfig.parse(args.rollout_physics)
         search = mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves,
                                      rollout_depth=args.depth, variant=args.variant)
         # --trees 1 is the single tree itself, not a one-tree merge: the same search, the same keys.
@@ -164,6 +165,7 @@ def cmd_solve(args, parser) -> int:
             max_steps=args.max_steps,
             planning_physics=None if planning == PhysicsConfig() else planning,
             check_action=args.check_action,
+            rollout_physics=rollouts,
         )
     except ValueError as err:
         _library_error(parser, err, SOLVE_FLAGS)
@@ -306,6 +308,10 @@ def main(argv=None) -> int:
                         f"'{HOST_PLANNING_PHYSICS}', the execution model with its resting objects asleep and "
                         "contact-free pushes skipped, which sorts as well and plans faster; on the other engines the "
                         "execution model)")
+    p.add_argument("--rollout-physics", default=None, metavar="FIELD=VALUE,...",
+                   help="simulate the truncated rollouts' steps alone in this physics model "
+                        "(PlannerConfig.rollout_physics; the same syntax as --planning-physics); expansions stay in "
+                        "the planning model (default: the planning model's)")
     p.add_argument("--check-action", action=argparse.BooleanOptionalAction, default=_default(P, "check_action"),
                    help="with --planning-physics: push every action once in the execution model before executing and "
                         "replace a chosen action that is invalid there by the best valid one "

@@ -165,6 +165,11 @@ class PlannerConfig:
         next push, where a cheap model's error ends a trial (an object carried out of the
         workspace; benchmarks/results/README.md, issue 26). Ignored without ``planning_physics``
         (the search's own model is then the accurate one).
+      rollout_physics: the physics of the truncated rollouts' steps alone, or None for the
+        planning model's (``planning_physics``, else the execution model). Expansions, whose
+        states the tree keeps and plans on from, stay in the planning model; a rollout's states
+        only give its g_max (Eq. 8), so a cheaper model may serve the d_max of every
+        1 + d_max pushes an iteration makes (`rollout_world`).
     """
 
     planner: mcts_lib.Planner = mcts_lib.MCTSConfig()
@@ -177,6 +182,7 @@ class PlannerConfig:
     reward_fn: Callable[..., jax.Array] = reward
     planning_physics: world_lib.PhysicsConfig | None = added_field(None)
     check_action: bool = added_field(False)
+    rollout_physics: world_lib.PhysicsConfig | None = added_field(None)
 
     @property
     def trap_test(self) -> bool:
@@ -195,9 +201,10 @@ class PlannerConfig:
             raise ValueError(f"rollout_policy: must be callable, got {self.rollout_policy!r}")
         if not isinstance(self.check_action, bool):
             raise ValueError(f"check_action: must be True or False, got {self.check_action!r}")
-        if self.planning_physics is not None and not isinstance(self.planning_physics, world_lib.PhysicsConfig):
-            raise ValueError(f"planning_physics: must be a world.PhysicsConfig or None, got "
-                             f"{type(self.planning_physics).__name__}")
+        for name in ("planning_physics", "rollout_physics"):
+            physics = getattr(self, name)
+            if physics is not None and not isinstance(physics, world_lib.PhysicsConfig):
+                raise ValueError(f"{name}: must be a world.PhysicsConfig or None, got {type(physics).__name__}")
         if not self.lam > 0:
             raise ValueError(f"lam: must be positive, got {self.lam}")
         if not self.trap_threshold >= 0:
@@ -213,24 +220,29 @@ class PlannerConfig:
 
 
 def search_model(world: World, arrays: SceneArrays, push_fn: PushFn, *, num_classes: int, lam: float,
-                 reward_fn=reward, mask_world: World | None = None) -> mcts_lib.SearchModel:
+                 reward_fn=reward, mask_world: World | None = None,
+                 rollout_world: World | None = None) -> mcts_lib.SearchModel:
     """The MCTS environment of one trial: Gamma = ``push_fn`` in ``world``, g = ``reward_fn`` (Eq. 7).
 
     ``mask_world`` (default ``world``) judges which actions' pusher paths are clear: the
     execution model's world when ``world`` is a planning model (`planning_world`), so that the
-    search never picks an action that the executed push would find blocked.
+    search never picks an action that the executed push would find blocked. ``rollout_world``
+    (default ``world``) is the world the truncated rollouts' steps simulate in (`rollout_world`).
     """
     g = functools.partial(reward_fn, world, arrays, num_classes=num_classes, lam=lam)
 
-    def step(state, action):
-        nxt, info = push_fn(world, arrays, state, action)
-        return mcts_lib.Transition(state=nxt, reward=g(nxt), contact=info.contact, valid=info.valid)
+    def transition(in_world):
+        def step(state, action):
+            nxt, info = push_fn(in_world, arrays, state, action)
+            return mcts_lib.Transition(state=nxt, reward=g(nxt), contact=info.contact, valid=info.valid)
+        return step
 
     return mcts_lib.SearchModel(
         num_actions=world_lib.NUM_ACTIONS,
-        step=step,
+        step=transition(world),
         reward=g,
         action_mask=functools.partial(world_lib.action_mask, world if mask_world is None else mask_world, arrays),
+        rollout_step=None if rollout_world is None or rollout_world is world else transition(rollout_world),
     )
 
 
@@ -242,6 +254,15 @@ def planning_world(world: World, config: "PlannerConfig") -> World:
     if physics is None or physics == world.physics:
         return world
     return world_lib.cached_world(world.layout, physics)
+
+
+def rollout_world(world: World, config: "PlannerConfig") -> World:
+    """The world the truncated rollouts simulate in: ``config.rollout_physics`` compiled once for
+    ``world``'s layout, or the planning world (`planning_world`) when it is None."""
+    physics = config.rollout_physics
+    if physics is None:
+        return planning_world(world, config)
+    return world if physics == world.physics else world_lib.cached_world(world.layout, physics)
 
 
 # ----------------------------------------------------------------------------------------
@@ -356,7 +377,7 @@ def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, e
     world = problem.world
     plan_world = planning_world(world, config)
     model = search_model(plan_world, arrays, problem.plan_push, num_classes=problem.num_classes, lam=config.lam,
-                         reward_fn=config.reward_fn, mask_world=world)
+                         reward_fn=config.reward_fn, mask_world=world, rollout_world=rollout_world(world, config))
     policy = config.rollout_policy(policy_params, plan_world, arrays)
     key, search_key = jax.random.split(carry.key)
     out, memory = config.planner.plan(model, search_key, carry.state, carry.memory, policy)

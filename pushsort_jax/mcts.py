@@ -150,12 +150,17 @@ class SearchModel:
         the root; other rewards come from ``Transition.reward``.
       action_mask: ``state -> bool[num_actions]``, cheap a-priori validity
         (e.g. the pusher would leave the workspace).
+      rollout_step: Gamma for the steps of the truncated rollouts only, or None for
+        ``step``. Rollout states never enter the tree: they only give g_max (Eq. 8), so a
+        cheaper model may serve them while expansions, whose states the tree keeps and
+        searches on from, use ``step``.
     """
 
     num_actions: int
     step: Callable[[State, jax.Array], Transition]
     reward: Callable[[State], jax.Array]
     action_mask: Callable[[State], jax.Array]
+    rollout_step: Callable[[State, jax.Array], Transition] | None = None
 
     def __post_init__(self):
         n = self.num_actions
@@ -164,6 +169,8 @@ class SearchModel:
         for name in ("step", "reward", "action_mask"):
             if not callable(getattr(self, name)):
                 raise ValueError(f"{name} must be callable")
+        if self.rollout_step is not None and not callable(self.rollout_step):
+            raise ValueError(f"rollout_step must be callable or None, got {self.rollout_step!r}")
 
 
 #: ``(key, state, valid_mask bool[A]) -> f32[A]`` logits (unnormalised log
@@ -632,14 +639,15 @@ def truncated_rollouts(
     """K truncated rollouts as one vmapped batch per step; returns g_max[K].
 
     g_max starts at the new node's own reward; an invalid step, or a state
-    without valid actions, ends a lane's rollout.
+    without valid actions, ends a lane's rollout. Steps go through
+    ``model.rollout_step`` where it is set, else ``model.step``.
     """
     g_max = start_reward
     if config.rollout_depth == 0:
         return g_max
     lane_keys = jax.vmap(lambda i: jax.random.fold_in(wave_key, i))(jnp.arange(config.num_leaves))
     policy = jax.vmap(rollout_policy)
-    step = jax.vmap(model.step)
+    step = jax.vmap(model.step if model.rollout_step is None else model.rollout_step)
     action_mask = jax.vmap(model.action_mask)
 
     def rollout_step(carry, t):

@@ -67,6 +67,9 @@ def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, o
         log(f"planning physics: {config.planning_physics.overrides()} ({config.planning_physics.num_substeps} "
             f"substeps of {config.planning_physics.timestep * 1000:g} ms); executing in the default model"
             f"{', which checks every chosen action first' if config.check_action else ''}")
+    if config.rollout_physics is not None:
+        log(f"rollout physics: {config.rollout_physics.overrides()} ({config.rollout_physics.num_substeps} "
+            f"substeps of {config.rollout_physics.timestep * 1000:g} ms); expansions stay in the planning model")
 
     def line(row):
         log(f"step {row['step']:3d}  g(x) {row['reward']:+9.4f}  g_hat {row['best_reward']:+9.4f}  "

@@ -284,3 +284,86 @@ def test_check_action_is_checked_and_hashed_only_when_set():
     assert to_jsonable(E.PlannerConfig(check_action=True))["check_action"] is True
     with pytest.raises(ValueError, match="check_action: must be True or False, got 1"):
         E.PlannerConfig(check_action=1)
+
+
+# ----------------------------------------------------------------------------------------
+# Rollouts in a model of their own: `PlannerConfig.rollout_physics`
+
+ROLLOUTS = world_lib.PhysicsConfig(push_steps=8, settle_steps=2)
+
+
+def test_the_rollout_world_is_the_planning_world_unless_rollout_physics_is_set(setting):
+    _, _, world, _ = setting
+    assert E.rollout_world(world, E.PlannerConfig()) is world
+    planning = E.PlannerConfig(planning_physics=PLANNING)
+    assert E.rollout_world(world, planning) is E.planning_world(world, planning)
+    both = E.PlannerConfig(planning_physics=PLANNING, rollout_physics=ROLLOUTS)
+    roll_world = E.rollout_world(world, both)
+    assert roll_world.physics == ROLLOUTS and roll_world.layout == world.layout
+    assert E.rollout_world(world, both) is roll_world, "one World per model and process"
+    assert E.planning_world(world, both).physics == PLANNING
+    assert E.rollout_world(world, E.PlannerConfig(planning_physics=PLANNING, rollout_physics=world.physics)) is world
+    spec, engine, _, _ = setting
+    model = E.search_model(world, P.scene_arrays(spec), engine, num_classes=2, lam=1.0, rollout_world=world)
+    assert model.rollout_step is None, "rollouts in the expansions' own world need no second step"
+
+
+@pytest.fixture(scope="module")
+def mixed_search(setting):
+    """One search of the initial state: expansions in the execution world, rollouts in ROLLOUTS'."""
+    spec, engine, world, _ = setting
+    roll_world = E.rollout_world(world, E.PlannerConfig(rollout_physics=ROLLOUTS))
+    arrays, state = P.scene_arrays(spec), P.initial_state(spec)
+    model = E.search_model(world, arrays, engine, num_classes=spec.num_classes, lam=E.DEFAULT_LAMBDA,
+                           rollout_world=roll_world)
+    before = {w: engine.simulator(w).num_simulated for w in (world, roll_world)}
+    out = jax.device_get(jax.jit(functools.partial(mcts.search, model, SEARCH))(jax.random.key(3), state))
+    simulated = {w: engine.simulator(w).num_simulated - before[w] for w in before}
+    return world, roll_world, out, simulated
+
+
+def test_tree_nodes_are_the_expansion_models_pushes_bit_for_bit(setting, mixed_search):
+    spec, engine, _, _ = setting
+    world, _, out, _ = mixed_search
+    tree, arrays = out.tree, P.scene_arrays(spec)
+    push = jax.jit(functools.partial(engine, world))
+    nodes = int(tree.num_nodes)
+    assert nodes > 4, "the search should have expanded several nodes"
+    for n in range(1, nodes):
+        parent = int(tree.parent[n])
+        state = jax.tree.map(lambda x: x[parent], tree.states)
+        nxt, info = jax.device_get(push(arrays, state, np.int32(tree.action[n])))
+        assert bool(info.valid)
+        np.testing.assert_array_equal(nxt.object_poses, tree.states.object_poses[n], err_msg=f"node {n}")
+        np.testing.assert_array_equal(nxt.pusher_pose, tree.states.pusher_pose[n], err_msg=f"node {n}")
+
+
+def test_rollout_steps_go_to_the_rollout_model_and_expansions_to_the_search_model(mixed_search):
+    world, roll_world, out, simulated = mixed_search
+    # d_max = 1: at most one rollout step per expansion; both worlds simulated some pushes.
+    expansions = int(out.num_iterations)
+    assert 0 < simulated[world] <= expansions
+    assert 0 < simulated[roll_world] <= expansions * SEARCH.rollout_depth
+
+
+def test_an_episode_with_rollout_physics_searches_as_by_hand(setting):
+    spec, engine, world, problem = setting
+    config = E.PlannerConfig(planner=SEARCH, max_steps=2, planning_physics=PLANNING, rollout_physics=ROLLOUTS)
+    carry = _run(problem, config, spec)
+    arrays, state = P.scene_arrays(spec), P.initial_state(spec)
+    model = E.search_model(E.planning_world(world, config), arrays, engine, num_classes=spec.num_classes,
+                           lam=config.lam, mask_world=world, rollout_world=E.rollout_world(world, config))
+    _, search_key = jax.random.split(jax.random.key(0))
+    out = jax.device_get(jax.jit(functools.partial(mcts.search, model, SEARCH))(search_key, state))
+    assert int(out.action) == int(carry.actions[0])
+    assert float(out.best_reward) == float(carry.best_rewards[0])
+
+
+def test_rollout_physics_is_checked_and_hashed_only_when_set():
+    with pytest.raises(ValueError, match="rollout_physics: must be a world.PhysicsConfig or None, got dict"):
+        E.PlannerConfig(rollout_physics={"push_steps": 8})
+    assert "rollout_physics" not in to_jsonable(E.PlannerConfig()), "configs made before the field keep their hash"
+    assert to_jsonable(E.PlannerConfig(rollout_physics=ROLLOUTS))["rollout_physics"]["push_steps"] == 8
+    with pytest.raises(ValueError, match="rollout_step must be callable or None"):
+        mcts.SearchModel(num_actions=2, step=lambda s, a: s, reward=lambda s: s, action_mask=lambda s: s,
+                         rollout_step=3)
