@@ -128,7 +128,8 @@ SOLVE_FLAGS = {"max_iterations": "--iterations", "num_leaves": "--leaves", "roll
                "num_trees": "--trees", "check_action": "--check-action",
                "variant": "--variant", "lam": "--lam", "max_steps": "--max-steps", "policy": "--policy",
                "out": "--out", "seed": "--seed", "physics": "--planning-physics",
-               "planning_physics": "--planning-physics", "rollout_physics": "--rollout-physics"}  # library field -> flag of `pushsort solve`
+               "planning_physics": "--planning-physics",
+               "rollout_physics": "--rollout-physics"}  # library field -> flag of `pushsort solve`
 
 
 # `pushsort solve`'s planning model on the C engine when --planning-physics is not given: the execution
@@ -153,7 +154,13 @@ def cmd_solve(args, parser) -> int:
         text = HOST_PLANNING_PHYSICS if engine == "mujoco" else "exact"
     try:  # the dataclasses check the values; their field names become the flags
         planning = PhysicsConfig.parse(text)
+    except ValueError as err:
+        _library_error(parser, err, SOLVE_FLAGS)
+    try:
         rollouts = None if args.rollout_physics is None else PhysicsConfig.parse(args.rollout_physics)
+    except ValueError as err:
+        _library_error(parser, err, dict(SOLVE_FLAGS, physics="--rollout-physics"))
+    try:
         search = mcts_lib.MCTSConfig(max_iterations=args.iterations, num_leaves=args.leaves,
                                      rollout_depth=args.depth, variant=args.variant)
         # --trees 1 is the single tree itself, not a one-tree merge: the same search, the same keys.

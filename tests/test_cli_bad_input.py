@@ -45,6 +45,8 @@ BAD = [
     (["solve", "--planning-physics", "substeps=14"], "--planning-physics: unknown field 'substeps'"),
     (["solve", "--planning-physics", "push_steps=1.5"], "--planning-physics: push_steps='1.5' is not a valid int"),
     (["solve", "--planning-physics", "push_steps"], "--planning-physics: expected FIELD=VALUE"),
+    (["solve", "--rollout-physics", "push_steps=0"], "--rollout-physics: push_steps: must be at least 1, got 0"),
+    (["solve", "--rollout-physics", "substeps=14"], "--rollout-physics: unknown field 'substeps'"),
     (["show", "--seed", "-2"], "--seed: must be a non-negative int, got -2"),
     (["solve", "--iterations", "8", "--policy", "no/such/checkpoint"], "--policy"),
     (["solve", "--iterations", "8", "--out", FORBIDDEN], "--out"),
