@@ -48,15 +48,17 @@ pusher starts clear of the objects, so more of its pushes touch nothing than mid
 The issue's comparison at Table I's setting (one tree, and the paper's 8 threads as 8 trees), on
 the CPU and, with ``pip install -e ".[cuda]"``, on a GPU:
 
-    python benchmarks/planning_speed.py --engine mujoco --trials 1 --leaves 8 --trees 1 8 --repeats 3 \
-        --episode benchmarks/results/failures_table1_20x2_cpu --at-steps 0 10 20 30 40 \
-        --models exact timestep=0.01,push_steps=12,settle_steps=2,skip_contact_free=true skip_contact_free=true \
+    python benchmarks/planning_speed.py --engine mujoco --trials 1 --leaves 8 --trees 1 8 --repeats 5 \
+        --episode benchmarks/results/failures_table1_20x2_cpu --at-steps 0 20 40 \
+        --models exact sleep_resting=true,skip_contact_free=true \
+        "sleep_resting=true,skip_contact_free=true|push_steps=12,settle_steps=2,sleep_resting=true,skip_contact_free=true" \
         --json benchmarks/results/planning_model_cpu.json
     python benchmarks/planning_speed.py --engine warp --trials 1 --leaves 8 64 --trees 1 8 --repeats 3 \
-        --models exact timestep=0.01,push_steps=12,settle_steps=2 --json out/planning_model_gpu.json
+        --models exact "exact|push_steps=12,settle_steps=2" --json out/planning_model_gpu.json
 
-(Warp steps a whole batch at once, so ``skip_contact_free`` saves it nothing; it answers those
-pushes as the C engine does.)
+(Warp steps a whole batch at once, so ``skip_contact_free`` saves it nothing, and only MuJoCo C
+sleeps; Warp answers those pushes as the C engine does, so its cheap model is the rollouts' 14
+substeps alone.)
 """
 
 from __future__ import annotations

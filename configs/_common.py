@@ -36,3 +36,31 @@ def algorithm1_screen(name, description, tasks, **method_options):
     tried, batch 16, so that every row runs the same seeds as the others."""
     return Experiment(name=name, description=description, tasks=tuple(tasks),
                       methods=methods(("Ours",), use_trap_test=True, **method_options), batch_size=16)
+
+
+def planning_method(name, planning="exact", *, rollouts=None, checked=False):
+    """Table I's "Ours" (n_max 500, K 8, d_max 3, trap test off) planning in another physics model
+    than the one that executes (issue 26's sweep: `episode.PlannerConfig.planning_physics`).
+
+    ``planning``: the search's model as `world.PhysicsConfig.parse` reads it (``"exact"``: the
+    execution model itself); ``rollouts``: the truncated rollouts' model, if not the search's
+    (`PlannerConfig.rollout_physics`); ``checked``: the execution model vets the chosen push
+    before it executes (`PlannerConfig.check_action`)."""
+    import dataclasses
+
+    from pushsort_jax.world import PhysicsConfig
+
+    (ours,) = methods(("Ours",))
+    planner = dataclasses.replace(ours.planner, planning_physics=None if planning == "exact" else PhysicsConfig.parse(planning))
+    if rollouts is not None:
+        planner = dataclasses.replace(planner, rollout_physics=PhysicsConfig.parse(rollouts))
+    if checked:
+        planner = dataclasses.replace(planner, check_action=True)
+    return Method(name, planner)
+
+
+def planning_sweep(name, description, planning_methods):
+    """One of issue 26's sweeps: 20 cubes of 2 and of 4 classes, batch 16, executing in the
+    default model, so that every method of every sweep runs the same scenes and seeds."""
+    return Experiment(name=name, description=description, tasks=cube_tasks((20,), (2, 4)),
+                      methods=tuple(planning_methods), batch_size=16)

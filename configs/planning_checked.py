@@ -15,26 +15,17 @@ afterwards), tasks, scenes, seeds and batch as configs/planning_model.py.
         --out benchmarks/results/eval_planning_checked
 """
 
-import dataclasses
-
-from pushsort_jax.configs.planning_model import EXPERIMENT as _SWEEP
-from pushsort_jax.configs.planning_model import planning_method
-
-
-def _checked(name: str, text: str):
-    method = planning_method(name, text)
-    return dataclasses.replace(method, planner=dataclasses.replace(method.planner, check_action=True))
-
+from pushsort_jax.configs._common import planning_method, planning_sweep
 
 MODELS = {
     "14 substeps of 10 ms, checked": "timestep=0.01,push_steps=12,settle_steps=2",
 }
+METHODS = tuple(planning_method(name, text, checked=True) for name, text in MODELS.items())
 
-EXPERIMENT = dataclasses.replace(
-    _SWEEP,
-    name="planning_checked",
-    description="Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) planning in a cheaper "
-                "physics model, every chosen action checked in the default model before it executes there; 20 cubes, "
-                "2 and 4 classes",
-    methods=tuple(_checked(name, text) for name, text in MODELS.items()),
+EXPERIMENT = planning_sweep(
+    "planning_checked",
+    "Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) planning in a cheaper "
+    "physics model, every chosen action checked in the default model before it executes there; 20 cubes, "
+    "2 and 4 classes",
+    METHODS,
 )

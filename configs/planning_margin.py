@@ -15,20 +15,17 @@ configs/planning_model.py, so its cells pair with that sweep's trial for trial.
         --out benchmarks/results/eval_planning_margin
 """
 
-import dataclasses
-
-from pushsort_jax.configs.planning_model import EXPERIMENT as _SWEEP
-from pushsort_jax.configs.planning_model import planning_method
+from pushsort_jax.configs._common import planning_method, planning_sweep
 
 MODELS = {
     "14 substeps of 10 ms, 1 cm edge margin": "timestep=0.01,push_steps=12,settle_steps=2,edge_margin=0.01",
 }
+METHODS = tuple(planning_method(name, text) for name, text in MODELS.items())
 
-EXPERIMENT = dataclasses.replace(
-    _SWEEP,
-    name="planning_margin",
-    description="Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) planning in a cheaper "
-                "physics model with a 1 cm safety margin from the workspace's edge, executing in the default model; "
-                "20 cubes, 2 and 4 classes",
-    methods=tuple(planning_method(name, text) for name, text in MODELS.items()),
+EXPERIMENT = planning_sweep(
+    "planning_margin",
+    "Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) planning in a cheaper "
+    "physics model with a 1 cm safety margin from the workspace's edge, executing in the default model; "
+    "20 cubes, 2 and 4 classes",
+    METHODS,
 )

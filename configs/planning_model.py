@@ -1,27 +1,43 @@
 """Issue 26's sweep: plan in a cheaper physics model than the one that executes
-(`episode.PlannerConfig.planning_physics`), judged by the task.
+(`episode.PlannerConfig.planning_physics`, `rollout_physics`), judged by the task.
 
 Table I's "Ours" (n_max 500, K 8, d_max 3) on 20 cubes of 2 and of 4 classes, one method per
 planning model, every one on the same scenes and seeds and executing in the default model
 (`world.PhysicsConfig()`: 24 + 4 substeps of 5 ms, 20 solver and line-search iterations).
-"exact" plans in the execution model itself: Table I's "Ours" (the same planner and config hash
-of its cell, so at batch 16 `eval_table1_cpu/`'s trials are its trials, seeds 0-98). The trap test is as Table I runs
-it here (off; the summary applies nu afterwards, exactly, `evaluate.with_trap_test`), so one run
-gives success with and without IsTrapped. `benchmarks/planning_speed.py --models` times the same
-models' searches side by side.
+"exact" plans in the execution model itself: Table I's "Ours" (the same cell as
+`eval_table1_cpu/`'s, seeds 0-98). The trap test is as Table I runs it here (off; the summary
+applies nu afterwards, exactly, `evaluate.with_trap_test`), so one run gives success with and
+without IsTrapped. `benchmarks/planning_speed.py --models` times the same models' searches side
+by side.
+
+This is every candidate the sweep has tried: first fewer substeps, longer substeps and fewer
+solver iterations everywhere (`FIRST`), then the families that grew from them, each of which has
+a config of its own for its cells (configs/planning_skip.py, planning_checked.py,
+planning_margin.py, planning_sleep.py, planning_sleep_substeps.py, planning_rollouts.py). A cell
+is the same cell under any config (`evaluate.adopt.cell_key`), so this config's folder takes the
+trials the family configs ran instead of running them again:
+
+    pushsort eval planning_model --engine mujoco --trials 32 --tasks "20 objs, 2 classes" --summary-only \
+        --out benchmarks/results/eval_planning_model --adopt benchmarks/results/eval_table1_cpu \
+        benchmarks/results/eval_planning_model_v0 benchmarks/results/eval_planning_{skip,checked,margin} \
+        benchmarks/results/eval_planning_{sleep,sleep_substeps,sleep_substeps_18,rollouts}
 
 The default becomes the cheapest model whose success is within one standard error of the exact
 model's and whose steps are at most 5 % more.
 """
 
-import dataclasses
-
-from pushsort_jax.configs._common import cube_tasks, methods
-from pushsort_jax.experiment import Experiment, Method
-from pushsort_jax.world import PhysicsConfig
+from pushsort_jax.configs import (
+    planning_checked,
+    planning_margin,
+    planning_rollouts,
+    planning_skip,
+    planning_sleep,
+    planning_sleep_substeps,
+)
+from pushsort_jax.configs._common import planning_method, planning_sweep
 
 # name -> the planning model, as `PhysicsConfig.parse` reads it ("exact": the execution model).
-MODELS = {
+FIRST = {
     "exact": "exact",
     "21 substeps": "push_steps=18,settle_steps=3",
     "18 substeps": "push_steps=15,settle_steps=3",
@@ -32,19 +48,11 @@ MODELS = {
     "14 substeps, 8 solver iterations": "push_steps=12,settle_steps=2,solver_iterations=8,ls_iterations=8",
 }
 
-
-def planning_method(name: str, text: str) -> Method:
-    (ours,) = methods(("Ours",))
-    physics = PhysicsConfig.parse(text)
-    planning = None if text == "exact" else physics
-    return Method(name, dataclasses.replace(ours.planner, planning_physics=planning))
-
-
-EXPERIMENT = Experiment(
-    name="planning_model",
-    description="Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) planning in a cheaper "
-                "physics model than the default one that executes; 20 cubes, 2 and 4 classes",
-    tasks=cube_tasks((20,), (2, 4)),
-    methods=tuple(planning_method(name, text) for name, text in MODELS.items()),
-    batch_size=16,
+EXPERIMENT = planning_sweep(
+    "planning_model",
+    "Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) planning in a cheaper "
+    "physics model than the default one that executes: every candidate tried; 20 cubes, 2 and 4 classes",
+    (*(planning_method(name, text) for name, text in FIRST.items()),
+     *planning_skip.METHODS, *planning_checked.METHODS, *planning_margin.METHODS,
+     *planning_sleep.METHODS, *planning_sleep_substeps.METHODS, *planning_rollouts.METHODS),
 )

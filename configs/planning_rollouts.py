@@ -16,11 +16,7 @@ scenes, seeds and batch as configs/planning_model.py, so every cell pairs with T
         --methods "rollouts in 14 substeps" --out benchmarks/results/eval_planning_rollouts
 """
 
-import dataclasses
-
-from pushsort_jax.configs.planning_model import EXPERIMENT as _SWEEP
-from pushsort_jax.configs.planning_model import planning_method
-from pushsort_jax.world import PhysicsConfig
+from pushsort_jax.configs._common import planning_method, planning_sweep
 
 # The expansions' model: configs/planning_sleep.py's, `pushsort solve`'s default on the C engine.
 EXPANSIONS = "sleep_resting=true,skip_contact_free=true"
@@ -30,20 +26,13 @@ ROLLOUTS = {
     "rollouts in 14 substeps": "push_steps=12,settle_steps=2,sleep_resting=true,skip_contact_free=true",
     "rollouts in 21 substeps": "push_steps=18,settle_steps=3,sleep_resting=true,skip_contact_free=true",
 }
+METHODS = tuple(planning_method(name, EXPANSIONS, rollouts=text) for name, text in ROLLOUTS.items())
 
-
-def rollout_method(name: str, text: str):
-    method = planning_method(name, EXPANSIONS)
-    return dataclasses.replace(method, planner=dataclasses.replace(
-        method.planner, rollout_physics=PhysicsConfig.parse(text)))
-
-
-EXPERIMENT = dataclasses.replace(
-    _SWEEP,
-    name="planning_rollouts",
-    description="Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) expanding in the "
-                "default model with its resting objects asleep and contact-free pushes skipped, and rolling out "
-                "in a model of fewer substeps with the same shortcuts, executing in the default model; 20 cubes, "
-                "2 and 4 classes",
-    methods=tuple(rollout_method(name, text) for name, text in ROLLOUTS.items()),
+EXPERIMENT = planning_sweep(
+    "planning_rollouts",
+    "Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) expanding in the "
+    "default model with its resting objects asleep and contact-free pushes skipped, and rolling out "
+    "in a model of fewer substeps with the same shortcuts, executing in the default model; 20 cubes, "
+    "2 and 4 classes",
+    METHODS,
 )

@@ -19,10 +19,7 @@ scenes, seeds and batch as configs/planning_model.py; "checked" as in configs/pl
         --methods "14 substeps of 7.5 ms, checked, contact-free skipped" --out benchmarks/results/eval_planning_skip
 """
 
-import dataclasses
-
-from pushsort_jax.configs.planning_model import EXPERIMENT as _SWEEP
-from pushsort_jax.configs.planning_model import planning_method
+from pushsort_jax.configs._common import planning_method, planning_sweep
 
 # name -> (the planning model as `PhysicsConfig.parse` reads it, whether the execution model vets the push)
 MODELS = {
@@ -33,18 +30,12 @@ MODELS = {
     "exact, contact-free skipped": ("skip_contact_free=true", False),
     "18 substeps, checked, contact-free skipped": ("push_steps=15,settle_steps=3,skip_contact_free=true", True),
 }
+METHODS = tuple(planning_method(name, text, checked=checked) for name, (text, checked) in MODELS.items())
 
-
-def _method(name: str, text: str, checked: bool):
-    method = planning_method(name, text)
-    return dataclasses.replace(method, planner=dataclasses.replace(method.planner, check_action=checked))
-
-
-EXPERIMENT = dataclasses.replace(
-    _SWEEP,
-    name="planning_skip",
-    description="Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) planning in physics "
-                "models that answer contact-free pushes without simulating them, executing in the default model; "
-                "20 cubes, 2 and 4 classes",
-    methods=tuple(_method(name, text, checked) for name, (text, checked) in MODELS.items()),
+EXPERIMENT = planning_sweep(
+    "planning_skip",
+    "Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) planning in physics "
+    "models that answer contact-free pushes without simulating them, executing in the default model; "
+    "20 cubes, 2 and 4 classes",
+    METHODS,
 )

@@ -19,22 +19,19 @@ sleep_resting=true sleep_resting=true,skip_contact_free=true` times them.
         --methods "exact, resting objects asleep" --out benchmarks/results/eval_planning_sleep
 """
 
-import dataclasses
-
-from pushsort_jax.configs.planning_model import EXPERIMENT as _SWEEP
-from pushsort_jax.configs.planning_model import planning_method
+from pushsort_jax.configs._common import planning_method, planning_sweep
 
 # name -> the planning model, as `PhysicsConfig.parse` reads it
 MODELS = {
     "exact, resting objects asleep": "sleep_resting=true",
     "exact, resting objects asleep, contact-free skipped": "sleep_resting=true,skip_contact_free=true",
 }
+METHODS = tuple(planning_method(name, text) for name, text in MODELS.items())
 
-EXPERIMENT = dataclasses.replace(
-    _SWEEP,
-    name="planning_sleep",
-    description="Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) planning in the "
-                "default physics model with its resting objects asleep (MuJoCo C's sleeping), alone and with "
-                "contact-free pushes skipped, executing in the default model; 20 cubes, 2 and 4 classes",
-    methods=tuple(planning_method(name, text) for name, text in MODELS.items()),
+EXPERIMENT = planning_sweep(
+    "planning_sleep",
+    "Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) planning in the "
+    "default physics model with its resting objects asleep (MuJoCo C's sleeping), alone and with "
+    "contact-free pushes skipped, executing in the default model; 20 cubes, 2 and 4 classes",
+    METHODS,
 )

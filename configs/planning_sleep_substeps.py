@@ -22,10 +22,7 @@ scenes, seeds and batch as configs/planning_model.py, so every cell pairs with T
 locked by the run that writes it.)
 """
 
-import dataclasses
-
-from pushsort_jax.configs.planning_model import EXPERIMENT as _SWEEP
-from pushsort_jax.configs.planning_model import planning_method
+from pushsort_jax.configs._common import planning_method, planning_sweep
 
 # name -> the planning model, as `PhysicsConfig.parse` reads it
 MODELS = {
@@ -34,12 +31,12 @@ MODELS = {
     "18 substeps, resting objects asleep, contact-free skipped":
         "push_steps=15,settle_steps=3,sleep_resting=true,skip_contact_free=true",
 }
+METHODS = tuple(planning_method(name, text) for name, text in MODELS.items())
 
-EXPERIMENT = dataclasses.replace(
-    _SWEEP,
-    name="planning_sleep_substeps",
-    description="Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) planning in a "
-                "model of fewer substeps with its resting objects asleep and contact-free pushes skipped, "
-                "executing in the default model; 20 cubes, 2 and 4 classes",
-    methods=tuple(planning_method(name, text) for name, text in MODELS.items()),
+EXPERIMENT = planning_sweep(
+    "planning_sleep_substeps",
+    "Table I's Ours (n_max 500, K 8, d_max 3, trap test off, nu applied afterwards) planning in a "
+    "model of fewer substeps with its resting objects asleep and contact-free pushes skipped, "
+    "executing in the default model; 20 cubes, 2 and 4 classes",
+    METHODS,
 )

@@ -139,6 +139,13 @@ SOLVE_FLAGS = {"max_iterations": "--iterations", "num_leaves": "--leaves", "roll
 # MJX and Warp step whole batches, so neither shortcut saves them anything.
 HOST_PLANNING_PHYSICS = "sleep_resting=true,skip_contact_free=true"
 
+# ... and its truncated rollouts in 14 substeps with the same shortcuts when neither --planning-physics nor
+# --rollout-physics is given (configs/planning_rollouts.py: on Table I's 32 paired seeds of 20 x 2 it sorted
+# 96.9 % as the exact model did, in 0.0 +- 4.6 more steps on the same seeds; with the shortcuts above it plans
+# 1.68x faster than the exact model at one tree and 2.23x with 8 trees: benchmarks/results/planning_model_cpu.json).
+# The rollouts' states only give g_max (Eq. 8); the tree keeps the expansions', which stay in the model above.
+HOST_ROLLOUT_PHYSICS = "push_steps=12,settle_steps=2,sleep_resting=true,skip_contact_free=true"
+
 
 def cmd_solve(args, parser) -> int:
     """Sort one random scene with MCTS (Algorithm 1) and write result.json and episode.gif."""
@@ -156,8 +163,11 @@ def cmd_solve(args, parser) -> int:
         planning = PhysicsConfig.parse(text)
     except ValueError as err:
         _library_error(parser, err, SOLVE_FLAGS)
+    rollout_text = args.rollout_physics
+    if rollout_text is None:  # the default: the cheap rollouts only where the planning model is the default too
+        rollout_text = HOST_ROLLOUT_PHYSICS if engine == "mujoco" and args.planning_physics is None else "planning"
     try:
-        rollouts = None if args.rollout_physics is None else PhysicsConfig.parse(args.rollout_physics)
+        rollouts = None if rollout_text == "planning" else PhysicsConfig.parse(rollout_text)
     except ValueError as err:
         _library_error(parser, err, dict(SOLVE_FLAGS, physics="--rollout-physics"))
     try:
@@ -200,7 +210,7 @@ def cmd_eval(args, parser) -> int:
 
     flags = {"out": "--out", "engine": "--engine", "batch_size": "--batch-size", "trials": "--trials",
              "seed_offset": "--seed-offset", "segment_actions": "--segment-actions", "time_budget": "--time-budget",
-             "tasks": "--tasks", "methods": "--methods"}
+             "tasks": "--tasks", "methods": "--methods", "adopt": "--adopt"}
 
     def refuse(err: ValueError):
         if args.debug:
@@ -235,17 +245,24 @@ def cmd_eval(args, parser) -> int:
             evaluate.prepare_out_dir(out, exp, exp.digest(engine_name), engine_name)
     except ValueError as err:
         refuse(err)
-    # Taken by evaluate.run once it has checked its inputs, held through the summary, given back
-    # at the end (or by the kernel, whatever ends the process). --summary-only takes none: it
-    # writes no results, so it may summarize a running eval's lines so far.
+    # Taken by evaluate.adopt or evaluate.run once it has checked its inputs, held through the
+    # summary, given back at the end (or by the kernel, whatever ends the process). --summary-only
+    # alone takes none: it writes no results, so it may summarize a running eval's lines so far.
     lock = evaluate.OutDirLock(out)
+    if args.adopt and jax.process_count() > 1:
+        parser.error("--adopt: runs in one process (adopt first, then start the processes)")
     try:
-        if not args.summary_only:
+        if args.adopt or not args.summary_only:
             try:
-                evaluate.run(exp, out, trials=args.trials, seed_offset=args.seed_offset, engine=engine,
-                             batch_size=args.batch_size, tasks=args.tasks, methods=args.methods,
-                             segment_actions=args.segment_actions, time_budget=args.time_budget, lock=lock,
-                             log=lambda line: print(line, flush=True))  # once the values are checked
+                if args.adopt:
+                    adopted = evaluate.adopt(exp, out, args.adopt, trials=args.trials, seed_offset=args.seed_offset,
+                                             engine=engine, tasks=args.tasks, methods=args.methods, lock=lock)
+                    print(f"adopted {len(adopted)} trials from {', '.join(args.adopt)}", flush=True)
+                if not args.summary_only:
+                    evaluate.run(exp, out, trials=args.trials, seed_offset=args.seed_offset, engine=engine,
+                                 batch_size=args.batch_size, tasks=args.tasks, methods=args.methods,
+                                 segment_actions=args.segment_actions, time_budget=args.time_budget, lock=lock,
+                                 log=lambda line: print(line, flush=True))  # once the values are checked
             except OutDirLocked as err:  # not a usage error: no usage line, a status of its own
                 if args.debug:
                     raise
@@ -317,8 +334,10 @@ def main(argv=None) -> int:
                         "execution model)")
     p.add_argument("--rollout-physics", default=None, metavar="FIELD=VALUE,...",
                    help="simulate the truncated rollouts' steps alone in this physics model "
-                        "(PlannerConfig.rollout_physics; the same syntax as --planning-physics); expansions stay in "
-                        "the planning model (default: the planning model's)")
+                        "(PlannerConfig.rollout_physics; the same syntax as --planning-physics, or 'planning' for "
+                        "the planning model's); expansions stay in the planning model (default: with --engine mujoco "
+                        f"and no --planning-physics, '{HOST_ROLLOUT_PHYSICS}', 14 substeps with the same shortcuts, "
+                        "which sorts as well and plans faster; otherwise the planning model's)")
     p.add_argument("--check-action", action=argparse.BooleanOptionalAction, default=_default(P, "check_action"),
                    help="with --planning-physics: push every action once in the execution model before executing and "
                         "replace a chosen action that is invalid there by the best valid one "
@@ -347,7 +366,12 @@ def main(argv=None) -> int:
     p.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                    help='only these tasks, in this order (quote each: --tasks "20 objs, 2 classes")')
     p.add_argument("--methods", nargs="+", default=None, metavar="METHOD", help="only these methods, in this order")
-    p.add_argument("--summary-only", action="store_true", help="only (re)write the summary of existing results")
+    p.add_argument("--adopt", nargs="+", default=None, metavar="DIR",
+                   help="first copy from these results folders the trials of cells equal to this config's (the same "
+                        "task, method, physics and engine, under any config's name; `evaluate.adopt`), for this "
+                        "command's seeds, each line marked with where it came from; then run what is left")
+    p.add_argument("--summary-only", action="store_true",
+                   help="only (re)write the summary of existing results (with --adopt: adopt, then write it; run nothing)")
     p.add_argument("--distributed", action="store_true",
                    help="multi-host: jax.distributed.initialize() with cluster auto-detection (SLURM, Open MPI)")
     p.add_argument("--coordinator", default=None, help="multi-host: HOST:PORT of process 0 (with the next two)")

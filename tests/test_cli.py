@@ -27,6 +27,9 @@ def test_solve_writes_result_and_gif(tmp_path):
     planning = result["config"]["planning_physics"]
     assert planning["sleep_resting"] is True and planning["skip_contact_free"] is True
     assert planning["push_steps"] == 24 and planning["timestep"] == 0.005  # otherwise the execution model
+    # ... and its rollouts in 14 substeps with the same shortcuts (cli.HOST_ROLLOUT_PHYSICS).
+    rollouts = result["config"]["rollout_physics"]
+    assert (rollouts["push_steps"], rollouts["settle_steps"], rollouts["sleep_resting"]) == (12, 2, True)
 
 
 def test_solve_with_root_parallel_trees(tmp_path, capsys):
@@ -37,5 +40,6 @@ def test_solve_with_root_parallel_trees(tmp_path, capsys):
     assert code == (0 if result["success"] else 1)
     assert result["config"]["planner"]["num_trees"] == 2
     assert result["config"].get("planning_physics") is None  # --planning-physics exact: the execution model itself
+    assert result["config"].get("rollout_physics") is None  # and its rollouts too
     assert result["config"]["planner"]["search"]["max_iterations"] == 8
     assert "2 root-parallel trees of n_max 8" in capsys.readouterr().out

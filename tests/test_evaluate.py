@@ -99,7 +99,9 @@ def test_cli_errors_name_the_flag_before_any_work(capsys):
     for argv, message in ((["eval", "nope"], "unknown config 'nope'"), (["eval", "smoke", "--trials", "0"], "--trials"),
                           (["eval", "smoke", "--tasks", "99 objs"], "unknown task '99 objs'"),
                           (["eval", "smoke", "--segment-actions", "0"], "--segment-actions: must be a positive int, got 0"),
-                          (["eval", "smoke", "--time-budget", "-5"], "--time-budget: must be non-negative seconds, got -5.0")):
+                          (["eval", "smoke", "--time-budget", "-5"], "--time-budget: must be non-negative seconds, got -5.0"),
+                          (["eval", "smoke", "--adopt", "/nonexistent/x"],
+                           "--adopt: /nonexistent/x holds no experiment.json")):
         with pytest.raises(SystemExit) as err:
             cli.main(argv + ["--out", "/nonexistent/never"])
         assert err.value.code == 2
@@ -440,6 +442,53 @@ def test_two_processes_with_jax_distributed_write_their_own_lines_and_merge(tmp_
     _compare(merged, lines(os.path.join(out, "results.jsonl")))
     table = evaluate.summarize(SMOKE, str(tmp_path))
     assert [r["trials"] for r in table if r["task"] == "6 objs, 2 classes"] == [3, 0]
+
+
+def test_adopted_trials_are_the_trials_that_the_same_cell_runs(tmp_path, resumed):
+    """`evaluate.adopt`: a sweep that renames the smoke config's "Ours" and adds another method
+    takes the smoke folder's trials of the renamed cell (seeds 1-2, as asked), marked, and none of
+    the new method's; running that cell's seed 0 here gives the smoke folder's seed 0 exactly; a
+    second adoption writes nothing; a source whose recorded config no longer gives its hash is
+    refused by name."""
+    import dataclasses
+
+    from pushsort_jax.experiment import Method
+
+    out, _ = resumed
+    ours = next(m for m in SMOKE.methods if m.name == "Ours")
+    deeper = dataclasses.replace(ours.planner, planner=dataclasses.replace(ours.planner.planner, rollout_depth=3))
+    sweep = dataclasses.replace(SMOKE, name="smoke_sweep", methods=(Method("ours, renamed", ours.planner),
+                                                                    Method("ours, deeper", deeper)))
+    here = str(tmp_path / "sweep")
+    adopted = evaluate.adopt(sweep, here, [out], trials=2, seed_offset=1, engine="mujoco")
+    source = {key(r): r for r in lines(os.path.join(out, "results.jsonl"))}
+    assert sorted((r["task"], r["seed"]) for r in adopted) == sorted((t.name, s) for t in SMOKE.tasks for s in (1, 2))
+    for r in adopted:
+        want = source[(r["task"], "Ours", r["seed"])]
+        assert r["adopted_from"] == dict(out=out, config="smoke", config_hash=SMOKE.digest("mujoco"),
+                                         task=r["task"], method="Ours")
+        assert {k: v for k, v in r.items() if k != "adopted_from"} == dict(
+            want, method="ours, renamed", config_hash=sweep.digest("mujoco"))
+    assert lines(os.path.join(here, "results.jsonl")) == adopted
+    assert evaluate.adopt(sweep, here, [out], trials=3, engine="mujoco") != []  # seed 0 of both tasks
+    assert evaluate.adopt(sweep, here, [out], trials=3, engine="mujoco") == []  # nothing left to adopt
+    # The same cell run here (seed 0 of a fresh folder; the smoke program, compiled once) is the adopted trial.
+    fresh = str(tmp_path / "fresh")
+    ran = evaluate.run(sweep, fresh, trials=1, tasks=["8 objs, 2 classes"], methods=["ours, renamed"],
+                       engine="mujoco", progress=False)
+    _compare([dict(r, method="Ours") for r in ran], source.values())
+    evaluate.write_summary(sweep, here)
+    md = (tmp_path / "sweep" / "summary.md").read_text()
+    assert f"- 8 objs, 2 classes | ours, renamed: 3 trials of {out} (smoke: Ours)" in md
+    # A recorded config that no longer gives its hash (edited, or written by other code) is refused.
+    tampered = tmp_path / "tampered"
+    tampered.mkdir()
+    meta = json.loads(open(os.path.join(out, "experiment.json")).read())
+    meta["config"]["methods"][0]["planner"]["max_steps"] = 11
+    (tampered / "experiment.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=f"adopt: {tampered}'s recorded config 'smoke' no longer gives its hash"):
+        evaluate.adopt(sweep, str(tmp_path / "other"), [str(tampered)], engine="mujoco")
+    assert not (tmp_path / "other").exists()
 
 
 def test_run_batch_reproduces_the_evaluation_and_reuses_its_program(resumed):

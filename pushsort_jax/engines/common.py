@@ -15,7 +15,7 @@ same way for all of them. Path checking and the action geometry live in `world`.
 * `contact_free`, `contact_free_result`: which pushes `PhysicsConfig.skip_contact_free`
   answers without simulation, and that answer.
 * `finish_push`: wrap yaw, judge validity, keep blocked pushes unsimulated.
-* `host_simulate`: the ``jax.pure_callback`` through which the host engines (MuJoCo C, Box2D)
+* `host_simulate`: the callback (``buffer_callback``) through which the host engines (MuJoCo C, Box2D)
   simulate a push, and `HOST_CORE_NDIM`, the core ranks of its arguments.
 """
 
@@ -27,6 +27,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.experimental.buffer_callback import buffer_callback
 
 from pushsort_jax import world as world_lib
 from pushsort_jax.world import PhysicsConfig, PushInfo, World, WorldState
@@ -179,19 +180,29 @@ def host_simulate(host_fn, world: World, arrays, state: WorldState, end: jax.Arr
     joint speed; a push marked ``skip`` comes back as it went in (the host does not simulate it).
 
     The callback moves one packed float32 array each way (`_host_packed`): every operand and
-    result of a ``pure_callback`` costs the CPU runtime about 0.05 ms a call, 7 + 4 of them about
+    result of a callback costs the CPU runtime about 0.05 ms a call, 7 + 4 of them about
     0.5 ms, and a search makes one call per wave and rollout step (252 an action at Table I's
     setting). All the values are float32 already, and the flags 0 or 1, so packing is exact.
+    The callback is JAX's ``buffer_callback`` (XLA's FFI: the host reads the operand's buffer and
+    writes the result into XLA's), not ``jax.pure_callback``, which wraps every operand in a
+    ``jax.Array`` (``device_put``) before the host function sees it: 8 against about 250 µs a call
+    on 2 CPU cores (benchmarks/callback_overhead.py), the same values.
     """
     n = world.num_objects
     m = arrays.obstacle_poses.shape[0]
     f32 = lambda x: jnp.asarray(x, jnp.float32).reshape(-1)
     packed = jnp.concatenate([f32(arrays.obstacle_poses), f32(arrays.obstacle_half_extents), f32(arrays.friction_scale),
                               f32(state.object_poses), f32(state.pusher_pose), f32(end), f32(skip)])
-    out = jax.pure_callback(functools.partial(_host_packed, host_fn, m, n),
-                            jax.ShapeDtypeStruct((3 * (1 + n) + 3,), jnp.float32), packed, vmap_method="expand_dims")
+    out = buffer_callback(functools.partial(_host_packed_into, host_fn, m, n),
+                          jax.ShapeDtypeStruct((3 * (1 + n) + 3,), jnp.float32), vmap_method="expand_dims")(packed)
     poses = out[:3 * (1 + n)].reshape(1 + n, 3)
     return poses, out[3 * (1 + n)] > 0.5, out[3 * (1 + n) + 1], out[3 * (1 + n) + 2]
+
+
+def _host_packed_into(host_fn, num_obstacles: int, num_objects: int, ctx, out, packed) -> None:
+    """`buffer_callback`'s body: `_host_packed` written into XLA's own output buffer."""
+    del ctx
+    np.asarray(out)[...] = _host_packed(host_fn, num_obstacles, num_objects, np.asarray(packed))
 
 
 def _host_packed(host_fn, num_obstacles: int, num_objects: int, packed) -> np.ndarray:

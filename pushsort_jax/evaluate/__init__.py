@@ -22,7 +22,9 @@ their last segment, a torn last line is cut off, and nothing is written twice. O
 to a folder at a time: it holds ``OUT/eval.lock`` (`lock.OutDirLock`, a flock that goes with
 the process), and a second run there is refused (`errors.OutDirLocked`) before it writes anything.
 ``OUT/experiment.json`` pins the config hash; a directory holding another config's results
-is refused before any work starts. `summarize` merges every process's lines.
+is refused before any work starts. `summarize` merges every process's lines. A cell equal to a
+cell of another folder (`adopt.cell_key`: the same task, method, physics, engine and policy file)
+can take that folder's trials instead of running them again (`adopt`, ``pushsort eval --adopt``).
 
 Timing: the lanes run in lock step (one vmapped loop), so ``planning_seconds_per_action`` of a
 trial is the mean, over its actions, of its segment's wall time divided by the segment's loop
@@ -37,11 +39,13 @@ Modules:
 * `results`  - the trial lines on disk (JSONL, torn-line repair) and the run directory
 * `inflight` - the in-flight checkpoints of a cell's lanes
 * `lock`     - one writer per results folder (`OutDirLock`)
+* `adopt`    - the trials of equal cells from other results folders (`adopt`, `cell_key`)
 * `progress` - the status line
 * `trap`     - the trap study (`with_trap_test`, `trap_study`)
 * `summary`  - `summarize`, summary.md / .csv / .png
 """
 
+from pushsort_jax.evaluate.adopt import adopt, adopted_sources, cell_key
 from pushsort_jax.evaluate.inflight import inflight_path
 from pushsort_jax.evaluate.lanes import pending_trials, run, select
 from pushsort_jax.evaluate.lock import LOCK_NAME, OutDirLock
@@ -59,6 +63,9 @@ from pushsort_jax.evaluate.trap import TRAP_THRESHOLDS, trap_study, with_trap_te
 from pushsort_jax.evaluate.trials import batch_stats, friction_scale, method_config, run_batch
 
 __all__ = [
+    "adopt",
+    "adopted_sources",
+    "cell_key",
     "LOCK_NAME",
     "OutDirLock",
     "RESULTS_GLOB",

@@ -9,13 +9,18 @@ import textwrap
 import numpy as np
 
 from pushsort_jax import files
+from pushsort_jax.evaluate.adopt import adopted_sources
 from pushsort_jax.evaluate.results import _cell_stats, _meta_of, _results_of, cell_wall_time, load_cell_runs
 from pushsort_jax.evaluate.trap import trap_study
 from pushsort_jax.experiment import Experiment
 
 
+WIDE_METHODS = 8
+"""Up to this many methods, summary.md has the paper's layout (a column per method); more, a row per cell."""
+
 SUMMARY_COLUMNS = ("task", "method", "trials", "success_rate", "steps_mean", "steps_sem",
-                   "paper_success_rate", "paper_steps_mean", "wall_seconds", "wall_trials")
+                   "paper_success_rate", "paper_steps_mean", "wall_seconds", "wall_trials",
+                   "planning_seconds_per_action")
 
 
 def summarize(exp: Experiment, out_dir: str, rows: list[dict] | None = None) -> list[dict]:
@@ -84,25 +89,19 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
         lines += [f"{duplicates} duplicate result line{'s' if duplicates > 1 else ''} found and ignored "
                   "(trials written more than once, by two runs on this folder at once); the first line of "
                   "each trial counts.", ""]
+    adopted = adopted_sources(rows)
+    if adopted:  # `evaluate.adopt`: the same cell, run by another folder's config
+        lines += ["Trials adopted from other folders (`pushsort eval --adopt`: the same task, method, physics and "
+                  "engine, run under another config):",
+                  *[f"- {task} | {method}: " + "; ".join(f"{n} trials of {out} ({config}: {src})"
+                                                       for (out, config, src), n in sources.items())
+                    for (task, method), sources in adopted.items()], ""]
     methods = [m.name for m in exp.methods]
-    lines.append("| task | " + " | ".join(methods) + " |")
-    lines.append("|---|" + "---|" * len(methods))
     by = {(r["task"], r["method"]): r for r in table}
-    for task in exp.tasks:
-        cells = []
-        for m in methods:
-            r = by[(task.name, m)]
-            if not r["trials"]:
-                cells.append("not run" + (f" (paper {_pct(r['paper_success_rate'])}, "
-                                          f"{_steps(r['paper_steps_mean'], r['paper_steps_sem'])})"
-                                          if r["paper_success_rate"] is not None else ""))
-                continue
-            ours = f"**{_pct(r['success_rate'])}** {_steps(r['steps_mean'], r['steps_sem'])}"
-            paper = (f" (paper **{_pct(r['paper_success_rate'])}** {_steps(r['paper_steps_mean'], r['paper_steps_sem'])})"
-                     if r["paper_success_rate"] is not None else "")
-            count = f", {'only ' if r['trials'] < 100 else ''}{r['trials']} trials"
-            cells.append(ours + paper + count)
-        lines.append(f"| {task.name} | " + " | ".join(cells) + " |")
+    if len(methods) > WIDE_METHODS:
+        lines += _long_table(exp, by)
+    else:
+        lines += _wide_table(exp, by)
     failures = [f"- {r['task']} | {r['method']}: " + ", ".join(f"{k} {v}" for k, v in r["failures"].items())
                 for r in table if r["failures"]]
     if failures:
@@ -137,6 +136,44 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
         print(f"summary.png not written: {err}", file=sys.stderr)
         del paths["png"]
     return paths
+
+
+def _wide_table(exp: Experiment, by: dict) -> list[str]:
+    """The paper's layout: a row per task, a column per method."""
+    methods = [m.name for m in exp.methods]
+    lines = ["| task | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
+    for task in exp.tasks:
+        cells = []
+        for m in methods:
+            r = by[(task.name, m)]
+            if not r["trials"]:
+                cells.append("not run" + (f" (paper {_pct(r['paper_success_rate'])}, "
+                                          f"{_steps(r['paper_steps_mean'], r['paper_steps_sem'])})"
+                                          if r["paper_success_rate"] is not None else ""))
+                continue
+            ours = f"**{_pct(r['success_rate'])}** {_steps(r['steps_mean'], r['steps_sem'])}"
+            paper = (f" (paper **{_pct(r['paper_success_rate'])}** {_steps(r['paper_steps_mean'], r['paper_steps_sem'])})"
+                     if r["paper_success_rate"] is not None else "")
+            count = f", {'only ' if r['trials'] < 100 else ''}{r['trials']} trials"
+            cells.append(ours + paper + count)
+        lines.append(f"| {task.name} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _long_table(exp: Experiment, by: dict) -> list[str]:
+    """A row per cell, for sweeps of many methods (more than `WIDE_METHODS`): success, steps,
+    planning seconds per action of a batch, trials."""
+    lines = ["| task | method | success | steps | s per action of a batch | trials |", "|---|---|---|---|---|---|"]
+    for task in exp.tasks:
+        for m in exp.methods:
+            r = by[(task.name, m.name)]
+            if not r["trials"]:
+                lines.append(f"| {task.name} | {m.name} | not run | | | 0 |")
+                continue
+            seconds = r["planning_seconds_per_action"]
+            lines.append(f"| {task.name} | {m.name} | **{_pct(r['success_rate'])}** | "
+                         f"{_steps(r['steps_mean'], r['steps_sem'])} | {seconds:.2f} | {r['trials']} |")
+    return lines
 
 
 def plot_summary(exp: Experiment, table: list[dict], path: str, columns: int = 3) -> None:
