@@ -491,6 +491,36 @@ def test_adopted_trials_are_the_trials_that_the_same_cell_runs(tmp_path, resumed
     assert not (tmp_path / "other").exists()
 
 
+def test_a_summary_of_many_methods_has_a_row_per_cell_with_its_seconds(tmp_path, resumed):
+    """More than `summary.WIDE_METHODS` methods (a sweep): summary.md has one row per cell (success,
+    steps, s per action, trials) instead of a column per method; summary.csv has the seconds too."""
+    import dataclasses
+
+    from pushsort_jax.evaluate import summary as summary_lib
+    from pushsort_jax.experiment import Method
+
+    out, _ = resumed
+    ours = next(m for m in SMOKE.methods if m.name == "Ours")
+    many = tuple(Method("Ours" if i == 0 else f"Ours {i}", dataclasses.replace(ours.planner, max_steps=10 + i))
+                 for i in range(summary_lib.WIDE_METHODS + 1))
+    sweep = dataclasses.replace(SMOKE, name="smoke_many", methods=many)
+    rows = [dict(r, config_hash=sweep.digest("mujoco")) for r in lines(os.path.join(out, "results.jsonl"))
+            if r["method"] == "Ours"]
+    evaluate.prepare_out_dir(str(tmp_path), sweep, sweep.digest("mujoco"), "mujoco")
+    (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    evaluate.write_summary(sweep, str(tmp_path))
+    md = (tmp_path / "summary.md").read_text()
+    assert "| task | method | success | steps | s per action of a batch | trials |" in md
+    cell = [r for r in rows if r["task"] == "8 objs, 2 classes"]
+    seconds = np.mean([r["planning_seconds_per_action"] for r in cell])
+    assert f"| 8 objs, 2 classes | Ours | **{100 * np.mean([r['success'] for r in cell]):.0f}%** |" in md
+    assert f"| {seconds:.2f} | 3 |" in md
+    assert f"| 8 objs, 2 classes | Ours {summary_lib.WIDE_METHODS} | not run | | | 0 |" in md
+    with open(tmp_path / "summary.csv") as f:
+        table = {(r["task"], r["method"]): r for r in csv.DictReader(f)}
+    assert float(table[("8 objs, 2 classes", "Ours")]["planning_seconds_per_action"]) == pytest.approx(seconds)
+
+
 def test_run_batch_reproduces_the_evaluation_and_reuses_its_program(resumed):
     out, _ = resumed
     task = SMOKE.tasks[0]
