@@ -31,6 +31,18 @@ def test_configs_that_use_no_added_field_keep_the_hash_of_their_saved_results(co
     assert experiment.load_experiment(config).digest("mujoco") == saved
 
 
+@pytest.mark.parametrize("config, folder", [
+    ("planning_model", "eval_planning_model"), ("planning_skip", "eval_planning_skip"),
+    ("planning_checked", "eval_planning_checked"), ("planning_margin", "eval_planning_margin"),
+    ("planning_sleep", "eval_planning_sleep"), ("planning_sleep_substeps", "eval_planning_sleep_substeps"),
+    ("planning_rollouts", "eval_planning_rollouts"), ("algorithm1", "eval_algorithm1")])
+def test_the_planning_sweeps_give_the_hash_of_their_committed_folders(config, folder):
+    """The sweeps share `configs._common.planning_method`; each still makes the cells its folder holds."""
+    with open(os.path.join(RESULTS, folder, "experiment.json")) as f:
+        saved = json.load(f)["config_hash"]
+    assert experiment.load_experiment(config).digest("mujoco") == saved
+
+
 def test_an_added_field_enters_the_hash_only_when_it_is_set():
     plain = Task("t", SceneDistribution(num_objects=4))
     assert "physics" not in to_jsonable(plain)
