@@ -160,7 +160,9 @@ def main():
                 rows.append(row)
                 model = f" [{row['model']}]" if len(models) > 1 else ""
                 forest = f" x {trees} trees" if trees > 1 else ""
-                ratio = f" | {row['speedup_vs_exact']:5.2f}x the exact model" if "speedup_vs_exact" in row else ""
+                ratio = (f" | {row['speedup_vs_exact']:5.2f}x the exact model (per round: median "
+                         f"{row['paired_ratio_median']:.2f}x, quartiles {row['paired_ratio_quartiles'][0]:.2f}-"
+                         f"{row['paired_ratio_quartiles'][1]:.2f}x)") if "speedup_vs_exact" in row else ""
                 share = row["simulated_share"]
                 simulated = "" if share is None else f"{100 * share:4.1f}% of pushes simulated | "
                 print(f"{engine:10s}{model} {trials:5d} trial(s) K {k:4d} n_max {n:6d}{forest}: {row['seconds_per_action']:8.3f} "
@@ -309,8 +311,15 @@ def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, 
                          episodes_per_hour=trials * 3600.0 / (search_s * args.steps)))
     exact = [row for row in rows if row["model"] == "exact"]
     if exact:
+        base = np.asarray(exact[0]["round_seconds"])
         for row in rows:
             row["speedup_vs_exact"] = exact[0]["seconds_per_action"] / row["seconds_per_action"]
+            # Round r timed every model once, back to back: its ratio shares that round's load on a
+            # shared host, so the ratios' median and quartiles say how far the median ratio can be trusted.
+            paired = base / np.asarray(row["round_seconds"])
+            row["paired_ratios"] = paired.tolist()
+            row["paired_ratio_median"] = float(np.median(paired))
+            row["paired_ratio_quartiles"] = [float(np.percentile(paired, 25)), float(np.percentile(paired, 75))]
     return rows
 
 

@@ -142,7 +142,8 @@ HOST_PLANNING_PHYSICS = "sleep_resting=true,skip_contact_free=true"
 # ... and its truncated rollouts in 14 substeps with the same shortcuts when neither --planning-physics nor
 # --rollout-physics is given (configs/planning_rollouts.py: on Table I's 32 paired seeds of 20 x 2 it sorted
 # 96.9 % as the exact model did, in 0.0 +- 4.6 more steps on the same seeds; with the shortcuts above it plans
-# 1.68x faster than the exact model at one tree and 2.23x with 8 trees: benchmarks/results/planning_model_cpu.json).
+# 1.6-1.9x faster than the exact model at one tree, run to run, and 2.1-2.2x with 8 trees:
+# benchmarks/results/planning_model_cpu.json).
 # The rollouts' states only give g_max (Eq. 8); the tree keeps the expansions', which stay in the model above.
 HOST_ROLLOUT_PHYSICS = "push_steps=12,settle_steps=2,sleep_resting=true,skip_contact_free=true"
 

@@ -139,13 +139,17 @@ def start_asleep(model: mujoco.MjModel, data: mujoco.MjData, awake_tree: int) ->
     rests = np.ones(ntree, bool)
     rests[model.dof_treeid[data.qacc != 0]] = False  # velocities are zero at a push's start
     rests[awake_tree] = False
-    sizes = data.island_ntree[:data.nisland]
-    for k in np.flatnonzero(sizes > 1).tolist():
-        at = data.island_itreeadr[k]
-        rests[data.map_itree2tree[at:at + sizes[k]]] = False
-    data.tree_asleep[:] = np.where(rests, np.arange(ntree), _AWAKE)  # a cycle of one: the tree itself
+    if data.nisland:  # a tree in an island of several stays awake (`tree_island`: -1 where in none)
+        island = data.tree_island
+        rests &= (island < 0) | (data.island_ntree[np.maximum(island, 0)] <= 1)
+    data.tree_asleep[:] = np.where(rests, _tree_ids(ntree), _AWAKE)  # a cycle of one: the tree itself
     _mj_update_sleep()(model._address, data._address)
-    return int(rests.sum())
+    return int(np.count_nonzero(rests))
+
+
+@functools.cache
+def _tree_ids(ntree: int) -> np.ndarray:
+    return np.arange(ntree)
 
 
 def trial_model(world: World, arrays: SceneArrays, base: mujoco.MjModel | None = None) -> mujoco.MjModel:
