@@ -110,15 +110,18 @@ def resolve_model(name: str) -> tuple[str, world_lib.PhysicsConfig | None]:
     text, as ``(its PhysicsConfig.parse text, the physics)``; ``"exact"`` is ``("exact", None)``."""
     from pushsort_jax.configs import planning_model
 
-    text = planning_model.MODELS.get(name, name)
-    return text, None if text == "exact" else world_lib.PhysicsConfig.parse(text)
+    method = next((m for m in planning_model.EXPERIMENT.methods if m.name == name), None)
+    if method is not None:  # the search's model of that method (its rollouts' own, if any, are not pushed here)
+        physics = method.planner.planning_physics
+        return ("exact", None) if physics is None else (physics.overrides(), physics)
+    return name, None if name == "exact" else world_lib.PhysicsConfig.parse(name)
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("folders", nargs="+", help="output folders of benchmarks/failures.py (trajectories.npz)")
     p.add_argument("--models", nargs="+", required=True,
-                   help="planning models: names of configs/planning_model.py's MODELS or PhysicsConfig.parse text")
+                   help="planning models: method names of configs/planning_model.py or PhysicsConfig.parse text")
     p.add_argument("--repeats", type=int, default=3, help="timing rounds (interleaved across models)")
     p.add_argument("--json", default=None)
     args = p.parse_args()
