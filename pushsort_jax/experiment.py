@@ -150,13 +150,23 @@ class Experiment:
 
     def digest(self, engine: str) -> str:
         """sha256 (16 hex digits) of what determines the results; see the module docstring."""
-        payload = dict(tasks=to_jsonable(self.tasks), methods=to_jsonable(self.methods),
-                       physics=to_jsonable(self.physics), engine=engine)
-        weights = _policy_file_hashes(self.methods)
-        if weights:  # only then: configs without such a policy keep their hash
-            payload["policy_weights"] = weights
-        text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
+        return recorded_digest(to_jsonable(self.tasks), to_jsonable(self.methods), to_jsonable(self.physics),
+                               engine, _policy_file_hashes(self.methods))
+
+
+def recorded_digest(tasks: list, methods: list, physics: dict, engine: str, weights: dict[str, str]) -> str:
+    """`Experiment.digest` of a config as `to_jsonable` writes it (e.g. recorded in a results
+    folder's experiment.json), with ``weights`` its methods' policy file hashes."""
+    payload = dict(tasks=tasks, methods=methods, physics=physics, engine=engine)
+    if weights:  # only then: configs without such a policy keep their hash
+        payload["policy_weights"] = weights
+    return short_hash(payload)
+
+
+def short_hash(payload) -> str:
+    """sha256 (16 hex digits) of ``payload`` as canonical JSON."""
+    text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def _policy_file_hashes(methods) -> dict[str, str]:

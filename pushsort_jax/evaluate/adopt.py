@@ -17,7 +17,6 @@ the recorded hash with today's code and policy files, or the folder is refused.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import types
@@ -26,7 +25,7 @@ from pushsort_jax.errors import InputError
 from pushsort_jax.evaluate.lanes import select
 from pushsort_jax.evaluate.lock import OutDirLock
 from pushsort_jax.evaluate.results import _results_of, append_lines, prepare_out_dir
-from pushsort_jax.experiment import Experiment, _policy_file_hashes, to_jsonable
+from pushsort_jax.experiment import Experiment, _policy_file_hashes, recorded_digest, short_hash, to_jsonable
 
 
 def cell_key(task: dict, method: dict, physics: dict, engine: str, weights: str | None) -> str:
@@ -35,19 +34,22 @@ def cell_key(task: dict, method: dict, physics: dict, engine: str, weights: str 
     task runs in, the resolved ``engine`` and the sha256 of the method's policy file (None: none)."""
     task = {k: v for k, v in task.items() if k not in ("name", "physics")}
     method = {k: v for k, v in method.items() if k != "name"}
-    payload = dict(task=task, method=method, physics=physics, engine=engine, policy_weights=weights)
-    text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    return short_hash(dict(task=task, method=method, physics=physics, engine=engine, policy_weights=weights))
 
 
 def _keys(tasks: list[dict], methods: list[dict], physics: dict, engine: str) -> dict[str, tuple[str, str]]:
     """``{cell_key: (task name, method name)}`` of every cell of the recorded ``tasks`` x ``methods``."""
-    weights = _policy_file_hashes([types.SimpleNamespace(name=m["name"], policy=m.get("policy")) for m in methods])
+    weights = _weights(methods)
     keys = {}
     for t in tasks:
         for m in methods:
             keys[cell_key(t, m, t.get("physics") or physics, engine, weights.get(m["name"]))] = (t["name"], m["name"])
     return keys
+
+
+def _weights(methods: list[dict]) -> dict[str, str]:
+    """The policy file hashes of recorded methods (`experiment._policy_file_hashes`)."""
+    return _policy_file_hashes([types.SimpleNamespace(name=m["name"], policy=m.get("policy")) for m in methods])
 
 
 def experiment_cells(exp: Experiment, engine: str) -> dict[str, tuple[str, str]]:
@@ -69,13 +71,8 @@ def folder_cells(source: str) -> tuple[dict, dict[str, tuple[str, str]]]:
     config, engine = meta.get("config") or {}, meta.get("engine")
     if not {"tasks", "methods", "physics"} <= set(config) or not engine:
         raise ValueError(f"adopt: {path} records no tasks, methods, physics and engine")
-    payload = dict(tasks=config["tasks"], methods=config["methods"], physics=config["physics"], engine=engine)
-    weights = _policy_file_hashes([types.SimpleNamespace(name=m["name"], policy=m.get("policy"))
-                                   for m in config["methods"]])
-    if weights:  # as `Experiment.digest`
-        payload["policy_weights"] = weights
-    text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
-    if hashlib.sha256(text.encode()).hexdigest()[:16] != meta.get("config_hash"):
+    digest = recorded_digest(config["tasks"], config["methods"], config["physics"], engine, _weights(config["methods"]))
+    if digest != meta.get("config_hash"):
         raise ValueError(f"adopt: {source}'s recorded config {meta.get('name')!r} no longer gives its hash "
                          f"{meta.get('config_hash')} with today's code or policy files; its trials cannot be adopted")
     return meta, _keys(config["tasks"], config["methods"], config["physics"], engine)
