@@ -1,4 +1,4 @@
-"""Pure helpers of benchmarks/ (failures.py's per-trial figures, planning_speed.py's n_max pick) against
+"""Pure helpers of benchmarks/ (failures.py's per-trial figures, planning_speed.py's n_max pick, ...) against
 hand-counted oracles; no physics."""
 
 import os
@@ -13,6 +13,7 @@ import failures  # noqa: E402
 import model_agreement  # noqa: E402
 import planning_speed  # noqa: E402
 import search_probe  # noqa: E402
+import substep_cost  # noqa: E402
 import wall_trap  # noqa: E402
 
 from pushsort_jax import episode, mcts  # noqa: E402
@@ -194,3 +195,25 @@ def test_planning_speed_plans_from_the_recorded_states():
         assert np.asarray(arrays.classes).shape == (1, world.num_objects)
     with pytest.raises(SystemExit):  # a step the trial never reached: argparse's one-line error
         planning_speed.recorded_roots(folder, [int(data["step"][0]) + 1], parser)
+
+
+def test_substep_cost_pairs_rounds_against_the_first_model():
+    """Each round's ratio is the base's time over the model's in the same round; medians of those."""
+    rows = substep_cost.paired({"base": [2.0, 4.0, 3.0], "cheap": [1.0, 1.0, 3.0]}, "base")
+    assert rows["base"]["speedup"] == 1.0 and rows["base"]["ms_per_push"] == 3.0
+    assert rows["cheap"]["speedup"] == 2.0  # ratios 2, 4, 1
+    assert rows["cheap"]["speedup_quartiles"] == [1.5, 3.0]
+    assert rows["cheap"]["rounds_ms"] == [1.0, 1.0, 3.0]
+
+
+def test_substep_cost_replays_every_clear_push_of_the_recorded_states():
+    folder = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "results", "failures_table1_20x2_cpu")
+    spec, world, arrays, objects, starts, ends, meta = substep_cost.recorded_pushes(folder, every=40)
+    data, *_ = failures.load_kept(folder)
+    steps = range(0, int(data["step"][0]) + 1, 40)
+    clear = [(t, a) for t in steps for a in range(world_lib.NUM_ACTIONS)
+             if not bool(world_lib.path_blocked(world, arrays, data["pusher_poses"][0, t], a))]
+    assert len(objects) == len(starts) == len(ends) == len(clear) > 0
+    for i, (t, a) in enumerate(clear):
+        np.testing.assert_array_equal(objects[i], data["object_poses"][0, t])
+        np.testing.assert_allclose(ends[i], np.asarray(world_lib.target_pose(world, data["pusher_poses"][0, t], a)))
