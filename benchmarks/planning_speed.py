@@ -39,6 +39,11 @@ each row gets its ratio to the exact model's seconds per action (``speedup_vs_ex
 host engines, the share of the search's pushes that were simulated (``simulated_share``: blocked
 pushes and, with ``skip_contact_free=true``, contact-free ones are not).
 
+``--engine noop`` plans with a transition that simulates nothing (`noop_push`): its seconds
+per action are the search's own cost, the baseline that no cheaper physics can go under:
+
+    python benchmarks/planning_speed.py --engine noop mujoco --trials 1 --leaves 8 64 256 --json out/search_only.json
+
 ``--trees T`` plans with T root-parallel trees of n_max each (`mcts.RootParallelMCTS`; 8 is
 configs/algorithm1.py's "Ours"), whose pushes share every engine call. ``--episode FOLDER``
 plans from the states a recorded episode visited (`benchmarks/failures.py`'s output, its first
@@ -76,6 +81,7 @@ import numpy as np
 import pushsort_jax as P
 from pushsort_jax.pytree import stack
 from pushsort_jax import engines, episode as E, mcts as M
+from pushsort_jax.engines import common
 from pushsort_jax import scene as S
 from pushsort_jax import world as world_lib
 
@@ -121,6 +127,9 @@ def main():
             p.error(f"{name} must be at least 1, got {min(values)}")
     resolved = []
     for e in args.engine:
+        if e == "noop":
+            resolved.append(("noop", noop_push))
+            continue
         name, push_fn = engines.resolve_engine(e)  # one clear error if unavailable
         if name == "warp" and args.warp_graph_modes:
             from pushsort_jax.engines import warp
@@ -185,6 +194,18 @@ def main():
             write_json(args.json, dict(device=device_name(), host_cpus=os.cpu_count(), args=vars(args), rows=rows,
                                        largest_within_target={f"{e}|{t}|{k}": None if r is None else r["iterations"]
                                                               for (e, t, k), r in fits.items()}))
+
+
+def noop_push(world, arrays, state, action):
+    """``--engine noop``: a transition that simulates nothing, so that a search's time is its own
+    (tree, masks, rewards, rollout policy): the pusher jumps to its target, the objects stay, no
+    contact. Blocked pushes and validity are judged as every engine judges them
+    (`engines.common.finish_push`)."""
+    blocked = world_lib.path_blocked(world, arrays, state.pusher_pose, action)
+    end = world_lib.target_pose(world, state.pusher_pose, action)
+    poses = jnp.concatenate([end[None], state.object_poses], 0)
+    zero = jnp.zeros((), poses.dtype)
+    return common.finish_push(world, state, blocked, poses, jnp.zeros((), bool), zero, zero)
 
 
 def parse_model(text: str) -> "E.PlannerConfig":
