@@ -217,3 +217,24 @@ def test_substep_cost_replays_every_clear_push_of_the_recorded_states():
     for i, (t, a) in enumerate(clear):
         np.testing.assert_array_equal(objects[i], data["object_poses"][0, t])
         np.testing.assert_allclose(ends[i], np.asarray(world_lib.target_pose(world, data["pusher_poses"][0, t], a)))
+
+
+def test_planning_speed_noop_push_moves_the_pusher_only():
+    """``--engine noop``: the pusher at its target, the objects where they were, no contact; a
+    blocked push is kept and invalid, as every engine keeps it."""
+    from pushsort_jax import scene as scene_lib
+
+    spec = scene_lib.sample_scene(scene_lib.SceneDistribution(num_objects=6, num_classes=2), seed=3)
+    world, arrays, state = world_lib.make_world(spec), world_lib.scene_arrays(spec), world_lib.initial_state(spec)
+    blocked = [bool(world_lib.path_blocked(world, arrays, state.pusher_pose, a)) for a in range(world_lib.NUM_ACTIONS)]
+    assert not all(blocked)
+    for action in range(world_lib.NUM_ACTIONS):
+        new, info = planning_speed.noop_push(world, arrays, state, action)
+        np.testing.assert_array_equal(new.object_poses, state.object_poses)
+        assert not bool(info.contact) and bool(info.path_blocked) == blocked[action]
+        if blocked[action]:
+            assert not bool(info.valid)
+            np.testing.assert_array_equal(new.pusher_pose, state.pusher_pose)
+        else:
+            assert bool(info.valid)
+            np.testing.assert_allclose(new.pusher_pose, world_lib.target_pose(world, state.pusher_pose, action), atol=1e-6)
