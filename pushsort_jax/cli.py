@@ -139,13 +139,11 @@ SOLVE_FLAGS = {"max_iterations": "--iterations", "num_leaves": "--leaves", "roll
 # MJX and Warp step whole batches, so neither shortcut saves them anything.
 HOST_PLANNING_PHYSICS = "sleep_resting=true,skip_contact_free=true"
 
-# ... and its truncated rollouts in 14 substeps with the same shortcuts when neither --planning-physics nor
-# --rollout-physics is given (configs/planning_rollouts.py: on Table I's 32 paired seeds of 20 x 2 it sorted
-# 96.9 % as the exact model did, in 0.0 +- 4.6 more steps on the same seeds; with the shortcuts above it plans
-# 1.6-1.9x faster than the exact model at one tree, run to run, and 2.1-2.2x with 8 trees:
-# benchmarks/results/planning_model_cpu.json).
-# The rollouts' states only give g_max (Eq. 8); the tree keeps the expansions', which stay in the model above.
-HOST_ROLLOUT_PHYSICS = "push_steps=12,settle_steps=2,sleep_resting=true,skip_contact_free=true"
+# Its truncated rollouts stay in that model by default. Rolling them out in 14 substeps with the same shortcuts
+# (`--rollout-physics push_steps=12,settle_steps=2,sleep_resting=true,skip_contact_free=true`, configs/planning_rollouts.py)
+# plans 1.6-1.9x faster than the exact model at one tree (benchmarks/results/planning_model_cpu.json) and sorted Table I's
+# 20 x 2 as the exact model did (32 paired seeds: 96.9 %, 0.0 +- 4.6 more steps), but not its 20 x 4: 87.5 % of 32, and on
+# the 22 seeds paired with the exact model's (100 % there) 2 lost, none gained, 17.2 +- 7.3 more steps (+19 %).
 
 
 def cmd_solve(args, parser) -> int:
@@ -164,9 +162,7 @@ def cmd_solve(args, parser) -> int:
         planning = PhysicsConfig.parse(text)
     except ValueError as err:
         _library_error(parser, err, SOLVE_FLAGS)
-    rollout_text = args.rollout_physics
-    if rollout_text is None:  # the default: the cheap rollouts only where the planning model is the default too
-        rollout_text = HOST_ROLLOUT_PHYSICS if engine == "mujoco" and args.planning_physics is None else "planning"
+    rollout_text = "planning" if args.rollout_physics is None else args.rollout_physics
     try:
         rollouts = None if rollout_text == "planning" else PhysicsConfig.parse(rollout_text)
     except ValueError as err:
@@ -336,9 +332,10 @@ def main(argv=None) -> int:
     p.add_argument("--rollout-physics", default=None, metavar="FIELD=VALUE,...",
                    help="simulate the truncated rollouts' steps alone in this physics model "
                         "(PlannerConfig.rollout_physics; the same syntax as --planning-physics, or 'planning' for "
-                        "the planning model's); expansions stay in the planning model (default: with --engine mujoco "
-                        f"and no --planning-physics, '{HOST_ROLLOUT_PHYSICS}', 14 substeps with the same shortcuts, "
-                        "which sorts as well and plans faster; otherwise the planning model's)")
+                        "the planning model's); expansions stay in the planning model, e.g. "
+                        "'push_steps=12,settle_steps=2,sleep_resting=true,skip_contact_free=true', 14 substeps with the "
+                        "shortcuts: faster, but on 20 cubes of 4 classes it sorts less often and in more steps "
+                        "(default: the planning model's)")
     p.add_argument("--check-action", action=argparse.BooleanOptionalAction, default=_default(P, "check_action"),
                    help="with --planning-physics: push every action once in the execution model before executing and "
                         "replace a chosen action that is invalid there by the best valid one "

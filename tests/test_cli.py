@@ -27,9 +27,8 @@ def test_solve_writes_result_and_gif(tmp_path):
     planning = result["config"]["planning_physics"]
     assert planning["sleep_resting"] is True and planning["skip_contact_free"] is True
     assert planning["push_steps"] == 24 and planning["timestep"] == 0.005  # otherwise the execution model
-    # ... and its rollouts in 14 substeps with the same shortcuts (cli.HOST_ROLLOUT_PHYSICS).
-    rollouts = result["config"]["rollout_physics"]
-    assert (rollouts["push_steps"], rollouts["settle_steps"], rollouts["sleep_resting"]) == (12, 2, True)
+    # ... and its rollouts in the same model (14-substep rollouts sorted 20 x 4 worse: cli.py).
+    assert result["config"].get("rollout_physics") is None
 
 
 def test_solve_with_root_parallel_trees(tmp_path, capsys):
