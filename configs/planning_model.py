@@ -17,7 +17,7 @@ planning_margin.py, planning_sleep.py, planning_sleep_substeps.py, planning_roll
 is the same cell under any config (`evaluate.adopt.cell_key`), so this config's folder takes the
 trials the family configs ran instead of running them again:
 
-    pushsort eval planning_model --engine mujoco --trials 32 --tasks "20 objs, 2 classes" --summary-only \
+    pushsort eval planning_model --engine mujoco --trials 32 --summary-only \
         --out benchmarks/results/eval_planning_model --adopt benchmarks/results/eval_table1_cpu \
         benchmarks/results/eval_planning_model_v0 benchmarks/results/eval_planning_{skip,checked,margin} \
         benchmarks/results/eval_planning_{sleep,sleep_substeps,sleep_substeps_18,rollouts}

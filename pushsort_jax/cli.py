@@ -142,8 +142,8 @@ HOST_PLANNING_PHYSICS = "sleep_resting=true,skip_contact_free=true"
 # Its truncated rollouts stay in that model by default. Rolling them out in 14 substeps with the same shortcuts
 # (`--rollout-physics push_steps=12,settle_steps=2,sleep_resting=true,skip_contact_free=true`, configs/planning_rollouts.py)
 # plans 1.6-1.9x faster than the exact model at one tree (benchmarks/results/planning_model_cpu.json) and sorted Table I's
-# 20 x 2 as the exact model did (32 paired seeds: 96.9 %, 0.0 +- 4.6 more steps), but not its 20 x 4: 87.5 % of 32, and on
-# the 22 seeds paired with the exact model's (100 % there) 2 lost, none gained, 17.2 +- 7.3 more steps (+19 %).
+# 20 x 2 as the exact model did (32 paired seeds: 96.9 %, 0.0 +- 4.6 more steps), but not its 20 x 4: 87.5 % of 32
+# against the exact model's 93.8 % on the same seeds (4 lost, 2 gained) and 17.0 +- 5.9 more steps (+18 %).
 
 
 def cmd_solve(args, parser) -> int:
