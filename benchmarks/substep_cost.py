@@ -90,10 +90,11 @@ def trial_model(world, arrays, physics_text: str):
     return model_world, sim, model
 
 
-def sleep_profile(world, sim, model, objects, starts, ends) -> dict:
+def sleep_profile(world, model, objects, starts, ends) -> dict:
     """Trees asleep at a push's start, awake per substep, substep cost by the number awake, and
     the cost of `mujoco_c.start_asleep`, stepping each push with ``mj_step`` (the oracle's loop)."""
     data = mujoco.MjData(model)
+    pusher = mujoco_c.pusher_tree(world, model)
     fractions = common.substep_fractions(world.physics).astype(np.float64)
     asleep, awake, step_us, setup_us = [], [], [], []
     for obj, start, end in zip(objects, starts, ends):
@@ -104,7 +105,7 @@ def sleep_profile(world, sim, model, objects, starts, ends) -> dict:
         data.mocap_pos[0] = controls[0, :3]
         data.mocap_quat[0] = controls[0, 3:]
         t0 = time.perf_counter()
-        asleep.append(mujoco_c.start_asleep(model, data, sim._pusher_tree))
+        asleep.append(mujoco_c.start_asleep(model, data, pusher))
         setup_us.append(1e6 * (time.perf_counter() - t0))
         counts = []
         t0 = time.perf_counter()
@@ -185,10 +186,10 @@ def main():
         print(f"{text:48s} {row['ms_per_push']:6.3f} ms/push  {row['speedup']:5.2f}x (rounds {q[0]:.2f}-{q[1]:.2f}x)")
 
     result["sleep"] = {}
-    for text, (model_world, sim, model) in models.items():
+    for text, (model_world, _, model) in models.items():
         if not mujoco_c.sleeps(model):
             continue
-        prof = sleep_profile(model_world, sim, model, objects, starts, ends)
+        prof = sleep_profile(model_world, model, objects, starts, ends)
         result["sleep"][text] = prof
         bins = ", ".join(f"{b['awake_from']}{'+' if b['awake_below'] is None else '-' + str(b['awake_below'] - 1)} awake: "
                          f"{b['us_per_substep']:.1f} us ({b['pushes']} pushes)" for b in prof["by_awake"] if b["pushes"])
@@ -198,9 +199,7 @@ def main():
 
     if args.solver_variants:
         _, sim, base = models.get("exact") or trial_model(world, arrays, "exact")
-        init = np.tile(sim._state0, (len(objects), 1))
-        qpos = np.concatenate([starts[:, None, :], objects], 1).reshape(len(objects), -1)
-        init[:, sim._qpos_at:sim._qpos_at + qpos.shape[1]] = qpos
+        init = sim.initial_states(objects, starts)
         controls = common.host_mocap_controls(sim.fractions, starts, ends)
         variants = {}
         for name in args.solver_variants:

@@ -162,9 +162,8 @@ def cmd_solve(args, parser) -> int:
         planning = PhysicsConfig.parse(text)
     except ValueError as err:
         _library_error(parser, err, SOLVE_FLAGS)
-    rollout_text = "planning" if args.rollout_physics is None else args.rollout_physics
-    try:
-        rollouts = None if rollout_text == "planning" else PhysicsConfig.parse(rollout_text)
+    try:  # None: the rollouts run in the planning model (PlannerConfig.rollout_physics)
+        rollouts = None if args.rollout_physics in (None, "planning") else PhysicsConfig.parse(args.rollout_physics)
     except ValueError as err:
         _library_error(parser, err, dict(SOLVE_FLAGS, physics="--rollout-physics"))
     try:

@@ -321,6 +321,16 @@ class Simulator:
     # --------------------------------------------------------------------------------------
     # Simulation
 
+    def initial_states(self, object_poses: np.ndarray, start: np.ndarray) -> np.ndarray:
+        """``[B, nstate]`` full physics states (``mjSTATE_FULLPHYSICS``) at rest, with the pusher at
+        ``start [B, 3]`` and the objects at ``object_poses [B, N, 3]``: what each push steps from."""
+        start = np.asarray(start, np.float64)
+        batch = len(start)
+        init = np.tile(self._state0, (batch, 1))
+        qpos = np.concatenate([start[:, None, :], np.asarray(object_poses, np.float64)], 1).reshape(batch, -1)
+        init[:, self._qpos_at:self._qpos_at + qpos.shape[1]] = qpos
+        return init
+
     def _controls(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
         """``[B, S, 7]`` mocap position and quaternion per substep, as in `simulate_c`."""
         return common.host_mocap_controls(self.fractions, start, end)
@@ -348,9 +358,7 @@ class Simulator:
         batch = len(models)
         start = np.asarray(start, np.float64)
         end = np.asarray(end, np.float64)
-        init = np.tile(self._state0, (batch, 1))
-        qpos = np.concatenate([start[:, None, :], np.asarray(object_poses, np.float64)], 1).reshape(batch, -1)
-        init[:, self._qpos_at:self._qpos_at + qpos.shape[1]] = qpos
+        init = self.initial_states(object_poses, start)
         control = self._controls(start, end)
         steps, nq, nv = self.physics.num_substeps, self.base_model.nq, self.base_model.nv
         final = np.empty((batch, self.nstate))
