@@ -9,6 +9,8 @@ each state with every action whose path is clear, in the engine's own batched ca
 * ms per push of each ``--models`` model (`world.PhysicsConfig.parse` text; ``exact`` is the
   execution model), rounds interleaved, with the ratio to the first model of each round
   (median and quartiles over the rounds);
+* with ``--threads 1 2`` (and ``--call-size 8``, the search's calls at Table I's setting), the
+  same at each thread count, paired against the first model's first count: how each scales;
 * for a sleeping model (``sleep_resting=true``), how many trees start a push asleep, how many
   are awake per substep, the cost of a substep by the number awake, and the cost of
   `engines.mujoco_c.start_asleep` (the per-push set-up that sleeping needs);
@@ -80,11 +82,11 @@ def recorded_pushes(folder: str, every: int):
     return spec, world, arrays, np.stack(objects), np.stack(starts), np.stack(ends), meta
 
 
-def trial_model(world, arrays, physics_text: str):
+def trial_model(world, arrays, physics_text: str, nthread: int = 1):
     """``(world, simulator, model)`` of one physics model (``exact``: the execution model's)."""
     physics = None if physics_text == "exact" else world_lib.PhysicsConfig.parse(physics_text, world.physics)
     model_world = world if physics is None else world_lib.cached_world(world.layout, physics)
-    sim = mujoco_c.Simulator(model_world, nthread=1)
+    sim = mujoco_c.Simulator(model_world, nthread=nthread)
     model = sim.model_for(np.asarray(arrays.obstacle_poses, np.float32), np.asarray(arrays.obstacle_half_extents, np.float32),
                           np.asarray(arrays.friction_scale, np.float32))
     return model_world, sim, model
@@ -137,6 +139,14 @@ def paired(times: dict[str, list[float]], base: str) -> dict[str, dict]:
     return out
 
 
+def timed_labels(models: list[str], threads: list[int]) -> list[tuple[str, int, str]]:
+    """``(model, threads, label)`` per timed simulator: the model's text alone for one thread
+    count, else ``"MODEL [N threads]"``; models outer, thread counts inner."""
+    if len(threads) == 1:
+        return [(text, threads[0], text) for text in models]
+    return [(text, n, f"{text} [{n} thread{'s' if n > 1 else ''}]") for text in models for n in threads]
+
+
 def step_all(model, init: np.ndarray, controls: np.ndarray) -> np.ndarray:
     """Step every push with ``mj_step`` from its full state; the final qpos ``[B, nq]``."""
     data = mujoco.MjData(model)
@@ -158,10 +168,19 @@ def main():
     p.add_argument("--models", nargs="+", default=list(MODELS))
     p.add_argument("--solver-variants", nargs="*", default=list(SOLVER_VARIANTS), choices=list(SOLVER_VARIANTS))
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, nargs="+", default=[1],
+                   help="simulator threads; several: every model at each count, paired against the first model's "
+                        "first count (how each model scales)")
+    p.add_argument("--call-size", type=int, default=None,
+                   help="pushes per simulate call (the search's calls are trials x trees x K: 8 at Table I's "
+                        "setting); default: all pushes in one call")
     p.add_argument("--json", default=None)
     args = p.parse_args()
-    if args.every < 1 or args.repeats < 1:
-        p.error("--every and --repeats must be at least 1")
+    for name in ("every", "repeats", "call_size"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
+    if min(args.threads) < 1:
+        p.error(f"--threads must be at least 1, got {min(args.threads)}")
     try:
         for text in args.models:
             if text != "exact":
@@ -169,18 +188,24 @@ def main():
     except ValueError as err:
         p.error(f"--models: {err}")
     spec, world, arrays, objects, starts, ends, meta = recorded_pushes(args.folder, args.every)
-    print(f"device: {device_name()}; MuJoCo C, one thread; {len(objects)} clear-path pushes from every {args.every}. "
-          f"state of {meta['task']} seed {meta['seeds'][0]}", flush=True)
+    threads = ", ".join(str(n) for n in args.threads)
+    print(f"device: {device_name()}; MuJoCo C, {threads} thread(s); {len(objects)} clear-path pushes from every "
+          f"{args.every}. state of {meta['task']} seed {meta['seeds'][0]}", flush=True)
     result = dict(device=device_name(), args=vars(args), pushes=len(objects))
 
     models = {text: trial_model(world, arrays, text) for text in args.models}
-    times = {text: [] for text in models}
+    timed = {label: models[text] if n == 1 else trial_model(world, arrays, text, n)
+             for text, n, label in timed_labels(args.models, args.threads)}
+    size = args.call_size or len(objects)
+    times = {label: [] for label in timed}
     for _ in range(args.repeats):  # interleaved rounds: a load on the host falls on every model alike
-        for text, (_, sim, model) in models.items():
+        for label, (_, sim, model) in timed.items():
             t0 = time.perf_counter()
-            sim.simulate([model] * len(objects), objects, starts, ends)
-            times[text].append(1e3 * (time.perf_counter() - t0) / len(objects))
-    result["models"] = paired(times, args.models[0])
+            for lo in range(0, len(objects), size):
+                hi = min(lo + size, len(objects))
+                sim.simulate([model] * (hi - lo), objects[lo:hi], starts[lo:hi], ends[lo:hi])
+            times[label].append(1e3 * (time.perf_counter() - t0) / len(objects))
+    result["models"] = paired(times, next(iter(timed)))
     for text, row in result["models"].items():
         q = row["speedup_quartiles"]
         print(f"{text:48s} {row['ms_per_push']:6.3f} ms/push  {row['speedup']:5.2f}x (rounds {q[0]:.2f}-{q[1]:.2f}x)")

@@ -238,3 +238,10 @@ def test_planning_speed_noop_push_moves_the_pusher_only():
         else:
             assert bool(info.valid)
             np.testing.assert_allclose(new.pusher_pose, world_lib.target_pose(world, state.pusher_pose, action), atol=1e-6)
+
+
+def test_substep_cost_labels_each_model_per_thread_count():
+    assert substep_cost.timed_labels(["exact", "a=1"], [1]) == [("exact", 1, "exact"), ("a=1", 1, "a=1")]
+    assert substep_cost.timed_labels(["exact", "a=1"], [1, 2]) == [
+        ("exact", 1, "exact [1 thread]"), ("exact", 2, "exact [2 threads]"),
+        ("a=1", 1, "a=1 [1 thread]"), ("a=1", 2, "a=1 [2 threads]")]
