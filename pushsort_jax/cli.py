@@ -134,8 +134,9 @@ SOLVE_FLAGS = {"max_iterations": "--iterations", "num_leaves": "--leaves", "roll
 
 # `pushsort solve`'s planning model on the C engine when --planning-physics is not given: the execution
 # model with its resting objects asleep and contact-free pushes skipped (configs/planning_sleep.py: on 32
-# paired seeds of Table I's 20 x 2 it sorted 100 % against the exact model's 97 %, in 1.1 fewer steps, and
-# it plans 1.41x faster at one tree and 1.71x with 8 trees: benchmarks/results/planning_presleep_cpu.json).
+# paired seeds it sorted Table I's 20 x 2 100 % against the exact model's 97 %, in 1.1 fewer steps, and its
+# 20 x 4 93.8 % as the exact model did, in 1.7 more; it plans 1.73x faster at one tree and 1.69x with 8 trees:
+# benchmarks/results/planning_model_cpu.json).
 # MJX and Warp step whole batches, so neither shortcut saves them anything.
 HOST_PLANNING_PHYSICS = "sleep_resting=true,skip_contact_free=true"
 
