@@ -6,7 +6,10 @@ config); ``--nu`` applies IsTrapped's improvement test afterwards to cells that 
 (`evaluate.with_trap_test`, exact), so a trap-off baseline serves a trap-on variant. Success is
 given with its binomial standard error, steps as mean +- standard error over the sorted trials;
 against the baseline, on the common seeds: how many trials both / only the baseline / only the
-variant sorted, and the mean paired step difference over the seeds both sorted.
+variant sorted, and the mean paired step difference over the seeds both sorted. With ``--nu``,
+each cell also gets IsTrapped's hazard per search (`trap_hazard`): the trials the test stopped
+over the searches they made until it did, the rate an episode of n searches survives as
+(1 - hazard)^n.
 
     python benchmarks/paired_cells.py --nu 0.05 \\
         --base "benchmarks/results/eval_table1_cpu|20 objs, 2 classes|Ours" \\
@@ -29,6 +32,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from pushsort_jax.evaluate import results as results_lib  # noqa: E402
+from pushsort_jax.episode import FailureReason  # noqa: E402
 from pushsort_jax.evaluate.trap import with_trap_test  # noqa: E402
 
 
@@ -61,6 +65,18 @@ def stats(cell: dict[int, dict]) -> dict:
                 steps_sem=float(steps.std(ddof=1) / math.sqrt(len(steps))) if len(steps) > 1 else None,
                 failures={k: sum(r["failure_reason"] == k for r in cell.values() if not r["success"])
                           for k in sorted({r["failure_reason"] for r in cell.values() if not r["success"]})})
+
+
+def trap_hazard(cell: dict[int, dict], nu: float | None) -> dict | None:
+    """IsTrapped's hazard per search at ``nu``: trials it stopped over the searches they made up to
+    and including that one (`episode.FailureReason.searches`). None without
+    ``nu`` or where a line has no ``improvements``. Cells must already be cut at ``nu`` (`load_cell`)."""
+    if nu is None or not cell or any("improvements" not in r for r in cell.values()):
+        return None
+    reasons = [FailureReason[r["failure_reason"].upper()] for r in cell.values()]
+    trapped = sum(reason == FailureReason.NO_IMPROVEMENT for reason in reasons)
+    searches = sum(reason.searches(r["steps"]) for reason, r in zip(reasons, cell.values()))
+    return dict(trapped=trapped, searches=searches, per_search=trapped / searches if searches else None)
 
 
 def paired(base: dict[int, dict], cell: dict[int, dict]) -> dict:
@@ -96,9 +112,12 @@ def main(argv=None) -> int:
     for spec in [args.base, *args.cell]:
         cell = base if spec == args.base else load_cell(spec, args.nu)
         s = stats(cell)
-        row = dict(cell=spec, **s)
+        hazard = trap_hazard(cell, args.nu)
+        row = dict(cell=spec, **s, trap_hazard=hazard)
         text = (f"{spec.split('|', 1)[1]:60s} {s['trials']:6d} {100 * s['success']:5.1f} % +- {100 * s['success_sem']:4.1f} "
                 f"{fmt(s['steps_mean']):>6s} +- {fmt(s['steps_sem']):>4s}")
+        if hazard is not None and hazard["searches"]:
+            text += f" [trap hazard {100 * hazard['per_search']:.2f} % a search: {hazard['trapped']} of {hazard['searches']}]"
         if spec != args.base:
             pr = paired(base, cell)
             row["vs_base"] = pr
