@@ -4,7 +4,8 @@
 Reads the trajectories that `benchmarks/failures.py` keeps (``trajectories.npz``) and searches the
 states of ``--steps`` of its first trial again, ``--keys`` PRNG keys each, once per variant, on the
 MuJoCo C engine. A variant is ``base`` (the trial's own search: its config's method) or
-comma-separated changes of it: ``leaves=K``, ``iterations=N``, ``depth=D`` (the search), ``margin=M``
+comma-separated changes of it: ``leaves=K``, ``iterations=N``, ``depth=D`` (the search), ``trees=T``
+(T root-parallel trees of that search, `mcts.RootParallelMCTS`, merged as the closed loop merges them), ``margin=M``
 (`scene.PusherSpec.margin`, m) and ``physics=FIELD:VALUE`` (one `world.PhysicsConfig` field).
 Every variant searches the same states with the same keys, so the comparison is paired.
 
@@ -44,10 +45,13 @@ from pushsort_jax import world as world_lib  # noqa: E402
 
 
 def parse_variant(text: str, config: episode.PlannerConfig, physics: world_lib.PhysicsConfig):
-    """``(search config, pusher margin, physics)`` of a variant; a ValueError names a bad part."""
-    search, margin = config.planner, 0.0
+    """``(planner, pusher margin, physics)`` of a variant; a ValueError names a bad part. The
+    planner is an `mcts.MCTSConfig`, or an `mcts.RootParallelMCTS` of it for ``trees=T`` (T > 1)."""
+    planner, margin = config.planner, 0.0
     if text == "base":
-        return search, margin, physics
+        return planner, margin, physics
+    trees = planner.num_trees if isinstance(planner, mcts.RootParallelMCTS) else 1
+    search = planner.search if isinstance(planner, mcts.RootParallelMCTS) else planner
     for part in text.split(","):
         key, _, value = part.partition("=")
         try:
@@ -61,11 +65,23 @@ def parse_variant(text: str, config: episode.PlannerConfig, physics: world_lib.P
                 margin = float(value)
             elif key == "physics":
                 physics = world_lib.PhysicsConfig.parse(value.replace(":", "="), physics)
+            elif key == "trees":
+                trees = int(value)
+                if trees < 1:
+                    raise ValueError(f"trees must be at least 1, got {trees}")
             else:
-                raise ValueError(f"unknown key {key!r} (leaves, iterations, depth, margin, physics)")
+                raise ValueError(f"unknown key {key!r} (leaves, iterations, depth, trees, margin, physics)")
         except ValueError as err:
             raise ValueError(f"--variants: {text!r}: {err}") from None
-    return search, margin, physics
+    return (search if trees == 1 else mcts.RootParallelMCTS(search, num_trees=trees)), margin, physics
+
+
+def improvement_fn(model: mcts.SearchModel, planner):
+    """``(key, state) -> (g_hat - g(x)) / |g(x)|`` of one search by ``planner`` (an `mcts.MCTSConfig`,
+    or an `mcts.RootParallelMCTS` whose trees are merged at the root as the closed loop merges them)."""
+    if isinstance(planner, mcts.RootParallelMCTS):
+        return lambda key, s: mcts.merge_roots(planner.searches(model, key, s), planner.search.variant).improvement
+    return lambda key, s: mcts.search(model, planner, key, s).improvement
 
 
 def exhaustive_best(step_fn, reward, state, depth: int, num_actions: int) -> list[float]:
@@ -125,8 +141,7 @@ def main():
         world = world_lib.cached_world(world_lib.Layout.of(spec), physics)
         model = episode.search_model(world, world_lib.scene_arrays(spec), push, num_classes=spec.num_classes,
                                      lam=method.planner.lam)
-        search = jax.jit(jax.vmap(lambda key, s: mcts.search(model, search_config, key, s).improvement,
-                                  in_axes=(0, None)))
+        search = jax.jit(jax.vmap(improvement_fn(model, search_config), in_axes=(0, None)))
         t0 = time.perf_counter()
         rows = []
         for t in args.steps:

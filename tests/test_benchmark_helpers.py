@@ -1,6 +1,7 @@
 """Pure helpers of benchmarks/ (failures.py's per-trial figures, planning_speed.py's n_max pick, ...) against
 hand-counted oracles; no physics."""
 
+import dataclasses
 import os
 import sys
 
@@ -103,7 +104,15 @@ def test_search_probe_variants():
     assert (search.num_leaves, search.rollout_depth, search.max_iterations) == (1, 6, 500)
     assert margin == 0.05 and phys.push_steps == 12 and phys.settle_steps == physics.settle_steps
     assert search_probe.parse_variant("base", config, physics) == (config.planner, 0.0, physics)
-    for bad, message in [("leaves=x", "leaves=x"), ("speed=2", "unknown key 'speed'"), ("physics=push_steps:0", "push_steps")]:
+    forest, _, _ = search_probe.parse_variant("trees=8,iterations=200", config, physics)
+    assert forest == mcts.RootParallelMCTS(dataclasses.replace(config.planner, max_iterations=200), num_trees=8)
+    assert search_probe.parse_variant("trees=1", config, physics)[0] == config.planner
+    # a variant of an 8-tree method changes its trees' search and keeps their number unless told
+    eight = episode.PlannerConfig(planner=mcts.RootParallelMCTS(config.planner, num_trees=8))
+    assert search_probe.parse_variant("leaves=1", eight, physics)[0].num_trees == 8
+    assert search_probe.parse_variant("trees=1", eight, physics)[0] == config.planner
+    for bad, message in [("leaves=x", "leaves=x"), ("speed=2", "unknown key 'speed'"), ("physics=push_steps:0", "push_steps"),
+                         ("trees=0", "trees must be at least 1")]:
         with pytest.raises(ValueError, match=f"--variants: .*{message}"):
             search_probe.parse_variant(bad, config, physics)
 
