@@ -119,7 +119,7 @@ def main():
     if not 0 <= args.exhaustive <= 4:
         sys.exit(f"search_probe.py: error: --exhaustive: 0 to 4 pushes (10^D sequences), got {args.exhaustive}")
     data, meta, exp, task, method = failures.load_kept(args.folder)
-    if not isinstance(method.planner.planner, mcts.MCTSConfig):
+    if not isinstance(method.planner.planner, (mcts.MCTSConfig, mcts.RootParallelMCTS)):  # see `improvement_fn`
         sys.exit(f"search_probe.py: {meta['method']} is not MCTS")
     steps = int(data["step"][0])
     bad = [t for t in args.steps if not 0 <= t < steps]
