@@ -25,6 +25,14 @@ one that finds none says the state is a trap beyond the horizon.
 
     python benchmarks/failures.py table1 --task "30 objs, 4 classes" --method Ours --seeds 0 1 2 3 \\
         --engine mujoco --probe 500x3 2000x3 8000x3 500x6 --out benchmarks/results/failures_table1_30x4_cpu
+
+``--checkpoint`` takes the trials from an eval's in-flight checkpoint (``inflight-*.npz`` in its results
+folder) instead of simulating them: the eval's own trajectories, without the parting above. A lane keeps
+the trial it finished last until the eval's next segment refills it, so copy the file while the seed is
+there (the eval rewrites it every segment):
+
+    python benchmarks/failures.py algorithm1 --task "20 objs, 3 classes" --seeds 100 --engine mujoco \\
+        --checkpoint inflight-copy.npz --probe 2000x3 --out benchmarks/results/failures_algorithm1_20x3_cpu
 """
 
 from __future__ import annotations
@@ -59,6 +67,13 @@ def load_kept(folder: str):
     task = next(t for t in exp.tasks if t.name == meta["task"])
     method = next(m for m in exp.methods if m.name == meta["method"])
     return data, meta, exp, task, method
+
+
+def save_kept(path: str, meta: dict, kept: dict) -> None:
+    """Write trajectories.npz atomically (a stopped run leaves no half-written file)."""
+    tmp = path + ".tmp.npz"
+    np.savez_compressed(tmp, meta=json.dumps(meta), **kept)
+    os.replace(tmp, path)
 
 
 def longest_run(flags: np.ndarray) -> int:
@@ -111,6 +126,46 @@ def stray_what_if(spec, object_poses, pusher_pose, lam: float, steps=(0.05, 0.10
     return dict(object=stray, class_id=int(classes[stray]), distance_to_mean_m=distance, rows=rows)
 
 
+def kept_from_checkpoint(path: str, exp, engine: str, task: str, method: str, seeds: list[int]) -> dict:
+    """The `KEPT` fields of ``seeds`` (axis 0 in their order) read from an in-flight checkpoint of
+    `pushsort eval` (an ``inflight-*.npz`` of its results folder): the eval's own trajectories,
+    action for action, where a rerun here may part from them after some actions (module docstring).
+
+    A lane holds the trial it runs, or the one it finished last until the next segment gives it
+    another; the checkpoint must be of this config, task and method (its recorded hash).
+    """
+    try:
+        with np.load(path) as z:
+            saved = json.loads(str(z["meta"]))
+            leaves = [z[f"leaf{i}"] for i in range(sum(k.startswith("leaf") for k in z.files))]
+    except (OSError, ValueError, KeyError) as err:
+        raise SystemExit(f"--checkpoint: {path} is not an in-flight checkpoint of pushsort eval ({err})")
+    for key, want in (("task", task), ("method", method), ("config_hash", exp.digest(engine))):
+        if saved.get(key) != want:
+            raise SystemExit(f"--checkpoint: {path} holds {key} {saved.get(key)!r}, not {want!r} "
+                             f"(config {exp.name}, engine {engine})")
+    # evaluate.inflight saves the leaves of an `episode.EpisodeState` in flattening order: name them
+    # by flattening a state whose leaves are their own field names.
+    fields = {f.name: f.name for f in dataclasses.fields(episode.EpisodeState) if f.name not in ("state", "memory")}
+    names = jax.tree.leaves(episode.EpisodeState(
+        state=world_lib.WorldState(object_poses="state.object_poses", pusher_pose="state.pusher_pose"), **fields))
+    if len(names) != len(leaves):
+        raise SystemExit(f"--checkpoint: {path} has {len(leaves)} arrays, an MCTS episode state {len(names)}")
+    arrays = dict(zip(names, leaves))
+    lanes, held = saved["lanes"], saved["array_seeds"]
+    picked = []
+    for seed in seeds:
+        # A finished lane's scene stays in array_seeds (and its trajectory in the arrays) until refilled.
+        found = [b for b, s in enumerate(held) if s == seed and (lanes[b] == seed or bool(arrays["done"][b]))]
+        if not found:
+            there = sorted({s for b, s in enumerate(held) if lanes[b] == s or bool(arrays["done"][b])})
+            raise SystemExit(f"--seeds: {seed} is in no lane of {path}; it holds seeds {there}")
+        picked.append(found[0])
+    kept = {k: arrays[k][picked] for k in KEPT}
+    kept["wall_seconds"] = np.asarray(max(saved["clock"][b][0] for b in picked))
+    return kept
+
+
 def parse_probe(text: str) -> tuple[int, int]:
     try:
         n, d = (int(v) for v in text.lower().split("x"))
@@ -121,9 +176,11 @@ def parse_probe(text: str) -> tuple[int, int]:
     return n, d
 
 
-def probe(spec, base: mcts.MCTSConfig, push_fn, state, budgets, keys: int, lam: float) -> list[dict]:
-    """Search ``state`` again with each (n_max, d_max) of ``budgets`` and ``keys`` PRNG keys."""
-    world = world_lib.cached_world(world_lib.Layout.of(spec), world_lib.PhysicsConfig())
+def probe(spec, base: mcts.MCTSConfig, push_fn, state, budgets, keys: int, lam: float,
+          physics: world_lib.PhysicsConfig) -> list[dict]:
+    """Search ``state`` again with each (n_max, d_max) of ``budgets`` (one tree each) and ``keys`` PRNG keys,
+    in the trial's own ``physics``."""
+    world = world_lib.cached_world(world_lib.Layout.of(spec), physics)
     model = episode.search_model(world, world_lib.scene_arrays(spec), push_fn, num_classes=spec.num_classes, lam=lam)
     rows = []
     for n, d in budgets:
@@ -150,6 +207,9 @@ def main():
     p.add_argument("--probe", nargs="*", default=["500x3", "2000x3", "8000x3", "500x6"],
                    help="search budgets NxD tried again at each failed trial's last state")
     p.add_argument("--probe-keys", type=int, default=2, help="PRNG keys per probe budget")
+    p.add_argument("--checkpoint", default=None, metavar="NPZ",
+                   help="read the trials from this in-flight checkpoint of `pushsort eval` (an inflight-*.npz of its "
+                        "results folder) instead of simulating them: the eval's own trajectories")
     p.add_argument("--out", required=True, help="directory for trajectories.npz, report.json, final_seed*.png")
     args = p.parse_args()
 
@@ -168,25 +228,32 @@ def main():
     os.makedirs(args.out, exist_ok=True)
     meta = dict(config=exp.name, digest=exp.digest(engine_name), task=args.task, method=args.method, seeds=args.seeds,
                 engine=engine_name, device=device_name())
+    if args.checkpoint:
+        meta["checkpoint"] = os.path.basename(args.checkpoint)
     path = os.path.join(args.out, "trajectories.npz")
     cached = None
     if os.path.exists(path):
         cached = dict(np.load(path, allow_pickle=False))
         if json.loads(str(cached.pop("meta"))) != meta:
             cached = None  # another config, cell, seeds, engine or device: simulate again
+    if cached is None and args.checkpoint:
+        cached = kept_from_checkpoint(args.checkpoint, exp, engine_name, args.task, args.method, args.seeds)
+        save_kept(path, meta, cached)
     if cached is None:
         print(f"{args.task} | {args.method}: {len(specs)} trials on {engine_name} ({meta['device']}) ...", flush=True)
         t0 = time.perf_counter()
-        out = trials.run_batch(specs, config, seeds=args.seeds, engine=engine_name, policy_params=params)
+        out = trials.run_batch(specs, config, seeds=args.seeds, engine=engine_name, policy_params=params,
+                               physics=task.physics or exp.physics, friction_noise=task.friction_noise)
         wall = time.perf_counter() - t0
         cached = {k: np.asarray(getattr(out, k)) for k in KEPT}
         cached["wall_seconds"] = np.asarray(wall)
-        tmp = path + ".tmp.npz"
-        np.savez_compressed(tmp, meta=json.dumps(meta), **cached)
-        os.replace(tmp, path)
+        save_kept(path, meta, cached)
     wall = float(cached["wall_seconds"])
-    print(f"{args.task} | {args.method}, {len(specs)} trials, {engine_name} on {meta['device']}: {wall:.0f} s "
-          f"for the batch (the trials run in lock step)")
+    if args.checkpoint:
+        print(f"{args.task} | {args.method}, {len(specs)} trials from {args.checkpoint} (the eval's own run)")
+    else:
+        print(f"{args.task} | {args.method}, {len(specs)} trials, {engine_name} on {meta['device']}: {wall:.0f} s "
+              f"for the batch (the trials run in lock step)")
 
     reports = []
     print(f"{'seed':>5} {'sorted':>6} {'steps':>5} {'failure':>14} {'g end':>8} {'no-contact run':>14} "
@@ -214,10 +281,13 @@ def main():
               f"from its class mean; moved towards it (teleported): " + ", ".join(
                   f"{w['moved_m'] * 100:.0f} cm g {w['reward']:.2f}{' sorted' if w['sorted'] else ''}" for w in what_if["rows"]))
         planner = config.planner
+        if isinstance(planner, mcts.RootParallelMCTS):
+            planner = planner.search  # the budgets are one tree's
         if not isinstance(planner, mcts.MCTSConfig):
             print("    (not an MCTS method: no probe)")
             continue
-        r["probe"] = probe(specs[b], planner, push_fn, state, budgets, args.probe_keys, config.lam)
+        r["probe"] = probe(specs[b], planner, push_fn, state, budgets, args.probe_keys, config.lam,
+                           task.physics or exp.physics)
     write_json(os.path.join(args.out, "report.json"), dict(meta, wall_seconds=wall, trials=reports))
 
 

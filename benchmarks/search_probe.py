@@ -121,10 +121,11 @@ def main():
     data, meta, exp, task, method = failures.load_kept(args.folder)
     if not isinstance(method.planner.planner, (mcts.MCTSConfig, mcts.RootParallelMCTS)):  # see `improvement_fn`
         sys.exit(f"search_probe.py: {meta['method']} is not MCTS")
-    steps = int(data["step"][0])
-    bad = [t for t in args.steps if not 0 <= t < steps]
+    # The trial searched the states 0..searches-1: with the search that ended it where one did (IsTrapped's).
+    searches = episode.FailureReason(int(data["failure"][0])).searches(int(data["step"][0]))
+    bad = [t for t in args.steps if not 0 <= t < searches]
     if bad:
-        sys.exit(f"search_probe.py: error: --steps: {bad} outside the trial's 0..{steps - 1}")
+        sys.exit(f"search_probe.py: error: --steps: {bad} outside the trial's searched states 0..{searches - 1}")
     seed = meta["seeds"][0]
     spec0 = scene_lib.sample_scene(task.scene, seed=seed)
     _, push = engines.resolve_engine("mujoco")

@@ -71,6 +71,54 @@ def test_parse_probe():
     assert failures.parse_probe("2000x6") == (2000, 6)
 
 
+def _checkpoint(tmp_path, lanes, array_seeds, done, task="20 objs, 3 classes", method="Ours"):
+    """An in-flight checkpoint as `pushsort eval` writes it (evaluate.inflight), of two lanes whose every
+    field holds its own numbers; returns (path, the experiment, the state)."""
+    from pushsort_jax import experiment
+    from pushsort_jax.evaluate import inflight
+
+    exp = experiment.load_experiment("algorithm1")
+    rng = np.random.default_rng(0)
+    steps, searches = 6, 5
+
+    def arr(shape, dtype=np.float32):
+        return rng.integers(0, 100, size=(2, *shape)).astype(dtype)
+
+    host = episode.EpisodeState(
+        state=world_lib.WorldState(object_poses=arr((4, 3)), pusher_pose=arr((3,))), key=arr((2,), np.uint32),
+        step=np.array([3, 5], np.int32), no_contact=arr((), np.int32), done=np.asarray(done),
+        success=np.array([False, True]), failure=np.array([int(episode.FailureReason.NO_IMPROVEMENT), 0], np.int32),
+        object_poses=arr((steps, 4, 3)), pusher_poses=arr((steps, 3)), rewards=arr((steps,)), best_rewards=arr((searches,)),
+        improvements=arr((searches,)), actions=arr((searches,), np.int32), contacts=arr((searches,), bool),
+        iterations=arr((searches,), np.int32), q_values=arr((searches, 10)))
+    meta = dict(task=task, method=method, config_hash=exp.digest("mujoco"), batch_size=2, num_devices=1, processes=1,
+                lanes=lanes, array_seeds=array_seeds, clock=[[10.0, 10.0], [20.0, 20.0]])
+    path = str(tmp_path / "inflight-x.npz")
+    inflight._save_inflight(path, meta, np.arange(2), host)
+    return path, exp, host
+
+
+def test_kept_from_checkpoint_names_each_field_and_finds_finished_lanes(tmp_path):
+    # Lane 0 finished seed 100 (done, not yet refilled); lane 1 runs seed 107.
+    path, exp, host = _checkpoint(tmp_path, lanes=[None, 107], array_seeds=[100, 107], done=[True, False])
+    kept = failures.kept_from_checkpoint(path, exp, "mujoco", "20 objs, 3 classes", "Ours", [107, 100])
+    for name in failures.KEPT:
+        np.testing.assert_array_equal(kept[name], getattr(host, name)[[1, 0]], err_msg=name)
+    assert float(kept["wall_seconds"]) == 20.0
+
+
+def test_kept_from_checkpoint_names_what_is_wrong(tmp_path):
+    path, exp, _ = _checkpoint(tmp_path, lanes=[None, 107], array_seeds=[100, 107], done=[False, False])
+    with pytest.raises(SystemExit, match=r"--seeds: 100 is in no lane .* holds seeds \[107\]"):
+        failures.kept_from_checkpoint(path, exp, "mujoco", "20 objs, 3 classes", "Ours", [100])  # lane 0 is idle
+    with pytest.raises(SystemExit, match="holds task '20 objs, 3 classes', not '20 objs, 2 classes'"):
+        failures.kept_from_checkpoint(path, exp, "mujoco", "20 objs, 2 classes", "Ours", [107])
+    with pytest.raises(SystemExit, match="holds config_hash"):
+        failures.kept_from_checkpoint(path, exp, "mjx", "20 objs, 3 classes", "Ours", [107])
+    with pytest.raises(SystemExit, match="not an in-flight checkpoint"):
+        failures.kept_from_checkpoint(str(tmp_path / "missing.npz"), exp, "mujoco", "20 objs, 3 classes", "Ours", [107])
+
+
 def test_largest_within_picks_the_largest_fitting_n_max_per_engine_trials_and_k():
     row = lambda engine, k, n, s: dict(engine=engine, trials=1, leaves=k, iterations=n, seconds_per_action=s)
     rows = [row("warp", 64, 2000, 0.9), row("warp", 64, 8000, 2.5), row("warp", 64, 4000, 1.9),
