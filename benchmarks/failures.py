@@ -29,7 +29,8 @@ one that finds none says the state is a trap beyond the horizon.
 ``--checkpoint`` takes the trials from an eval's in-flight checkpoint (``inflight-*.npz`` in its results
 folder) instead of simulating them: the eval's own trajectories, without the parting above. A lane keeps
 the trial it finished last until the eval's next segment refills it, so copy the file while the seed is
-there (the eval rewrites it every segment):
+there (the eval rewrites it every segment). A trial still in flight there is probed at its last state,
+as a failed one is:
 
     python benchmarks/failures.py algorithm1 --task "20 objs, 3 classes" --seeds 100 --engine mujoco \\
         --checkpoint inflight-copy.npz --probe 2000x3 --out benchmarks/results/failures_algorithm1_20x3_cpu
