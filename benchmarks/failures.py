@@ -51,7 +51,7 @@ import numpy as np
 from gpu_engines import device_name, write_json
 from pushsort_jax import engines, episode, experiment, mcts, scene, show
 from pushsort_jax import world as world_lib
-from pushsort_jax.evaluate import trials
+from pushsort_jax.evaluate import inflight, trials
 
 KEPT = ("step", "success", "failure", "object_poses", "pusher_poses", "rewards", "improvements", "contacts", "actions")
 """The `episode.EpisodeState` fields kept in trajectories.npz (the rest is search-internal)."""
@@ -136,23 +136,13 @@ def kept_from_checkpoint(path: str, exp, engine: str, task: str, method: str, se
     another; the checkpoint must be of this config, task and method (its recorded hash).
     """
     try:
-        with np.load(path) as z:
-            saved = json.loads(str(z["meta"]))
-            leaves = [z[f"leaf{i}"] for i in range(sum(k.startswith("leaf") for k in z.files))]
+        saved, arrays = inflight.read_inflight(path)
     except (OSError, ValueError, KeyError) as err:
         raise SystemExit(f"--checkpoint: {path} is not an in-flight checkpoint of pushsort eval ({err})")
     for key, want in (("task", task), ("method", method), ("config_hash", exp.digest(engine))):
         if saved.get(key) != want:
             raise SystemExit(f"--checkpoint: {path} holds {key} {saved.get(key)!r}, not {want!r} "
                              f"(config {exp.name}, engine {engine})")
-    # evaluate.inflight saves the leaves of an `episode.EpisodeState` in flattening order: name them
-    # by flattening a state whose leaves are their own field names.
-    fields = {f.name: f.name for f in dataclasses.fields(episode.EpisodeState) if f.name not in ("state", "memory")}
-    names = jax.tree.leaves(episode.EpisodeState(
-        state=world_lib.WorldState(object_poses="state.object_poses", pusher_pose="state.pusher_pose"), **fields))
-    if len(names) != len(leaves):
-        raise SystemExit(f"--checkpoint: {path} has {len(leaves)} arrays, an MCTS episode state {len(names)}")
-    arrays = dict(zip(names, leaves))
     lanes, held = saved["lanes"], saved["array_seeds"]
     picked = []
     for seed in seeds:

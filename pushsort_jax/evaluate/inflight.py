@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -14,6 +15,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from pushsort_jax import episode as episode_lib
 from pushsort_jax import files
 from pushsort_jax.evaluate.programs import TRIAL_AXIS, _from_local
+from pushsort_jax.world import WorldState
 
 
 def inflight_path(out_dir: str, task: str, method: str) -> str:
@@ -27,6 +29,25 @@ def _save_inflight(path: str, meta: dict, index: np.ndarray, host: episode_lib.E
     """This process's lanes (`_local_lanes`) and the lanes' bookkeeping, written atomically."""
     arrays = {f"leaf{i}": x for i, x in enumerate(jax.tree.leaves(host))}
     files.write_npz(path, meta=np.asarray(json.dumps(meta)), index=index, **arrays)
+
+
+def read_inflight(path: str) -> tuple[dict, dict[str, np.ndarray]]:
+    """``(meta, arrays)`` of a checkpoint written by `_save_inflight`, for reading a run's lanes
+    outside the eval (``benchmarks/failures.py --checkpoint``): ``arrays`` maps each field of an
+    MCTS planner's `episode.EpisodeState` (``"state.object_poses"``, ``"step"``, ``"rewards"``, ...)
+    to its ``[lanes, ...]`` array. Raises ValueError if the file holds another state layout.
+    """
+    with np.load(path) as z:
+        meta = json.loads(str(z["meta"]))
+        leaves = [z[f"leaf{i}"] for i in range(sum(k.startswith("leaf") for k in z.files))]
+    # The leaves are saved in flattening order: name them by flattening a state whose leaves are
+    # their own field names (an MCTS planner carries no memory).
+    fields = {f.name: f.name for f in dataclasses.fields(episode_lib.EpisodeState) if f.name not in ("state", "memory")}
+    names = jax.tree.leaves(episode_lib.EpisodeState(
+        state=WorldState(object_poses="state.object_poses", pusher_pose="state.pusher_pose"), **fields))
+    if len(names) != len(leaves):
+        raise ValueError(f"{path}: {len(leaves)} arrays, where an MCTS planner's episode state has {len(names)}")
+    return meta, dict(zip(names, leaves))
 
 
 def _load_inflight(path: str, meta: dict, template: episode_lib.EpisodeState, mesh: Mesh):
