@@ -167,12 +167,12 @@ def parse_probe(text: str) -> tuple[int, int]:
     return n, d
 
 
-def probe(spec, base: mcts.MCTSConfig, push_fn, state, budgets, keys: int, lam: float,
+def probe(spec, config: episode.PlannerConfig, base: mcts.MCTSConfig, push_fn, state, budgets, keys: int,
           physics: world_lib.PhysicsConfig) -> list[dict]:
-    """Search ``state`` again with each (n_max, d_max) of ``budgets`` (one tree each) and ``keys`` PRNG keys,
-    in the trial's own ``physics``."""
+    """Search ``state`` again with each (n_max, d_max) of ``budgets`` (one tree of ``base`` each) and ``keys``
+    PRNG keys, in the model the trial's own search had (`episode.planner_search_model`; ``physics`` executes)."""
     world = world_lib.cached_world(world_lib.Layout.of(spec), physics)
-    model = episode.search_model(world, world_lib.scene_arrays(spec), push_fn, num_classes=spec.num_classes, lam=lam)
+    model = episode.planner_search_model(world, world_lib.scene_arrays(spec), push_fn, config, num_classes=spec.num_classes)
     rows = []
     for n, d in budgets:
         config = dataclasses.replace(base, max_iterations=n, min_iterations=None, rollout_depth=d, reuse_tree=False)
@@ -234,7 +234,7 @@ def main():
         print(f"{args.task} | {args.method}: {len(specs)} trials on {engine_name} ({meta['device']}) ...", flush=True)
         t0 = time.perf_counter()
         out = trials.run_batch(specs, config, seeds=args.seeds, engine=engine_name, policy_params=params,
-                               physics=task.physics or exp.physics, friction_noise=task.friction_noise)
+                               physics=exp.task_physics(task), friction_noise=task.friction_noise)
         wall = time.perf_counter() - t0
         cached = {k: np.asarray(getattr(out, k)) for k in KEPT}
         cached["wall_seconds"] = np.asarray(wall)
@@ -277,8 +277,7 @@ def main():
         if not isinstance(planner, mcts.MCTSConfig):
             print("    (not an MCTS method: no probe)")
             continue
-        r["probe"] = probe(specs[b], planner, push_fn, state, budgets, args.probe_keys, config.lam,
-                           task.physics or exp.physics)
+        r["probe"] = probe(specs[b], config, planner, push_fn, state, budgets, args.probe_keys, exp.task_physics(task))
     write_json(os.path.join(args.out, "report.json"), dict(meta, wall_seconds=wall, trials=reports))
 
 

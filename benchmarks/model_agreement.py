@@ -138,7 +138,7 @@ def main():
             steps = int(data["step"][b]) + 1
             states = world_lib.WorldState(object_poses=jnp.asarray(data["object_poses"][b, :steps]),
                                           pusher_pose=jnp.asarray(data["pusher_poses"][b, :steps]))
-            world = world_lib.cached_world(world_lib.Layout.of(spec), task.physics or exp.physics)
+            world = world_lib.cached_world(world_lib.Layout.of(spec), exp.task_physics(task))
             cases.append((f"{meta['task']} seed {seed}", spec, world, states, method.planner.lam))
     num_actions = world_lib.NUM_ACTIONS
     print(f"device: {device_name()}; MuJoCo C; {sum(len(c[3].pusher_pose) for c in cases)} recorded states x "

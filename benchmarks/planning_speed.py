@@ -242,7 +242,7 @@ def recorded_roots(folder: str, steps: list[int], p: argparse.ArgumentParser):
     last = int(data["step"][0])
     if max(steps) > last or min(steps) < 0:
         p.error(f"--at-steps: the recorded trial has steps 0-{last}, got {' '.join(map(str, steps))}")
-    world = world_lib.cached_world(world_lib.Layout.of(spec), task.physics or exp.physics)
+    world = world_lib.cached_world(world_lib.Layout.of(spec), exp.task_physics(task))
     arrays = stack([P.scene_arrays(spec)])
     roots = [(arrays, stack([world_lib.WorldState(object_poses=jnp.asarray(data["object_poses"][0, t]),
                                           pusher_pose=jnp.asarray(data["pusher_poses"][0, t]))]))
@@ -260,9 +260,8 @@ def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, 
     ``trees > 1``: each trial plans with ``trees`` root-parallel trees of ``iterations``
     (`mcts.RootParallelMCTS`), whose pushes share every engine call (trials x trees x K wide).
 
-    Each model's search simulates in that model's world (`episode.planning_world`; its rollouts in
-    `episode.rollout_world`) with the
-    execution world's action mask, as the closed loop plans. The models' timing rounds are
+    Each model's search gets the closed loop's model (`episode.planner_search_model`: it simulates in
+    that model's world, its rollouts in `episode.rollout_world`, with the execution world's action mask). The models' timing rounds are
     interleaved (round r times every model once), so that a load on a shared machine falls on
     all of them alike; a model's seconds per action is the median of its rounds.
     """
@@ -270,12 +269,10 @@ def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, 
     forest = M.RootParallelMCTS(config, num_trees=trees) if trees > 1 else None
     runs = []
     for text, planner in models:
-        plan_world = E.planning_world(world, planner)
-        roll_world = E.rollout_world(world, planner)
+        plan_world, roll_world = E.planning_world(world, planner), E.rollout_world(world, planner)  # for the report
 
-        def plan(a, s, key, plan_world=plan_world, roll_world=roll_world):
-            model = E.search_model(plan_world, a, push_fn, num_classes=args.classes, lam=E.DEFAULT_LAMBDA,
-                                   mask_world=world, rollout_world=roll_world)
+        def plan(a, s, key, planner=planner):
+            model = E.planner_search_model(world, a, push_fn, planner, num_classes=args.classes)
             if forest is None:
                 out = M.search(model, config, key, s)
                 return out.action, out.best_reward, out.num_waves

@@ -6,7 +6,9 @@ states of ``--steps`` of its first trial again, ``--keys`` PRNG keys each, once 
 MuJoCo C engine. A variant is ``base`` (the trial's own search: its config's method) or
 comma-separated changes of it: ``leaves=K``, ``iterations=N``, ``depth=D`` (the search), ``trees=T``
 (T root-parallel trees of that search, `mcts.RootParallelMCTS`, merged as the closed loop merges them), ``margin=M``
-(`scene.PusherSpec.margin`, m) and ``physics=FIELD:VALUE`` (one `world.PhysicsConfig` field).
+(`scene.PusherSpec.margin`, m) and ``physics=FIELD:VALUE`` (one `world.PhysicsConfig` field of the world that
+executes, which the search simulates unless the method plans in a model of its own). Each search gets the model
+the trial's own search had (`episode.planner_search_model`: planning and rollout worlds, reward, lambda).
 Every variant searches the same states with the same keys, so the comparison is paired.
 
     python benchmarks/search_probe.py benchmarks/results/failures_table1_20x2_cpu \
@@ -129,7 +131,7 @@ def main():
     seed = meta["seeds"][0]
     spec0 = scene_lib.sample_scene(task.scene, seed=seed)
     _, push = engines.resolve_engine("mujoco")
-    physics0 = task.physics or exp.physics
+    physics0 = exp.task_physics(task)
     print(f"{meta['config']} | {meta['task']} | {meta['method']}, seed {seed}: {len(args.steps)} states x {args.keys} keys "
           f"per variant (MuJoCo C, {jax.devices()[0].platform})")
     report = dict(meta=meta, steps=args.steps, keys=args.keys, nu=args.nu, variants={})
@@ -140,8 +142,8 @@ def main():
             sys.exit(f"search_probe.py: error: {err}")
         spec = dataclasses.replace(spec0, pusher=dataclasses.replace(spec0.pusher, margin=margin))
         world = world_lib.cached_world(world_lib.Layout.of(spec), physics)
-        model = episode.search_model(world, world_lib.scene_arrays(spec), push, num_classes=spec.num_classes,
-                                     lam=method.planner.lam)
+        model = episode.planner_search_model(world, world_lib.scene_arrays(spec), push, method.planner,
+                                             num_classes=spec.num_classes)
         search = jax.jit(jax.vmap(improvement_fn(model, search_config), in_axes=(0, None)))
         t0 = time.perf_counter()
         rows = []
@@ -161,8 +163,8 @@ def main():
             print(f"  step {t:4d} (recorded {data['improvements'][0, t]:.3f}): {' '.join(f'{v:.3f}' for v in row)}")
     if args.exhaustive:
         world = world_lib.cached_world(world_lib.Layout.of(spec0), physics0)
-        model = episode.search_model(world, world_lib.scene_arrays(spec0), push, num_classes=spec0.num_classes,
-                                     lam=method.planner.lam)
+        model = episode.planner_search_model(world, world_lib.scene_arrays(spec0), push, method.planner,
+                                             num_classes=spec0.num_classes)
         step_fn = jax.jit(jax.vmap(model.step))
         report["exhaustive"] = {}
         print(f"exhaustive: every sequence of up to {args.exhaustive} pushes (the trial's own physics)")

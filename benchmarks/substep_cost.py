@@ -67,7 +67,7 @@ def recorded_pushes(folder: str, every: int):
     action from every ``every``-th recorded state of the folder's first kept trial."""
     data, meta, exp, task, _ = failures.load_kept(folder)
     spec = scene_lib.sample_scene(task.scene, seed=meta["seeds"][0])
-    world = world_lib.cached_world(world_lib.Layout.of(spec), task.physics or exp.physics)
+    world = world_lib.cached_world(world_lib.Layout.of(spec), exp.task_physics(task))
     arrays = world_lib.scene_arrays(spec)
     objects, starts, ends = [], [], []
     for t in range(0, int(data["step"][0]) + 1, every):

@@ -265,6 +265,15 @@ def rollout_world(world: World, config: "PlannerConfig") -> World:
     return world if physics == world.physics else world_lib.cached_world(world.layout, physics)
 
 
+def planner_search_model(world: World, arrays: SceneArrays, push_fn: PushFn, config: "PlannerConfig", *,
+                         num_classes: int) -> mcts_lib.SearchModel:
+    """The model ``config``'s search of MCTS(x) (Alg. 1) gets when ``world`` executes: its planning
+    and rollout worlds, its reward and lambda, and actions masked as ``world`` would block them. The
+    closed loop's, and what a tool that searches a recorded state again must use to match it."""
+    return search_model(planning_world(world, config), arrays, push_fn, num_classes=num_classes, lam=config.lam,
+                        reward_fn=config.reward_fn, mask_world=world, rollout_world=rollout_world(world, config))
+
+
 # ----------------------------------------------------------------------------------------
 # The loop
 
@@ -376,8 +385,7 @@ def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, e
     """
     world = problem.world
     plan_world = planning_world(world, config)
-    model = search_model(plan_world, arrays, problem.plan_push, num_classes=problem.num_classes, lam=config.lam,
-                         reward_fn=config.reward_fn, mask_world=world, rollout_world=rollout_world(world, config))
+    model = planner_search_model(world, arrays, problem.plan_push, config, num_classes=problem.num_classes)
     policy = config.rollout_policy(policy_params, plan_world, arrays)
     key, search_key = jax.random.split(carry.key)
     out, memory = config.planner.plan(model, search_key, carry.state, carry.memory, policy)

@@ -144,6 +144,10 @@ class Experiment:
             if task not in task_names or method not in method_names:
                 raise ValueError(f"{self.name}: paper cell ({task!r}, {method!r}) names no task x method of the experiment")
 
+    def task_physics(self, task: Task) -> world_lib.PhysicsConfig:
+        """The physics that executes ``task``'s trials: its own, else the experiment's."""
+        return task.physics or self.physics
+
     def cells(self):
         """(task, method) pairs in table order."""
         return [(t, m) for t in self.tasks for m in self.methods]

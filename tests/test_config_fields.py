@@ -58,8 +58,11 @@ def test_an_added_field_enters_the_hash_only_when_it_is_set():
 
 def test_a_task_with_its_own_physics_gets_a_world_of_that_physics():
     task = Task("t", SceneDistribution(num_objects=4), physics=PhysicsConfig(hinge_armature_ratio=1.0))
-    exp = Experiment("x", "", (task,), (Method("m", episode.PlannerConfig()),))
-    built = _TaskScenes.build(task, [0, 1], task.physics or exp.physics)
+    plain = Task("p", SceneDistribution(num_objects=4))
+    exp = Experiment("x", "", (task, plain), (Method("m", episode.PlannerConfig()),),
+                     physics=PhysicsConfig(contact_friction=0.2))
+    assert exp.task_physics(task) == task.physics and exp.task_physics(plain) == exp.physics
+    built = _TaskScenes.build(task, [0, 1], exp.task_physics(task))
     assert built.world.physics == task.physics
     with pytest.raises(ValueError, match="physics"):
         Task("t", SceneDistribution(num_objects=4), physics={"contact_friction": 0.2})

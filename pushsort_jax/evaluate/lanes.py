@@ -247,7 +247,7 @@ def _run_cells(exp: Experiment, todo, cell_run: _CellRun, push_fn, out_dir: str,
         if task.name not in scenes:  # once per task, for the seeds any of its methods still needs
             needed = sorted({s for m in exp.methods for s in todo[(task.name, m.name)]})
             try:
-                built = _TaskScenes.build(task, needed, task.physics or exp.physics)
+                built = _TaskScenes.build(task, needed, exp.task_physics(task))
             except ValueError as err:  # a scene the task's distribution cannot draw: the config's fault
                 raise InputError(str(err)) from None
             scenes[task.name] = built, episode_lib.Problem(
