@@ -109,6 +109,9 @@ def main():
     p.add_argument("--time-budget", type=float, default=None, help="seconds; later configurations are skipped")
     p.add_argument("--warp-graph-modes", nargs="+", default=None,
                    help="with --engine warp: run it once per CUDA-graph mode (JAX, WARP, WARP_STAGED, NONE, ...)")
+    p.add_argument("--warp-settings", nargs="+", default=None, metavar="FIELD=VALUE,...",
+                   help="warp engines of these `engines.warp.WarpSettings` (each a row, e.g. compact=false "
+                        "compact=true,count_pushes=true; 'default' for the defaults), timed in the same run")
     p.add_argument("--models", nargs="+", default=["exact"],
                    help="physics models to plan in (world.PhysicsConfig.parse strings, 'exact' = the execution "
                         "model), timed in interleaved rounds; rows get speedup_vs_exact")
@@ -131,10 +134,16 @@ def main():
             resolved.append(("noop", noop_push))
             continue
         name, push_fn = engines.resolve_engine(e)  # one clear error if unavailable
-        if name == "warp" and args.warp_graph_modes:
+        if name == "warp" and (args.warp_graph_modes or args.warp_settings):
             from pushsort_jax.engines import warp
             resolved += [(f"warp[{mode}]", warp.make_push(warp.WarpSettings(graph_mode=mode)))
-                         for mode in args.warp_graph_modes]
+                         for mode in args.warp_graph_modes or ()]
+            for text in args.warp_settings or ():
+                try:
+                    settings = warp.WarpSettings.parse(text)
+                except ValueError as err:
+                    p.error(f"--warp-settings: {err}")
+                resolved.append((f"warp[{text}]", warp.make_push(settings)))
         else:
             resolved.append((name, push_fn))
     try:

@@ -110,18 +110,46 @@ class FailureReason(enum.IntEnum):
     NO_CONTACT = 1
     NO_IMPROVEMENT = 2
     STEP_CAP = 3
-    INVALID_STATE = 4
+    INVALID_STATE = 4  # an invalid executed push of unrecorded cause (results written before the causes below)
     DIVERGED = 5
     NO_VALID_ACTION = 6
+    # The executed push gave an invalid state (`world.PushInfo.valid` false), by cause:
+    LEFT_WORKSPACE = 7  # an object left the workspace (or came nearer its edge than physics.edge_margin)
+    PENETRATION = 8  # objects ended jammed deeper than physics.penetration_tolerance
+    BUFFER_OVERFLOW = 9  # the engine's contact or constraint buffers overflowed (contacts dropped)
+    PATH_BLOCKED = 10  # the pusher's own path left the workspace or hit an obstacle
 
     @property
     def label(self) -> str:
+        """The name results and summaries use; an invalid executed push reads
+        ``invalid_state: CAUSE`` (``invalid_state`` alone in results that predate the causes)."""
+        if self in _INVALID_CAUSES:
+            return f"invalid_state: {self.name.lower()}"
         return self.name.lower()
+
+    @property
+    def invalid_state(self) -> bool:
+        """Whether the episode ended on an invalid executed push (any cause but divergence)."""
+        return self is FailureReason.INVALID_STATE or self in _INVALID_CAUSES
+
+    @classmethod
+    def of_invalid_push(cls, world: World, info: PushInfo) -> jax.Array:
+        """``[]`` i32: why a push with ``info.valid`` false is invalid, checked in the order
+        `engines.common.finish_push` judges it (divergence is `DIVERGED`, its own reason).
+        Every engine reports the same `PushInfo`, so the cause is the same on all of them."""
+        return jnp.select(
+            [info.path_blocked, info.overflow, info.diverged, info.penetration > world.physics.penetration_tolerance],
+            [cls.PATH_BLOCKED, cls.BUFFER_OVERFLOW, cls.DIVERGED, cls.PENETRATION],
+            cls.LEFT_WORKSPACE).astype(jnp.int32)
 
     def searches(self, steps: int) -> int:
         """Searches an episode ran that executed ``steps`` actions and ended this way: one per
         action, plus the one that found no action or no gain (its action is not executed)."""
         return steps + (self in (FailureReason.NO_IMPROVEMENT, FailureReason.NO_VALID_ACTION))
+
+
+_INVALID_CAUSES = frozenset((FailureReason.LEFT_WORKSPACE, FailureReason.PENETRATION, FailureReason.BUFFER_OVERFLOW,
+                             FailureReason.PATH_BLOCKED))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -404,7 +432,8 @@ def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, e
     step = carry.step + 1
     failure = jnp.select(
         [no_action, trapped, info.diverged, ~info.valid, is_sorted_next, no_contact > config.max_no_contact, step >= config.max_steps],
-        [FailureReason.NO_VALID_ACTION, FailureReason.NO_IMPROVEMENT, FailureReason.DIVERGED, FailureReason.INVALID_STATE,
+        [FailureReason.NO_VALID_ACTION, FailureReason.NO_IMPROVEMENT, FailureReason.DIVERGED,
+         FailureReason.of_invalid_push(world, info),
          FailureReason.NONE, FailureReason.NO_CONTACT, FailureReason.STEP_CAP],
         FailureReason.NONE,
     ).astype(jnp.int32)

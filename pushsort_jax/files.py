@@ -67,7 +67,7 @@ def write_json(path: str, data) -> None:
         json.dump(data, f, indent=1)
 
 
-def write_npz(path: str, **arrays) -> None:
-    """``np.savez(path, **arrays)``, atomically."""
+def write_npz(path: str, compress: bool = False, **arrays) -> None:
+    """``np.savez(path, **arrays)`` (``np.savez_compressed`` with ``compress``), atomically."""
     with atomic_open(path, "wb") as f:
-        np.savez(f, **arrays)
+        (np.savez_compressed if compress else np.savez)(f, **arrays)

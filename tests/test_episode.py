@@ -82,7 +82,8 @@ def test_termination_rules(problem, spec, config, reason, steps):
     if reason is not None:
         assert int(out.failure) == reason
     else:
-        assert int(out.failure) in (E.FailureReason.STEP_CAP, E.FailureReason.NO_CONTACT, E.FailureReason.INVALID_STATE)
+        failure = E.FailureReason(int(out.failure))
+        assert failure in (E.FailureReason.STEP_CAP, E.FailureReason.NO_CONTACT) or failure.invalid_state
     assert int(out.step) == steps or reason is None
 
 

@@ -267,7 +267,7 @@ def test_check_action_executes_only_pushes_valid_in_the_accurate_model(setting):
     before = engine.simulator(world).num_simulated
     carry = _run(problem, config, spec)
     steps = int(carry.step)
-    assert steps >= 1 and E.FailureReason(int(carry.failure)) != E.FailureReason.INVALID_STATE
+    assert steps >= 1 and not E.FailureReason(int(carry.failure)).invalid_state
     searches = E.FailureReason(int(carry.failure)).searches(steps)
     simulated = engine.simulator(world).num_simulated - before
     assert simulated <= steps + searches * world_lib.NUM_ACTIONS  # blocked actions are not simulated

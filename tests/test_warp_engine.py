@@ -80,20 +80,35 @@ def test_warp_agrees_with_c_with_firm_ground_friction(scenes, dense):
     assert diff.max() < FIDELITY_TOL, diff.max()
 
 
-def test_trials_times_leaves_is_one_simulation_call(world, scenes):
+def _step_calls(text: str) -> list[str]:
+    """The ``mjx.step`` FFI calls of a lowered program."""
+    return [line for line in text.splitlines() if "stablehlo.custom_call" in line and "jax_callable" in line]
+
+
+def _call_worlds(world, call: str) -> int:
+    """How many worlds an ``mjx.step`` call steps (the leading axis of its qpos operand)."""
+    # Shared model fields have a leading axis of 1; qpos, qvel and the per-world fields have the worlds'.
+    return max(int(w) for w in re.findall(rf"tensor<(\d+)x{world.mj_model.nq}xf32>", call))
+
+
+@pytest.mark.parametrize("compact", [False, True])
+def test_trials_times_leaves_is_one_simulation_call(world, scenes, compact):
     """vmap over trials of a vmap over leaves, as the search does: ONE Warp call per substep
-    over all trials x leaves worlds, with a contact buffer sized for all of them."""
+    over all trials x leaves worlds, with a contact buffer sized for all of them. Compacted
+    (`WarpSettings.compact`), the program holds one such call per call size, of which one runs."""
     specs = [scenes[i % len(scenes)] for i in range(TRIALS * LEAVES)]
     arrays, states, actions = _batch(specs, np.zeros(len(specs)))
     grid = lambda x: x.reshape((TRIALS, LEAVES) + x.shape[1:])
-    push = jax.vmap(jax.vmap(functools.partial(warp_engine.push, world)))
-    text = jax.jit(push).lower(*jax.tree.map(grid, (arrays, states, actions))).as_text()
-    calls = [line for line in text.splitlines() if "stablehlo.custom_call" in line and "jax_callable" in line]
-    assert len(calls) == 1, len(calls)  # mjx.step, inside the scan over substeps
-    contacts, _ = warp_engine.WarpSettings().sizes(world)
+    engine = warp_engine.make_push(warp_engine.WarpSettings(compact=compact))
+    push = jax.vmap(jax.vmap(functools.partial(engine, world)))
+    calls = _step_calls(jax.jit(push).lower(*jax.tree.map(grid, (arrays, states, actions))).as_text())
     worlds = TRIALS * LEAVES
-    assert f"tensor<{worlds}x{world.mj_model.nq}xf32>" in calls[0]  # qpos of every world
-    assert re.search(rf"tensor<{worlds * contacts}x3xf32>", calls[0])  # the shared contact buffer
+    sizes = engine.simulator(world).call_sizes(worlds) if compact else [worlds]
+    assert sizes[-1] == worlds and (len(sizes) > 1) == compact
+    assert sorted(_call_worlds(world, call) for call in calls) == sizes  # mjx.step, inside each scan over substeps
+    contacts, _ = warp_engine.WarpSettings().sizes(world)
+    for call in calls:  # each call's contact buffer is sized for its own worlds
+        assert re.search(rf"tensor<{_call_worlds(world, call) * contacts}x3xf32>", call)
 
 
 def test_obstacles_are_per_world_and_collide_where_placed(world, scenes):
@@ -165,11 +180,10 @@ def test_each_wave_of_the_search_is_one_simulation_per_push_step(world, scenes):
     specs = scenes[:TRIALS]
     args = (stack([P.scene_arrays(s) for s in specs]), stack([P.initial_state(s) for s in specs]),
             jax.random.split(jax.random.key(0), TRIALS))
-    text = jax.jit(jax.vmap(plan)).lower(*args).as_text()
-    calls = [line for line in text.splitlines() if "stablehlo.custom_call" in line and "jax_callable" in line]
-    assert len(calls) == 2, len(calls)  # the expansions' substep scan, the rollout step's substep scan
-    for call in calls:
-        assert f"tensor<{TRIALS * LEAVES}x{world.mj_model.nq}xf32>" in call
+    calls = _step_calls(jax.jit(jax.vmap(plan)).lower(*args).as_text())
+    # The expansions' substep scan and the rollout step's, each once per compacted call size.
+    sizes = warp_engine.push.simulator(world).call_sizes(TRIALS * LEAVES)
+    assert sorted(_call_worlds(world, call) for call in calls) == sorted(2 * sizes)
 
 
 def test_warp_plans_in_the_planning_model_and_executes_in_the_exact_one(world, scenes):
@@ -219,3 +233,30 @@ def test_a_skip_contact_free_world_is_answered_without_its_contact_free_pushes(w
     np.testing.assert_array_equal(new.object_poses[rest], plain.object_poses[rest])
     for field in ("contact", "valid", "path_blocked"):
         np.testing.assert_array_equal(getattr(info, field)[rest], getattr(plain_info, field)[rest], err_msg=field)
+
+
+def test_compaction_simulates_only_the_needed_pushes_and_answers_as_without_it(world, dense):
+    """`WarpSettings.compact` on a batch with blocked and, with ``skip_contact_free``, contact-free
+    pushes: the pushes simulated are the needed ones, padded to the smallest call size that holds
+    them, and every answer is the uncompacted engine's (the same worlds, simulated in a smaller call)."""
+    import dataclasses
+
+    specs, actions, friction = dense
+    actions = actions.copy()
+    actions[0] = next(a for a in range(P.NUM_ACTIONS)  # one push whose own path is blocked
+                      if W.path_blocked(world, P.scene_arrays(specs[0]), P.initial_state(specs[0]).pusher_pose, a))
+    args = _batch(specs, actions, friction)
+    skip_world = W.cached_world(world.layout, dataclasses.replace(world.physics, skip_contact_free=True))
+    counted = warp_engine.make_push(warp_engine.WarpSettings(count_pushes=True))
+    plain = warp_engine.make_push(warp_engine.WarpSettings(compact=False))
+    run = lambda push: jax.device_get(jax.jit(jax.vmap(functools.partial(push, skip_world)))(*args))
+    (new, info), (ref, ref_info) = run(counted), run(plain)
+    for a, b in zip(jax.tree.leaves((new, info)), jax.tree.leaves((ref, ref_info))):
+        np.testing.assert_allclose(a, b, atol=1e-6)
+    needed = int(np.sum(~np.asarray(info.path_blocked) & np.asarray(info.contact | ~info.valid)))
+    assert info.path_blocked[0] and counted.num_offered == len(specs)
+    sizes = counted.simulator(skip_world).call_sizes(len(specs))
+    assert counted.num_simulated == min(size for size in sizes if size >= counted.simulator(skip_world).num_needed)
+    assert needed <= counted.simulator(skip_world).num_needed < len(specs)
+    with pytest.raises(AttributeError, match="count_pushes"):
+        plain.num_simulated

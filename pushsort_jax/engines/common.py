@@ -15,8 +15,9 @@ same way for all of them. Path checking and the action geometry live in `world`.
 * `contact_free`, `contact_free_result`: which pushes `PhysicsConfig.skip_contact_free`
   answers without simulation, and that answer.
 * `finish_push`: wrap yaw, judge validity, keep blocked pushes unsimulated.
-* `host_simulate`: the callback (``buffer_callback``) through which the host engines (MuJoCo C, Box2D)
-  simulate a push, and `HOST_CORE_NDIM`, the core ranks of its arguments.
+* `host_simulate`: the callback (``buffer_callback`` on the CPU, ``pure_callback`` on a GPU) through
+  which the host engines (MuJoCo C, Box2D) simulate a push, and `HOST_CORE_NDIM`, the core ranks of
+  its arguments.
 """
 
 from __future__ import annotations
@@ -170,8 +171,9 @@ HOST_CORE_NDIM = (2, 2, 1, 2, 1, 1, 0)
 end [3], skip []. Everything in front of them is batch axes."""
 
 
-def host_simulate(host_fn, world: World, arrays, state: WorldState, end: jax.Array, skip: jax.Array):
-    """One push simulated on the host by ``host_fn`` through ``jax.pure_callback``.
+def host_simulate(host_fn, world: World, arrays, state: WorldState, end: jax.Array, skip: jax.Array,
+                  transfer: str | None = None):
+    """One push simulated on the host by ``host_fn`` through a host callback.
 
     ``vmap_method="expand_dims"``: under ``jax.vmap`` (and a vmap of vmaps: trials x K leaves)
     the whole batch is ONE host call. ``host_fn`` gets the arguments of `HOST_CORE_NDIM`, each
@@ -183,18 +185,35 @@ def host_simulate(host_fn, world: World, arrays, state: WorldState, end: jax.Arr
     result of a callback costs the CPU runtime about 0.05 ms a call, 7 + 4 of them about
     0.5 ms, and a search makes one call per wave and rollout step (252 an action at Table I's
     setting). All the values are float32 already, and the flags 0 or 1, so packing is exact.
-    The callback is JAX's ``buffer_callback`` (XLA's FFI: the host reads the operand's buffer and
-    writes the result into XLA's), not ``jax.pure_callback``, which wraps every operand in a
-    ``jax.Array`` (``device_put``) before the host function sees it: 8 against about 250 µs a call
-    on 2 CPU cores (benchmarks/callback_overhead.py), the same values.
+
+    ``transfer`` picks the callback; None lets the platform the program is compiled for pick
+    (``jax.lax.platform_dependent``), so the host engines run wherever JAX's default device is:
+      * ``"buffer"`` (on the CPU): JAX's ``buffer_callback`` (XLA's FFI: the host reads the
+        operand's buffer and writes the result into XLA's), 8 against about 250 µs a call for
+        ``jax.pure_callback`` on 2 CPU cores (benchmarks/callback_overhead.py), the same values.
+        It can only read host buffers: on a GPU its operands are device memory.
+      * ``"pure"`` (on a GPU or any other device): ``jax.pure_callback``, which copies the
+        operand to the host and the result back to the device.
     """
     n = world.num_objects
     m = arrays.obstacle_poses.shape[0]
     f32 = lambda x: jnp.asarray(x, jnp.float32).reshape(-1)
     packed = jnp.concatenate([f32(arrays.obstacle_poses), f32(arrays.obstacle_half_extents), f32(arrays.friction_scale),
                               f32(state.object_poses), f32(state.pusher_pose), f32(end), f32(skip)])
-    out = buffer_callback(functools.partial(_host_packed_into, host_fn, m, n),
-                          jax.ShapeDtypeStruct((3 * (1 + n) + 3,), jnp.float32), vmap_method="expand_dims")(packed)
+    result = jax.ShapeDtypeStruct((3 * (1 + n) + 3,), jnp.float32)
+
+    def through_buffers(p):
+        return buffer_callback(functools.partial(_host_packed_into, host_fn, m, n), result, vmap_method="expand_dims")(p)
+
+    def through_copies(p):
+        return jax.pure_callback(functools.partial(_host_packed, host_fn, m, n), result, p, vmap_method="expand_dims")
+
+    if transfer is None:
+        out = jax.lax.platform_dependent(packed, cpu=through_buffers, default=through_copies)
+    elif transfer in ("buffer", "pure"):
+        out = (through_buffers if transfer == "buffer" else through_copies)(packed)
+    else:
+        raise ValueError(f"transfer: expected None, 'buffer' or 'pure', got {transfer!r}")
     poses = out[:3 * (1 + n)].reshape(1 + n, 3)
     return poses, out[3 * (1 + n)] > 0.5, out[3 * (1 + n) + 1], out[3 * (1 + n) + 2]
 

@@ -5,6 +5,10 @@ ONE instance; callers vmap it. Path checking, the target pose and validity
 (`common.finish_push`) stay in JAX; the simulation of the push goes to MuJoCo Warp through
 ``mjx.step`` with ``impl="warp"``, an XLA FFI call that steps every world of a batch at once.
 
+Compaction (``WarpSettings.compact``, on by default): only the pushes that need physics go to
+MuJoCo Warp, gathered into a call of one of a few fixed sizes; blocked pushes and, with
+``physics.skip_contact_free``, contact-free ones are answered without it, as on the C engine.
+
 Batching: MuJoCo Warp's contact buffer is shared by all worlds of a call and must be sized
 for the whole batch (``naconmax``), so the simulation needs to know the batch size. It is a
 ``jax.custom_batching.custom_vmap`` function of arrays with a leading batch axis: under
@@ -73,13 +77,59 @@ class WarpSettings:
         tendon's friction row, the weld and 4 pyramidal rows per contact slot.
       graph_mode: Warp's ``JaxCallableGraphMode`` name ("JAX", "WARP", "WARP_STAGED",
         "WARP_STAGED_EX", "NONE"); None picks MJX's default for the device.
+      compact: simulate only the pushes that need physics: not those whose path is blocked
+        (their result is the state they started from) nor, with ``physics.skip_contact_free``,
+        those answered without contact (`common.contact_free`). The batch's needed pushes are
+        gathered to the front and simulated in ONE call of the smallest of ``buckets`` sizes
+        that holds them (``B/buckets, 2B/buckets, ..., B``: one compiled call per size). The
+        answers are those of simulating every push, since the others' results are discarded.
+        False simulates every push of the batch (the engine before compaction).
+      buckets: how many call sizes compaction chooses from (more: less padding, more compiled
+        calls).
+      count_pushes: count the pushes simulated (`WarpEngine.num_simulated`, `num_offered`) through a
+        host callback per call, for benchmarks; it costs a device-to-host copy per call.
     """
 
     contacts_per_world: int | None = None
     constraints_per_world: int | None = None
     graph_mode: str | None = None
+    compact: bool = True
+    buckets: int = 8
+    count_pushes: bool = False
+
+    @classmethod
+    def parse(cls, text: str) -> "WarpSettings":
+        """Settings from ``"field=value,..."`` (``""`` or ``"default"``: the defaults), e.g.
+        ``"compact=false"`` or ``"buckets=4,graph_mode=WARP"``; one clear error per bad field."""
+        text = text.strip()
+        if text in ("", "default"):
+            return cls()
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        values = {}
+        for item in text.split(","):
+            name, sep, value = item.partition("=")
+            name, value = name.strip(), value.strip()
+            if not sep or name not in fields:
+                raise ValueError(f"warp settings {text!r}: {item!r} is not FIELD=VALUE of {sorted(fields)}")
+            if name in ("compact", "count_pushes"):
+                if value.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(f"warp settings: {name} takes true or false, got {value!r}")
+                values[name] = value.lower() in ("true", "1")
+            elif name == "graph_mode":
+                values[name] = None if value == "default" else value
+            else:
+                try:
+                    values[name] = None if value.lower() == "none" else int(value)
+                except ValueError:
+                    raise ValueError(f"warp settings: {name} takes an integer, got {value!r}") from None
+        return cls(**values)
 
     def __post_init__(self):
+        if not isinstance(self.buckets, int) or isinstance(self.buckets, bool) or self.buckets < 1:
+            raise ValueError(f"buckets: must be a positive int, got {self.buckets!r}")
+        for name in ("compact", "count_pushes"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name}: must be True or False, got {getattr(self, name)!r}")
         for name in ("contacts_per_world", "constraints_per_world"):
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or v < 1):
@@ -137,7 +187,10 @@ class Simulator:
         self.fractions = common.substep_fractions(world.physics)  # numpy: a constant of every trace
         self._templates: dict[int, dict] = {}
         self._lock = threading.Lock()
-        self.num_calls = 0  # traced batched simulations (one per compiled batch shape)
+        self.num_calls = 0  # traced batched simulations (one per compiled batch shape and call size)
+        # With settings.count_pushes: pushes offered to, needed by and simulated in the calls so far
+        # (simulated counts a compacted call's padding too).
+        self.num_offered = self.num_needed = self.num_simulated = 0
 
     # ------------------------------------------------------------------------------------
     # Data
@@ -215,7 +268,61 @@ class Simulator:
     # ------------------------------------------------------------------------------------
     # Simulation
 
-    def simulate(self, obstacle_poses, obstacle_half_extents, friction_scale, object_poses, start, end):
+    def call_sizes(self, batch: int) -> list[int]:
+        """The world counts a compacted call of ``batch`` pushes may simulate (`WarpSettings.compact`)."""
+        buckets = self.settings.buckets
+        return sorted({max(1, -(-batch * j // buckets)) for j in range(1, buckets + 1)})
+
+    def simulate(self, obstacle_poses, obstacle_half_extents, friction_scale, object_poses, start, end, needed):
+        """`simulate_all` for the pushes marked ``needed [B]`` (`WarpSettings.compact`).
+
+        The needed pushes are moved to the front (a stable sort, so their order is kept) and the
+        smallest call size that holds them runs (``lax.switch``: one branch per size, and one that
+        simulates nothing); the rest come back as they went in: the pusher where it started, the
+        objects unmoved, no contact, no penetration, at rest, no overflow. Their callers discard
+        those answers (blocked pushes) or overwrite them (`common.contact_free_result`).
+        """
+        args = (obstacle_poses, obstacle_half_extents, friction_scale, object_poses, start, end)
+        batch = object_poses.shape[0]
+        needed = jnp.asarray(needed, bool).reshape(batch)
+        if not self.settings.compact:
+            self._count(needed, batch)
+            return self.simulate_all(*args)
+        unmoved = (jnp.concatenate([start[:, None], object_poses], 1), jnp.zeros(batch, bool), jnp.zeros(batch),
+                   jnp.zeros(batch), jnp.zeros(batch, bool), jnp.zeros(batch, bool))
+        unmoved = tuple(jnp.asarray(u, o) for u, o in zip(unmoved, (jnp.float32, bool, jnp.float32, jnp.float32,
+                                                                    bool, bool)))
+        order = jnp.argsort(~needed, stable=True)  # the needed pushes first
+        count = jnp.sum(needed)
+        sizes = self.call_sizes(batch)
+
+        def none(operands):
+            return unmoved
+
+        def of_size(size):
+            def run(operands):
+                take = order[:size]
+                out = self.simulate_all(*(a[take] for a in operands))
+                keep = needed[take]  # the call's padding (pushes not needed) keeps its unmoved answer
+                return tuple(u.at[take].set(jnp.where(keep.reshape((-1,) + (1,) * (o.ndim - 1)), o, u[take]))
+                             for u, o in zip(unmoved, out))
+            return run
+
+        index = jnp.where(count == 0, 0, 1 + jnp.searchsorted(jnp.asarray(sizes), count, side="left"))
+        self._count(needed, jnp.where(count == 0, 0, jnp.asarray(sizes)[jnp.maximum(index - 1, 0)]))
+        return jax.lax.switch(index, [none] + [of_size(size) for size in sizes], args)
+
+    def _count(self, needed, simulated):
+        if self.settings.count_pushes:
+            jax.debug.callback(self._record, jnp.sum(needed), simulated, needed.shape[0])
+
+    def _record(self, needed, simulated, offered):
+        with self._lock:
+            self.num_needed += int(needed)
+            self.num_simulated += int(simulated)
+            self.num_offered += int(offered)
+
+    def simulate_all(self, obstacle_poses, obstacle_half_extents, friction_scale, object_poses, start, end):
         """Step B pushes in MuJoCo Warp, one ``mjx.step`` per substep over all B worlds.
 
         Args (leading batch axis B): obstacle poses ``[B, M, 3]`` and half extents
@@ -301,6 +408,24 @@ class WarpEngine:
     def simulator(self, world: World) -> Simulator:
         return self._entry(world)[0]
 
+    @property
+    def num_simulated(self) -> int:
+        """Pushes simulated so far over every world, a compacted call's padding included.
+
+        Only with ``WarpSettings.count_pushes`` (otherwise an AttributeError, so that
+        ``hasattr(push, "num_simulated")`` tells whether this engine counts, as the host engines do)."""
+        return self._counted("num_simulated")
+
+    @property
+    def num_offered(self) -> int:
+        """Pushes the engine was asked for so far (``WarpSettings.count_pushes`` only)."""
+        return self._counted("num_offered")
+
+    def _counted(self, name: str) -> int:
+        if not self.settings.count_pushes:
+            raise AttributeError(f"{name}: this Warp engine does not count pushes (WarpSettings(count_pushes=True) does)")
+        return sum(getattr(sim, name) for sim, _ in list(self._simulators.values()))
+
     def _entry(self, world: World):
         with self._lock:
             entry = self._simulators.get(world)
@@ -320,13 +445,15 @@ class WarpEngine:
         """
         blocked = world_lib.path_blocked(world, arrays, state.pusher_pose, action)
         end = world_lib.target_pose(world, state.pusher_pose, action)
+        free = common.contact_free(world, state, end, blocked)
         _, call = self._entry(world)
         f32 = lambda x: jnp.asarray(x, jnp.float32)[None]
+        needed = (~blocked & ~jnp.asarray(free, bool))[None]
         out = call(f32(arrays.obstacle_poses), f32(arrays.obstacle_half_extents), f32(arrays.friction_scale),
-                   f32(state.object_poses), f32(state.pusher_pose), f32(end))
+                   f32(state.object_poses), f32(state.pusher_pose), f32(end), needed)
         poses, touched, penetration, speed, overflow, solver_limit = (o[0] for o in out)
-        # A batched engine simulates contact-free pushes anyway; skip_contact_free only sets their answer.
-        free = common.contact_free(world, state, end, blocked)
+        # Compaction leaves blocked and contact-free pushes out of the call (settings.compact); without
+        # it they are simulated anyway. Either way a contact-free push gets the answer skip_contact_free sets.
         poses, touched, penetration, speed = common.contact_free_result(free, state, end, poses, touched,
                                                                         penetration, speed)
         simulated = ~jnp.asarray(free, bool)

@@ -26,9 +26,14 @@ def inflight_path(out_dir: str, task: str, method: str) -> str:
 
 
 def _save_inflight(path: str, meta: dict, index: np.ndarray, host: episode_lib.EpisodeState) -> None:
-    """This process's lanes (`_local_lanes`) and the lanes' bookkeeping, written atomically."""
+    """This process's lanes (`_local_lanes`) and the lanes' bookkeeping, written atomically.
+
+    Compressed: a lane's trajectory arrays hold ``max_steps`` rows of which an episode fills tens,
+    so a 64-lane checkpoint of 20 cubes at 1,000 steps is 20 MB raw and about 1 MB compressed,
+    small enough to copy to another machine after every segment (a preemptible GPU's run goes on
+    there from its out folder)."""
     arrays = {f"leaf{i}": x for i, x in enumerate(jax.tree.leaves(host))}
-    files.write_npz(path, meta=np.asarray(json.dumps(meta)), index=index, **arrays)
+    files.write_npz(path, compress=True, meta=np.asarray(json.dumps(meta)), index=index, **arrays)
 
 
 def read_inflight(path: str) -> tuple[dict, dict[str, np.ndarray]]:
