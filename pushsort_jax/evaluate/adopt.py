@@ -31,7 +31,11 @@ from pushsort_jax.experiment import Experiment, _policy_file_hashes, recorded_di
 def cell_key(task: dict, method: dict, physics: dict, engine: str, weights: str | None) -> str:
     """sha256 (16 hex digits) of what makes a cell's trials: ``task`` and ``method`` as
     `to_jsonable` writes them (names and the task's own physics left out), the ``physics`` the
-    task runs in, the resolved ``engine`` and the sha256 of the method's policy file (None: none)."""
+    task runs in, the resolved ``engine`` and the sha256 of the method's policy file (None: none).
+
+    Not the batch size: a seed run at another batch shape is adopted, though it is the same
+    trial only at the same shape; each line records its ``batch_size`` and the summary names
+    adopted trials of another shape (`adopted_sources`)."""
     task = {k: v for k, v in task.items() if k not in ("name", "physics")}
     method = {k: v for k, v in method.items() if k != "name"}
     return short_hash(dict(task=task, method=method, physics=physics, engine=engine, policy_weights=weights))
@@ -144,14 +148,17 @@ def adopt(exp: Experiment, out_dir: str, sources, *, trials: int | None = None, 
             lock.release()
 
 
-def adopted_sources(rows: list[dict]) -> dict[tuple[str, str], dict[tuple[str, str, str], int]]:
-    """``{(task, method): {(source folder, its config, its method): trials}}`` of the adopted lines."""
+def adopted_sources(rows: list[dict]) -> dict[tuple[str, str], dict[tuple[str, str, str, int | None], int]]:
+    """``{(task, method): {(source folder, its config, its method, batch size): trials}}`` of the
+    adopted lines. The batch size is the one the trials ran at (None: a line older than its record).
+    `cell_key` leaves it out, so trials of another batch shape are adopted; but a seed is the
+    same trial only at the same batch shape (the vmapped programs differ), which the summary says."""
     out: dict = {}
     for r in rows:
         a = r.get("adopted_from")
         if a:
             cell = out.setdefault((r["task"], r["method"]), {})
-            src = (a["out"], a["config"], a["method"])
+            src = (a["out"], a["config"], a["method"], r.get("batch_size"))
             cell[src] = cell.get(src, 0) + 1
     return out
 

@@ -140,14 +140,17 @@ def _meta_of(out_dir: str) -> dict:
         return json.load(f)
 
 
-def _results_of(out_dir: str) -> tuple[dict, list[dict], int]:
+def _results_of(out_dir: str) -> tuple[dict, list[dict], int, int]:
     """``OUT/experiment.json`` ({} if none), the trial lines of its config hash (deduplicated,
-    `_dedupe`) and the number of duplicate lines left out."""
+    `_dedupe`), the number of duplicate lines left out and the number of lines of other config
+    hashes left out."""
     meta = _meta_of(out_dir)
     rows = _all_lines(out_dir)
+    other = 0
     if "config_hash" in meta:
-        rows = [r for r in rows if r.get("config_hash") == meta["config_hash"]]
-    return (meta, *_dedupe(rows))
+        kept = [r for r in rows if r.get("config_hash") == meta["config_hash"]]
+        rows, other = kept, len(rows) - len(kept)
+    return (meta, *_dedupe(rows), other)
 
 
 def _cell_stats(cell: list[dict]) -> dict:

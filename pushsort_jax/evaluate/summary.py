@@ -11,7 +11,7 @@ import numpy as np
 from pushsort_jax import files
 from pushsort_jax.evaluate.adopt import adopted_sources
 from pushsort_jax.evaluate.results import _cell_stats, _meta_of, _results_of, cell_wall_time, load_cell_runs
-from pushsort_jax.evaluate.trap import trap_study
+from pushsort_jax.evaluate.trap import PAPER_NU, departures, trap_on_stats, trap_study
 from pushsort_jax.experiment import Experiment
 
 
@@ -20,13 +20,20 @@ WIDE_METHODS = 8
 
 SUMMARY_COLUMNS = ("task", "method", "trials", "success_rate", "steps_mean", "steps_sem",
                    "paper_success_rate", "paper_steps_mean", "wall_seconds", "wall_trials",
-                   "planning_seconds_per_action")
+                   "planning_seconds_per_action", "departures", "trap_on_success_rate", "trap_on_steps_mean",
+                   "trap_on_steps_sem")
+"""``departures``: how the cell's method was not run as the paper ran it (`trap.departures`,
+joined by "; "; empty: as the paper ran it); ``trap_on_*``: a trap-off cell's trials with
+IsTrapped's test on at the paper's nu 0.05, applied afterwards (`trap.trap_on_stats`)."""
 
 
 def summarize(exp: Experiment, out_dir: str, rows: list[dict] | None = None) -> list[dict]:
     """Per cell: trials, success rate, mean +- s.e.m. of steps over successes, paper numbers,
     and the wall seconds of the recorded runs with the trials they finished (`cell_wall_time`;
-    None where no run recorded one, e.g. results older than the record).
+    None where no run recorded one, e.g. results older than the record); ``departures``, how the
+    cell was not run as the paper ran it (`trap.departures`), and for a trap-off cell
+    ``trap_on_success_rate`` / ``trap_on_steps_mean`` / ``trap_on_steps_sem``, its trials with
+    the test on at the paper's nu (`trap.trap_on_stats`; None where not applicable).
 
     ``rows``: the lines to summarize (default: ``out_dir``'s, of its config hash)."""
     meta, rows = _results_of(out_dir)[:2] if rows is None else (_meta_of(out_dir), rows)
@@ -35,6 +42,7 @@ def summarize(exp: Experiment, out_dir: str, rows: list[dict] | None = None) -> 
     for task, method in exp.cells():
         cell = [r for r in rows if r["task"] == task.name and r["method"] == method.name]
         paper = exp.paper.get((task.name, method.name))
+        trap_on = None if method.planner.trap_test else trap_on_stats(cell, PAPER_NU)
         table.append(dict(
             task=task.name, method=method.name, **_cell_stats(cell),
             paper_success_rate=paper.success_rate if paper else None,
@@ -43,8 +51,33 @@ def summarize(exp: Experiment, out_dir: str, rows: list[dict] | None = None) -> 
             planning_seconds_per_action=float(np.mean([r["planning_seconds_per_action"] for r in cell])) if cell else None,
             devices=sorted({_device_label(r) for r in cell}),
             **dict(zip(("wall_seconds", "wall_trials"), cell_wall_time(runs, task.name, method.name) or (None, None))),
+            departures=list(departures(method)),
+            **{f"trap_on_{k}": trap_on[k] if trap_on else None for k in ("success_rate", "steps_mean", "steps_sem")},
         ))
     return table
+
+
+def paper_marks(table: list[dict]) -> tuple[dict[tuple[str, str], str], list[str]]:
+    """``({(task, method): mark}, footnotes)`` for the cells of ``table`` (`summarize`'s rows)
+    that ran trials but not as the paper ran them (``departures``): one letter per distinct set
+    of departures, and, for a trap-off cell, its success and steps with the test on at the
+    paper's nu. summary.md, summary.png and notebooks/04_results.ipynb show these."""
+    letters: dict[tuple[str, ...], str] = {}
+    marks = {}
+    for r in table:
+        if not r["trials"] or not r.get("departures"):
+            continue
+        letter = letters.setdefault(tuple(r["departures"]), chr(ord("a") + len(letters)))
+        mark = f"[{letter}"
+        if r.get("trap_on_success_rate") is not None:
+            mark += (f"; with nu {PAPER_NU:g}: **{_pct(r['trap_on_success_rate'])}** "
+                     f"{_steps(r['trap_on_steps_mean'], r['trap_on_steps_sem'])}")
+        marks[(r["task"], r["method"])] = mark + "]"
+    notes = [f"[{letter}] Not run as the paper ran it: {'; '.join(d)}." for d, letter in letters.items()]
+    if any(r.get("trap_on_success_rate") is not None for r in table if (r["task"], r["method"]) in marks):
+        notes.append(f"\"with nu {PAPER_NU:g}\": the same trials with IsTrapped's test applied afterwards at the "
+                     "paper's nu (`evaluate.with_trap_test`; exact: a trial is the same until the test fires).")
+    return marks, notes
 
 
 def _device_label(row: dict) -> str:
@@ -65,19 +98,21 @@ def _steps(mean, sem):
 def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None) -> dict[str, str]:
     """summary.md (the paper's layout, ours beside the paper's), summary.csv and summary.png.
 
-    summary.md says how many duplicate trial lines it ignored, if any (`results._dedupe`).
+    summary.md says how many duplicate trial lines it ignored, if any (`results._dedupe`), and
+    how many lines of other config hashes it left out; it marks the cells not run as the paper
+    ran them (`paper_marks`), as summary.png does.
 
     Returns the paths written; without matplotlib there is no png (said on stderr)."""
     import csv
 
-    meta, rows, duplicates = _results_of(out_dir)
+    meta, rows, duplicates, other = _results_of(out_dir)
     table = summarize(exp, out_dir, rows) if table is None else table
     paths = {k: os.path.join(out_dir, f"summary.{k}") for k in ("md", "csv", "png")}
     with files.atomic_open(paths["csv"], "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(SUMMARY_COLUMNS)
         for r in table:
-            w.writerow(["" if r[c] is None else r[c] for c in SUMMARY_COLUMNS])
+            w.writerow(["; ".join(r[c]) if c == "departures" else "" if r[c] is None else r[c] for c in SUMMARY_COLUMNS])
 
     devices = sorted({_device_label(r) for r in rows})
     lines = [f"# {exp.name}: {exp.description}", "",
@@ -89,19 +124,29 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
         lines += [f"{duplicates} duplicate result line{'s' if duplicates > 1 else ''} found and ignored "
                   "(trials written more than once, by two runs on this folder at once); the first line of "
                   "each trial counts.", ""]
+    if other:  # e.g. lines appended by a run of an earlier config to this folder
+        lines += [f"{other} result line{'s' if other > 1 else ''} of other config hashes than "
+                  f"{meta.get('config_hash')} found and left out.", ""]
     adopted = adopted_sources(rows)
     if adopted:  # `evaluate.adopt`: the same cell, run by another folder's config
+        own = sorted({r["batch_size"] for r in rows if not r.get("adopted_from") and r.get("batch_size")})
+        shape = own or [exp.batch_size]
         lines += ["Trials adopted from other folders (`pushsort eval --adopt`: the same task, method, physics and "
-                  "engine, run under another config):",
-                  *[f"- {task} | {method}: " + "; ".join(f"{n} trials of {out} ({config}: {src})"
-                                                       for (out, config, src), n in sources.items())
+                  "engine, run under another config). A seed is the same trial only at the same batch shape; "
+                  f"this folder's own trials ran at batch {', '.join(map(str, shape))}{'' if own else ' (the config)'}:",
+                  *[f"- {task} | {method}: " + "; ".join(f"{n} trials of {out} ({config}: {src}), "
+                                                       + _batch_note(batch, shape)
+                                                       for (out, config, src, batch), n in sources.items())
                     for (task, method), sources in adopted.items()], ""]
     methods = [m.name for m in exp.methods]
     by = {(r["task"], r["method"]): r for r in table}
+    marks, notes = paper_marks(table)
     if len(methods) > WIDE_METHODS:
-        lines += _long_table(exp, by)
+        lines += _long_table(exp, by, marks)
     else:
-        lines += _wide_table(exp, by)
+        lines += _wide_table(exp, by, marks)
+    if notes:
+        lines += ["", *notes]
     failures = [f"- {r['task']} | {r['method']}: " + ", ".join(f"{k} {v}" for k, v in r["failures"].items())
                 for r in table if r["failures"]]
     if failures:
@@ -138,7 +183,16 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
     return paths
 
 
-def _wide_table(exp: Experiment, by: dict) -> list[str]:
+def _batch_note(batch: int | None, shape: list[int]) -> str:
+    """How adopted trials' batch size compares with this folder's (``shape``)."""
+    if batch is None:
+        return "batch size not recorded (lines older than the record): the same trials here or not is unknown"
+    if batch in shape:
+        return f"batch {batch}"
+    return f"batch {batch}, ANOTHER batch shape: its seeds are not the trials this folder would run"
+
+
+def _wide_table(exp: Experiment, by: dict, marks: dict) -> list[str]:
     """The paper's layout: a row per task, a column per method."""
     methods = [m.name for m in exp.methods]
     lines = ["| task | " + " | ".join(methods) + " |", "|---|" + "---|" * len(methods)]
@@ -152,6 +206,8 @@ def _wide_table(exp: Experiment, by: dict) -> list[str]:
                                           if r["paper_success_rate"] is not None else ""))
                 continue
             ours = f"**{_pct(r['success_rate'])}** {_steps(r['steps_mean'], r['steps_sem'])}"
+            if (task.name, m) in marks:
+                ours += " " + marks[(task.name, m)]
             paper = (f" (paper **{_pct(r['paper_success_rate'])}** {_steps(r['paper_steps_mean'], r['paper_steps_sem'])})"
                      if r["paper_success_rate"] is not None else "")
             count = f", {'only ' if r['trials'] < 100 else ''}{r['trials']} trials"
@@ -160,7 +216,7 @@ def _wide_table(exp: Experiment, by: dict) -> list[str]:
     return lines
 
 
-def _long_table(exp: Experiment, by: dict) -> list[str]:
+def _long_table(exp: Experiment, by: dict, marks: dict) -> list[str]:
     """A row per cell, for sweeps of many methods (more than `WIDE_METHODS`): success, steps,
     planning seconds per action of a batch, trials."""
     lines = ["| task | method | success | steps | s per action of a batch | trials |", "|---|---|---|---|---|---|"]
@@ -171,7 +227,8 @@ def _long_table(exp: Experiment, by: dict) -> list[str]:
                 lines.append(f"| {task.name} | {m.name} | not run | | | 0 |")
                 continue
             seconds = r["planning_seconds_per_action"]
-            lines.append(f"| {task.name} | {m.name} | **{_pct(r['success_rate'])}** | "
+            mark = " " + marks[(task.name, m.name)] if (task.name, m.name) in marks else ""
+            lines.append(f"| {task.name} | {m.name} | **{_pct(r['success_rate'])}**{mark} | "
                          f"{_steps(r['steps_mean'], r['steps_sem'])} | {seconds:.2f} | {r['trials']} |")
     return lines
 
@@ -179,7 +236,9 @@ def _long_table(exp: Experiment, by: dict) -> list[str]:
 def plot_summary(exp: Experiment, table: list[dict], path: str, columns: int = 3) -> None:
     """One small panel per task, like the paper's Figs. 5-7: success rate above, steps of the
     successful trials below, one bar per method with its trial count, the paper's numbers as
-    black marks. ``columns`` tasks per row; about 1600 px wide at 3."""
+    black marks. A cell not run as the paper ran it (`paper_marks`) has a hatched bar and its
+    letter; a trap-off one also a white diamond at its success and steps with the test on at
+    the paper's nu. ``columns`` tasks per row; about 1600 px wide at 3."""
     from pushsort_jax.show import figure
 
     methods = [m.name for m in exp.methods]
@@ -193,6 +252,7 @@ def plot_summary(exp: Experiment, table: list[dict], path: str, columns: int = 3
     cells = body.subfigures(rows, columns, squeeze=False).ravel()
     colors = [f"C{j % 10}" for j in range(len(methods))]
     x = np.arange(len(methods))
+    marks, _ = paper_marks(table)
     steps_max = max([r[k] or 0 for r in table for k in ("steps_mean", "paper_steps_mean")] + [1.0])
     for cell, task in zip(cells, tasks):
         top, bottom = cell.subplots(2, 1, sharex=True, gridspec_kw=dict(hspace=0.08))
@@ -202,8 +262,14 @@ def plot_summary(exp: Experiment, table: list[dict], path: str, columns: int = 3
         rate = [100 * (r["success_rate"] or 0) for r in rs]
         steps = [r["steps_mean"] or 0 for r in rs]
         sem = [r["steps_sem"] or 0 for r in rs]
-        top.bar(x, rate, 0.7, color=colors)
-        bottom.bar(x, steps, 0.7, yerr=sem, color=colors, capsize=2)
+        hatch = ["//" if (task, m) in marks else None for m in methods]
+        for bars in (top.bar(x, rate, 0.7, color=colors), bottom.bar(x, steps, 0.7, yerr=sem, color=colors, capsize=2)):
+            for bar, h in zip(bars, hatch):
+                bar.set_hatch(h)
+        for ax, key, scale in ((top, "trap_on_success_rate", 100), (bottom, "trap_on_steps_mean", 1)):
+            pts = [(j, r[key] * scale) for j, r in enumerate(rs) if (task, methods[j]) in marks and r.get(key) is not None]
+            if pts:
+                ax.scatter(*zip(*pts), marker="D", s=30, color="white", edgecolors="black", zorder=4)
         for ax, key, scale in ((top, "paper_success_rate", 100), (bottom, "paper_steps_mean", 1)):
             pts = [(j, r[key] * scale) for j, r in enumerate(rs) if r[key] is not None]
             if pts:
@@ -211,6 +277,8 @@ def plot_summary(exp: Experiment, table: list[dict], path: str, columns: int = 3
         for j, r in enumerate(rs):
             # The trial count on every bar: a cell of 4 trials must not read like one of 100.
             label = f"n={r['trials']}" if ran[j] else "not run"
+            if (task, methods[j]) in marks:
+                label += " " + marks[(task, methods[j])].split(";")[0].rstrip("]") + "]"
             top.text(j, 2, label, ha="center", va="bottom", fontsize=7, rotation=90,
                      color="white" if ran[j] and rate[j] > 25 else "0.45")
         top.set_ylim(0, 105)
@@ -223,5 +291,8 @@ def plot_summary(exp: Experiment, table: list[dict], path: str, columns: int = 3
             ax.tick_params(labelsize=7)
             ax.grid(axis="y", alpha=0.3)
     title = f"{exp.name}: ours (bars, n = trials) and the paper (black marks); steps over successful trials"
+    if marks:
+        title += (f"; hatched [letter]: not run as the paper ran it (summary.md's notes), white diamond: those trials "
+                  f"with IsTrapped's test at nu {PAPER_NU:g} applied afterwards")
     head.suptitle("\n".join(textwrap.wrap(title, 55 * columns)), fontsize=10 if columns == 1 else 11, y=0.5, va="center")
     files.save_figure(path, fig, dpi=110)

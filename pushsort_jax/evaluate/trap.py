@@ -3,8 +3,16 @@
 from __future__ import annotations
 
 from pushsort_jax import episode as episode_lib
+from pushsort_jax import mcts as mcts_lib
 from pushsort_jax.evaluate.results import _cell_stats, _results_of
-from pushsort_jax.experiment import Experiment
+from pushsort_jax.experiment import Experiment, Method
+
+PAPER_NU = 0.05
+"""IsTrapped's nu in every evaluation of the paper (Sec. VI-A), the test on."""
+
+PAPER_TREES = 8
+"""The paper's MCTS "with 8 threads" (Sec. VI-E), read as 8 root-parallel trees of n_max each
+(`mcts.RootParallelMCTS`, configs/algorithm1.py)."""
 
 
 def with_trap_test(row: dict, nu: float) -> dict:
@@ -21,6 +29,33 @@ def with_trap_test(row: dict, nu: float) -> dict:
                         final_reward=row["rewards"][t], improvements=row["improvements"][:t + 1],
                         rewards=row["rewards"][:t + 1])
     return row
+
+
+def departures(method: Method) -> tuple[str, ...]:
+    """How ``method``'s runs differ from the paper's way of running it, one phrase each; empty:
+    as the paper ran it. Looked at: IsTrapped's test (on, at `PAPER_NU`, for every method,
+    Sec. VI-A) and, for the MCTS methods, the trees (`PAPER_TREES`)."""
+    planner, out = method.planner, []
+    if not planner.trap_test:
+        out.append(f"IsTrapped's improvement test off (the paper's is on, nu {PAPER_NU:g})")
+    elif planner.trap_threshold != PAPER_NU:
+        out.append(f"IsTrapped's nu {planner.trap_threshold:g} (the paper's {PAPER_NU:g})")
+    search = planner.planner
+    if isinstance(search, mcts_lib.MCTSConfig):
+        out.append(f"one tree of n_max {search.max_iterations} (the paper's {PAPER_TREES} threads: "
+                   f"{PAPER_TREES} root-parallel trees, as configs/algorithm1.py runs them)")
+    elif isinstance(search, mcts_lib.RootParallelMCTS) and search.num_trees != PAPER_TREES:
+        out.append(f"{search.num_trees} root-parallel trees (the paper's {PAPER_TREES} threads: {PAPER_TREES} trees)")
+    return tuple(out)
+
+
+def trap_on_stats(cell: list[dict], nu: float = PAPER_NU) -> dict | None:
+    """Trials, success rate, steps (`results._cell_stats`) of a trap-off cell's trial lines had
+    the test been on at ``nu`` (`with_trap_test`, exact); None for no lines or lines that
+    predate the ``improvements`` field."""
+    if not cell or any("improvements" not in r for r in cell):
+        return None
+    return _cell_stats([with_trap_test(r, nu) for r in cell])
 
 
 TRAP_THRESHOLDS = (0.0, 0.01, 0.02, 0.03, 0.05)
@@ -42,6 +77,6 @@ def trap_study(exp: Experiment, out_dir: str, thresholds=TRAP_THRESHOLDS, rows: 
         if not cell:
             continue
         for nu in (None, *thresholds):
-            trials = cell if nu is None else [with_trap_test(r, nu) for r in cell]
-            out.append(dict(task=task.name, method=method.name, nu=nu, **_cell_stats(trials)))
+            out.append(dict(task=task.name, method=method.name, nu=nu,
+                            **(_cell_stats(cell) if nu is None else trap_on_stats(cell, nu))))
     return out
