@@ -239,14 +239,20 @@ def test_c_pushes_that_blow_up_are_reported_as_diverged(world, scenes):
     sim.close()
 
 
-def test_resolve_engine():
+def test_resolve_engine(monkeypatch):
     assert resolve_engine("mjx") == ("mjx", mjx.push)
     assert resolve_engine("mujoco") == ("mujoco", mujoco_c.push)
-    gpu = jax.default_backend() in ("gpu", "cuda")
-    expected = "warp" if gpu and "warp" in ENGINES and engines.availability("warp") is None else "mujoco"
-    assert resolve_engine("auto") == (expected, ENGINES[expected])
     with pytest.raises(ValueError, match="^engine: .*'auto', 'mjx', 'mujoco'"):
         resolve_engine("bullet")
+    # "auto" on each backend, whatever this machine is: a GPU gets warp (where it can run), the CPU gets mujoco.
+    warp_push = object()
+    monkeypatch.setitem(engines.ENGINES, "warp", warp_push)
+    monkeypatch.setattr(engines, "availability", lambda name: None)
+    for backend in ("gpu", "cuda"):
+        monkeypatch.setattr(jax, "default_backend", lambda backend=backend: backend)
+        assert resolve_engine("auto") == ("warp", warp_push)
+    monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+    assert resolve_engine("auto") == ("mujoco", mujoco_c.push)
 
 
 def test_an_unavailable_engine_is_refused_in_one_line(monkeypatch):

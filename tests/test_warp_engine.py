@@ -219,3 +219,37 @@ def test_a_skip_contact_free_world_is_answered_without_its_contact_free_pushes(w
     np.testing.assert_array_equal(new.object_poses[rest], plain.object_poses[rest])
     for field in ("contact", "valid", "path_blocked"):
         np.testing.assert_array_equal(getattr(info, field)[rest], getattr(plain_info, field)[rest], err_msg=field)
+
+
+WORST_20_CUBE_SEED = 87
+"""benchmarks/results/warp_fidelity_cpu.txt's worst of 128 aimed pushes on 20 cubes: scene 87
+(`scene.sample_aimed_scenes`, seed 87), where Warp ends 18.08 mm from MuJoCo C."""
+WORST_20_CUBE_TOL = 0.020  # metres: that benchmark's measured 18.08 mm, rounded up
+
+
+@pytest.fixture(scope="module")
+def worst_20_cubes():
+    """Warp's and C's object positions ``[N, 2]`` after the aimed push of that scene (one push of
+    a 20-cube world: its own compile, but a single world of 28 substeps)."""
+    (spec,) = S.sample_aimed_scenes(S.SceneDistribution(num_objects=20, num_classes=2), 1,
+                                    first_seed=WORST_20_CUBE_SEED)
+    world = P.make_world(spec)
+    args = P.scene_arrays(spec), P.initial_state(spec), jnp.asarray(0, jnp.int32)
+    out = {}
+    for name, push in (("warp", warp_engine.push), ("c", mujoco_c.push)):
+        new, info = jax.device_get(jax.jit(functools.partial(push, world))(*args))
+        assert bool(info.valid) and not bool(info.overflow)
+        out[name] = np.asarray(new.object_poses)[:, :2]
+    return out["warp"], out["c"]
+
+
+def test_warp_agrees_with_c_on_the_worst_20_cube_push_within_its_stated_tolerance(worst_20_cubes):
+    warp, c = worst_20_cubes
+    assert np.abs(warp - c).max() < WORST_20_CUBE_TOL, np.abs(warp - c).max()
+
+
+@pytest.mark.xfail(strict=True, reason="known: 20 cubes, scene 87 of benchmarks/results/warp_fidelity_cpu.txt: "
+                                       "Warp ends 18 mm from MuJoCo C, beyond the 2 mm of the 8-cube scenes")
+def test_warp_agrees_with_c_on_the_worst_20_cube_push_within_the_8_cube_tolerance(worst_20_cubes):
+    warp, c = worst_20_cubes
+    assert np.abs(warp - c).max() < FIDELITY_TOL, np.abs(warp - c).max()
