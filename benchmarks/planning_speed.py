@@ -4,9 +4,10 @@
 
 * ``search``: one MCTS call (jit, vmapped over ``--trials`` independent root states) timed
   after compilation; seconds per action = call time (all trials plan in parallel).
-* ``physics``: the same number of pushes the search makes (n_max leaves, each 1 expansion +
-  d_max rollout steps, in batches of trials x K) through the engine alone; its share of the
-  search time is what the tree bookkeeping leaves for physics.
+* ``physics``: on the host engines (MuJoCo C, Box2D), the seconds the search's own pushes took
+  in the engine's host callback, over the timed rounds; its share of the search time is what
+  the tree bookkeeping leaves for physics. Not measured (None) on the other engines: replaying
+  other pushes (random actions from the first root) misstates models that skip contact-free pushes.
 * episodes per hour for the batch: trials / (seconds per action x steps per episode), with
   the paper's 36.1 steps (Table I, Ours, 20 cubes, 2 classes) unless ``--steps`` is given.
 
@@ -69,7 +70,6 @@ substeps alone.)
 from __future__ import annotations
 
 import argparse
-import functools
 import itertools
 import os
 import time
@@ -174,9 +174,11 @@ def main():
                          f"{row['paired_ratio_quartiles'][1]:.2f}x)") if "speedup_vs_exact" in row else ""
                 share = row["simulated_share"]
                 simulated = "" if share is None else f"{100 * share:4.1f}% of pushes simulated | "
+                physics = ("" if row["physics_share"] is None else
+                           f"physics {row['physics_seconds']:8.3f} s = {100 * row['physics_share']:5.1f}% | ")
                 print(f"{engine:10s}{model} {trials:5d} trial(s) K {k:4d} n_max {n:6d}{forest}: {row['seconds_per_action']:8.3f} "
                       f"s/action (compile {row['compile_s']:.0f} s, {row['waves']} waves) | {row['trial_actions_per_s']:8.2f} "
-                      f"trial-actions/s | physics {row['physics_seconds']:8.3f} s = {100 * row['physics_share']:5.1f}% | "
+                      f"trial-actions/s | {physics}"
                       f"{simulated}"
                       f"paper 2.16 s / ours = {row['speedup_vs_paper']:6.2f}x{ratio}", flush=True)
             if args.json:
@@ -251,6 +253,27 @@ def recorded_roots(folder: str, steps: list[int], p: argparse.ArgumentParser):
     return [spec], world, roots
 
 
+def timed_callbacks(push_fn, worlds) -> list | None:
+    """The host simulators of ``worlds`` on a host engine, each timing its callback
+    (``host_seconds``, cumulative) from the next trace on; None on the other engines."""
+    if not hasattr(push_fn, "simulator"):
+        return None
+    sims = list({id(s): s for s in (push_fn.simulator(w) for w in worlds)}.values())
+    for sim in sims:
+        if "host_push" in vars(sim):
+            continue  # already timed
+
+        def host_push(*a, _inner=sim.host_push, _sim=sim, **kw):
+            t0 = time.perf_counter()
+            try:
+                return _inner(*a, **kw)
+            finally:
+                _sim.host_seconds += time.perf_counter() - t0
+
+        sim.host_seconds, sim.host_push = 0.0, host_push
+    return sims
+
+
 def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, args, trees=1) -> list[dict]:
     """One search per trial (vmapped, timed after compilation) and its pushes alone, per model.
 
@@ -270,6 +293,7 @@ def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, 
     runs = []
     for text, planner in models:
         plan_world, roll_world = E.planning_world(world, planner), E.rollout_world(world, planner)  # for the report
+        clocks = timed_callbacks(push_fn, (plan_world, roll_world))  # before the search is traced
 
         def plan(a, s, key, planner=planner):
             model = E.planner_search_model(world, a, push_fn, planner, num_classes=args.classes)
@@ -287,42 +311,36 @@ def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, 
         runs.append(dict(model=text, physics=planner.planning_physics, world=plan_world, roll_world=roll_world,
                          search=search,
                          compile_s=time.perf_counter() - t0, waves=int(np.max(np.asarray(waves))), times=[],
-                         simulated=0, calls=0))
+                         simulated=0, calls=0, clocks=clocks, host_s=0.0))
     counted = hasattr(push_fn, "num_simulated")  # the host engines count the pushes they simulate
     for r in range(args.repeats):
         round_keys = jax.random.split(jax.random.key(r + 1), trials)
         for run in runs:
             before = push_fn.num_simulated if counted else 0
+            clock_before = sum(c.host_seconds for c in run["clocks"]) if run["clocks"] else 0.0
             t0 = time.perf_counter()
             for arrays, states in roots:
                 _, _, waves = jax.block_until_ready(run["search"](arrays, states, round_keys))
                 run["calls"] += int(np.max(np.asarray(waves))) * (1 + args.depth)
             run["times"].append((time.perf_counter() - t0) / len(roots))
+            if run["clocks"]:
+                run["host_s"] += sum(c.host_seconds for c in run["clocks"]) - clock_before
             run["simulated"] += push_fn.num_simulated - before if counted else 0
-    arrays, states = roots[0]
     rows = []
     for run in runs:
         search_s = float(np.median(run["times"]))
         # Pushes simulated per push the search asked for (blocked and skipped contact-free ones are not).
         simulated_share = run["simulated"] / (run["calls"] * trials * trees * k) if counted else None
-        # Physics alone: as many batched push calls as the search made, each trials x trees x K wide:
-        # per wave one in the planning world (expansions) and d_max in the rollouts' world.
-        lanes = jax.tree.map(lambda x: jnp.repeat(x, k * trees, axis=0), (arrays, states))
-        actions = jnp.asarray(np.random.default_rng(0).integers(0, P.NUM_ACTIONS, trials * trees * k), jnp.int32)
-        physics_s = 0.0
-        for in_world, per_wave in ((run["world"], 1), (run["roll_world"], args.depth)):
-            pushes = jax.jit(jax.vmap(functools.partial(push_fn, in_world)))
-            jax.block_until_ready(pushes(*lanes, actions))
-            t0 = time.perf_counter()
-            for _ in range(run["waves"] * per_wave):
-                res = pushes(*lanes, actions)
-            jax.block_until_ready(res)
-            physics_s += time.perf_counter() - t0
+        # The search's own pushes in the engine's host callback, per action (a round plans from every root
+        # once); None where the engine has no host callback to time. Not clipped: a share above 1 is a bug.
+        rounds = len(run["times"]) * len(roots)
+        physics_s = run["host_s"] / rounds if run["clocks"] else None
+        physics_share = physics_s / float(np.mean(run["times"])) if run["clocks"] else None
         rows.append(dict(engine=engine, model=run["model"], substeps=run["physics"].num_substeps,
                          rollout_substeps=run["roll_world"].physics.num_substeps,
                          timestep=run["physics"].timestep, leaves=k, iterations=iterations, trees=trees, trials=trials,
                          seconds_per_action=search_s, round_seconds=run["times"],
-                         trial_actions_per_s=trials / search_s, physics_share=min(physics_s / search_s, 1.0),
+                         trial_actions_per_s=trials / search_s, physics_share=physics_share,
                          compile_s=run["compile_s"], waves=run["waves"], physics_seconds=physics_s,
                          simulated_share=simulated_share,
                          speedup_vs_paper=PAPER_SECONDS_PER_ACTION / search_s,
