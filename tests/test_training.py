@@ -69,6 +69,18 @@ def test_image_scenes_are_valid():
     assert len(set(counts)) > 1
 
 
+def test_image_scenes_that_cannot_fit_their_packing_are_refused_naming_the_fields():
+    """30 cubes at packing 0.2 need a 0.31 m square: a 0.25 m workspace is refused, not clamped."""
+    dist = T.ImageDistribution(objects=(20, 30), workspace=(0.25, 0.25))
+    with pytest.raises(ValueError, match=r"^packing: 30 cubes \(objects \(20, 30\)\) at packing 0.2 .* workspace "
+                                         r"\(0.25, 0.25\) leaves"):
+        T.sample_image_scene(dist, jax.random.key(0))
+    from pushsort_jax.training.images import check_packing_fits
+
+    for preset in T.PRESETS.values():  # every shipped preset fits
+        check_packing_fits(preset.autoencoder.images)
+
+
 def test_autoencoder_learns_and_resumes(runs):
     first, second = runs.ae_first, runs.ae_second
     assert (first["start_epoch"], first["epochs_done"]) == (1, 2)

@@ -25,6 +25,21 @@ def _first(ok: jax.Array) -> tuple[jax.Array, jax.Array]:
     return jnp.argmax(ok), jnp.any(ok)
 
 
+def check_packing_fits(dist: ImageDistribution) -> None:
+    """Raise ValueError unless the cubes' central square fits the workspace for every scene of
+    ``dist``: the most cubes (``objects[1]``) at the lowest packing (``packing[0]``) need a
+    square of side sqrt(n a / packing) inside the workspace less a cube's reach each side.
+    (Clamping that square instead would silently raise the packing above what was asked.)"""
+    cube, margin = scene_lib.CUBE_SIZE, scene_lib.shape_radius("cube")
+    need = math.sqrt(dist.objects[1] * cube**2 / dist.packing[0])
+    room = min(dist.workspace) - 2 * margin
+    if need > room:
+        raise ValueError(
+            f"packing: {dist.objects[1]} cubes (objects {dist.objects}) at packing {dist.packing[0]:g} "
+            f"(packing {dist.packing}) need a {need:.3f} m square, but workspace {dist.workspace} leaves "
+            f"{room:.3f} m; raise packing[0], lower objects[1] or widen the workspace")
+
+
 def sample_image_scene(dist: ImageDistribution, key: jax.Array) -> tuple[SceneArrays, WorldState]:
     """One random cube scene, padded to ``dist.objects[1]`` objects and ``dist.obstacles[1]``
     obstacles (class -1 / half extents 0 mark empty slots, which `render` skips).
@@ -41,7 +56,10 @@ def sample_image_scene(dist: ImageDistribution, key: jax.Array) -> tuple[SceneAr
     draws other scenes (counts, classes and packing vary per image; cubes only; padded to
     fixed slots for one compiled renderer) and runs jitted on the device for every batch, so
     no image is stored. Both use the one overlap test, `geometry.polygons_overlap`.
+
+    Raises ValueError where the packing cannot fit the workspace (`check_packing_fits`).
     """
+    check_packing_fits(dist)
     n_slots, m_slots = dist.objects[1], dist.obstacles[1]
     w, h = dist.workspace
     cube = scene_lib.CUBE_SIZE
@@ -54,8 +72,7 @@ def sample_image_scene(dist: ImageDistribution, key: jax.Array) -> tuple[SceneAr
     num_classes = dist.classes[0] + jnp.floor(counts[1] * (dist.classes[1] - dist.classes[0] + 1)).astype(jnp.int32)
     m = dist.obstacles[0] + jnp.floor(counts[2] * (dist.obstacles[1] - dist.obstacles[0] + 1)).astype(jnp.int32)
     packing = dist.packing[0] + counts[3] * (dist.packing[1] - dist.packing[0])
-    margin = scene_lib.shape_radius("cube")
-    side = jnp.minimum(jnp.sqrt(n * cube**2 / packing), min(w, h) - 2 * margin)
+    side = jnp.sqrt(n * cube**2 / packing)  # fits the workspace: `check_packing_fits`
     half_cube = jnp.full(2, cube / 2)
     cube_draws = jax.random.uniform(k_cubes, (n_slots, r, 3))
     obstacle_draws = jax.random.uniform(k_obstacles, (m_slots, r, 6))
