@@ -513,7 +513,8 @@ def test_a_summary_of_many_methods_has_a_row_per_cell_with_its_seconds(tmp_path,
     assert "| task | method | success | steps | s per action of a batch | trials |" in md
     cell = [r for r in rows if r["task"] == "8 objs, 2 classes"]
     seconds = np.mean([r["planning_seconds_per_action"] for r in cell])
-    assert f"| 8 objs, 2 classes | Ours | **{100 * np.mean([r['success'] for r in cell]):.0f}%** |" in md
+    # [a]: one tree where the paper's MCTS ran 8 threads (`summary.paper_marks`)
+    assert f"| 8 objs, 2 classes | Ours | **{100 * np.mean([r['success'] for r in cell]):.0f}%** [a] |" in md
     assert f"| {seconds:.2f} | 3 |" in md
     assert f"| 8 objs, 2 classes | Ours {summary_lib.WIDE_METHODS} | not run | | | 0 |" in md
     with open(tmp_path / "summary.csv") as f:

@@ -41,8 +41,8 @@ Modules:
 * `lock`     - one writer per results folder (`OutDirLock`)
 * `adopt`    - the trials of equal cells from other results folders (`adopt`, `cell_key`)
 * `progress` - the status line
-* `trap`     - the trap study (`with_trap_test`, `trap_study`)
-* `summary`  - `summarize`, summary.md / .csv / .png
+* `trap`     - the trap study (`with_trap_test`, `trap_study`), `departures` from the paper's runs
+* `summary`  - `summarize`, `paper_marks`, summary.md / .csv / .png
 """
 
 from pushsort_jax.evaluate.adopt import adopt, adopted_sources, cell_key
@@ -58,14 +58,15 @@ from pushsort_jax.evaluate.programs import (
     trial_mesh,
 )
 from pushsort_jax.evaluate.results import RESULTS_GLOB, load_results, prepare_out_dir
-from pushsort_jax.evaluate.summary import SUMMARY_COLUMNS, plot_summary, summarize, write_summary
-from pushsort_jax.evaluate.trap import TRAP_THRESHOLDS, trap_study, with_trap_test
+from pushsort_jax.evaluate.summary import SUMMARY_COLUMNS, paper_marks, plot_summary, summarize, write_summary
+from pushsort_jax.evaluate.trap import TRAP_THRESHOLDS, departures, trap_on_stats, trap_study, with_trap_test
 from pushsort_jax.evaluate.trials import batch_stats, friction_scale, method_config, run_batch
 
 __all__ = [
     "adopt",
     "adopted_sources",
     "cell_key",
+    "departures",
     "LOCK_NAME",
     "OutDirLock",
     "RESULTS_GLOB",
@@ -80,6 +81,7 @@ __all__ = [
     "inflight_path",
     "load_results",
     "method_config",
+    "paper_marks",
     "pending_trials",
     "plot_summary",
     "prepare_out_dir",
@@ -87,6 +89,7 @@ __all__ = [
     "run_batch",
     "select",
     "summarize",
+    "trap_on_stats",
     "trap_study",
     "trial_mesh",
     "with_trap_test",
