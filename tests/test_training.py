@@ -238,6 +238,24 @@ def test_learned_policy_plans_in_the_closed_loop(runs):
     assert ((q >= 0) & (q <= 1)).all() and np.isfinite(q).all()
     for b in range(len(steps)):
         assert (np.asarray(out.actions)[b, :steps[b]] >= 0).all()
+    # The policy is what chose the rollout actions: one that ranks the actions in a fixed order
+    # (the lowest-index valid one always) plans otherwise than uniform rollouts of the same keys.
+    ranked = jax.device_get(run(arrays, states, keys, None, ranking_policy(params)))
+    uniform = jax.jit(jax.vmap(functools.partial(E.run_episode, problem, dataclasses.replace(
+        config, rollout_policy=E.uniform_rollout))))(arrays, states, keys)
+    assert not np.array_equal(np.asarray(ranked.q_values), np.asarray(uniform.q_values))
+    assert not np.array_equal(np.asarray(ranked.q_values), q)  # and the weights are what it reads
+
+
+def ranking_policy(params: Pl.PolicyParams) -> Pl.PolicyParams:
+    """``params`` with the last Dense layer (the logits) replaced: kernel 0, bias 100 x (A - 1 - a),
+    so pi_roll always picks the lowest-index valid action, whatever the state."""
+    network = dict(params.network)
+    head = max((k for k in network if k.startswith("Dense_")), key=lambda k: int(k.split("_")[1]))
+    bias = network[head]["bias"]
+    network[head] = dict(kernel=jnp.zeros_like(network[head]["kernel"]),
+                         bias=100.0 * jnp.arange(bias.shape[0] - 1, -1, -1, dtype=bias.dtype))
+    return dataclasses.replace(params, network=network)
 
 
 # ----------------------------------------------------------------------------------------
