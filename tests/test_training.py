@@ -69,6 +69,18 @@ def test_image_scenes_are_valid():
     assert len(set(counts)) > 1
 
 
+def test_image_scenes_that_cannot_fit_their_packing_are_refused_naming_the_fields():
+    """30 cubes at packing 0.2 need a 0.31 m square: a 0.25 m workspace is refused, not clamped."""
+    dist = T.ImageDistribution(objects=(20, 30), workspace=(0.25, 0.25))
+    with pytest.raises(ValueError, match=r"^packing: 30 cubes \(objects \(20, 30\)\) at packing 0.2 .* workspace "
+                                         r"\(0.25, 0.25\) leaves"):
+        T.sample_image_scene(dist, jax.random.key(0))
+    from pushsort_jax.training.images import check_packing_fits
+
+    for preset in T.PRESETS.values():  # every shipped preset fits
+        check_packing_fits(preset.autoencoder.images)
+
+
 def test_autoencoder_learns_and_resumes(runs):
     first, second = runs.ae_first, runs.ae_second
     assert (first["start_epoch"], first["epochs_done"]) == (1, 2)
@@ -226,6 +238,24 @@ def test_learned_policy_plans_in_the_closed_loop(runs):
     assert ((q >= 0) & (q <= 1)).all() and np.isfinite(q).all()
     for b in range(len(steps)):
         assert (np.asarray(out.actions)[b, :steps[b]] >= 0).all()
+    # The policy is what chose the rollout actions: one that ranks the actions in a fixed order
+    # (the lowest-index valid one always) plans otherwise than uniform rollouts of the same keys.
+    ranked = jax.device_get(run(arrays, states, keys, None, ranking_policy(params)))
+    uniform = jax.jit(jax.vmap(functools.partial(E.run_episode, problem, dataclasses.replace(
+        config, rollout_policy=E.uniform_rollout))))(arrays, states, keys)
+    assert not np.array_equal(np.asarray(ranked.q_values), np.asarray(uniform.q_values))
+    assert not np.array_equal(np.asarray(ranked.q_values), q)  # and the weights are what it reads
+
+
+def ranking_policy(params: Pl.PolicyParams) -> Pl.PolicyParams:
+    """``params`` with the last Dense layer (the logits) replaced: kernel 0, bias 100 x (A - 1 - a),
+    so pi_roll always picks the lowest-index valid action, whatever the state."""
+    network = dict(params.network)
+    head = max((k for k in network if k.startswith("Dense_")), key=lambda k: int(k.split("_")[1]))
+    bias = network[head]["bias"]
+    network[head] = dict(kernel=jnp.zeros_like(network[head]["kernel"]),
+                         bias=100.0 * jnp.arange(bias.shape[0] - 1, -1, -1, dtype=bias.dtype))
+    return dataclasses.replace(params, network=network)
 
 
 # ----------------------------------------------------------------------------------------
