@@ -268,6 +268,8 @@ def timed_callbacks(push_fn, worlds) -> list | None:
     if not hasattr(push_fn, "simulator"):
         return None
     sims = list({id(s): s for s in (push_fn.simulator(w) for w in worlds)}.values())
+    if not all(hasattr(sim, "host_push") for sim in sims):
+        return None  # the Warp engine's simulator runs on the device: no host callback to time
     for sim in sims:
         if "host_push" in vars(sim):
             continue  # already timed
