@@ -493,6 +493,13 @@ def versions() -> dict:
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _solve_programs(problem: Problem, config: PlannerConfig):
+    """`solve`'s jitted init and loop body, the scene's arrays and the policy's weights as
+    arguments: another scene of the layout, or other weights, compile nothing new."""
+    return jax.jit(functools.partial(init_episode, problem, config)), jax.jit(functools.partial(episode_step, problem, config))
+
+
 def solve(spec, config: PlannerConfig, key: jax.Array, push_fn: PushFn | None = None,
           physics: world_lib.PhysicsConfig = world_lib.PhysicsConfig(), on_step=None,
           policy_params=None) -> tuple[dict, EpisodeState]:
@@ -507,16 +514,16 @@ def solve(spec, config: PlannerConfig, key: jax.Array, push_fn: PushFn | None = 
 
     import numpy as np
 
-    world = world_lib.make_world(spec, physics)
+    world = world_lib.cached_world(world_lib.Layout.of(spec), physics)
     problem = Problem(world=world, num_classes=spec.num_classes, eps=spec.eps, plan_push=push_fn)
     arrays = world_lib.scene_arrays(spec)
     state = world_lib.initial_state(spec)
-    carry = jax.jit(functools.partial(init_episode, problem, config))(arrays, state, key)
-    step_fn = jax.jit(functools.partial(episode_step, problem, config, arrays, arrays))
+    init_fn, step_fn = _solve_programs(problem, config)
+    carry = init_fn(arrays, state, key)
     seconds = []
     while not bool(carry.done):
         t0 = time.perf_counter()
-        carry = jax.block_until_ready(step_fn(carry, policy_params))
+        carry = jax.block_until_ready(step_fn(arrays, arrays, carry, policy_params))
         seconds.append(time.perf_counter() - t0)
         i = int(carry.step)
         if on_step is not None and i > 0:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import pushsort_jax as P
+from pushsort_jax import policy as policy_lib
 from pushsort_jax import scene as scene_lib
 from pushsort_jax import world as world_lib
 from pushsort_jax.engines import mjx
@@ -38,6 +39,25 @@ def grid_scene(num_objects: int = 6, seed: int = 0) -> scene_lib.SceneSpec:
                     for i in range(num_objects))
     return scene_lib.SceneSpec(objects=objects, pusher=scene_lib.PusherSpec((-0.12, 0.0, 0.0)), num_classes=2,
                                obstacles=(scene_lib.ObstacleSpec((0.15, -0.15), (0.02, 0.01), 0.3),))
+
+
+def fixed_logits_policy(params: policy_lib.PolicyParams, logits) -> policy_lib.PolicyParams:
+    """``params`` with the last Dense layer (the logits) replaced: kernel 0, bias ``logits`` [A],
+    so pi_roll's logits are ``logits`` whatever the state (zeros: uniform rollouts, whose
+    `mcts.uniform_rollout_policy` logits are zeros too)."""
+    network = dict(params.network)
+    head = max((k for k in network if k.startswith("Dense_")), key=lambda k: int(k.split("_")[1]))
+    bias = network[head]["bias"]
+    network[head] = dict(kernel=jnp.zeros_like(network[head]["kernel"]), bias=jnp.asarray(logits, bias.dtype))
+    return dataclasses.replace(params, network=network)
+
+
+def ranking_policy(params: policy_lib.PolicyParams) -> policy_lib.PolicyParams:
+    """``params`` whose logits are 100 x (A - 1 - a): pi_roll always picks the lowest-index
+    valid action, whatever the state."""
+    return fixed_logits_policy(params, 100.0 * np.arange(world_lib.NUM_ACTIONS - 1, -1, -1))
+
+
 BACK = 4  # straight back: away from the object an aimed push faces
 
 

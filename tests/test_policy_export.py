@@ -28,7 +28,7 @@ from pushsort_jax import policy as Pl
 from pushsort_jax import scene as S
 from pushsort_jax.evaluate import trials as trials_lib
 
-from conftest import grid_scene
+from conftest import fixed_logits_policy, grid_scene, ranking_policy
 
 TINY_AE = Pl.AutoencoderConfig(image_size=64, latent_size=16, widths=(8, 16))
 TINY = Pl.PolicyConfig(autoencoder=TINY_AE, stage_sizes=(1, 1), width=8)
@@ -301,17 +301,40 @@ def test_shipped_name_wins_over_a_directory_of_that_name(shipped, tmp_path, monk
     assert Pl.resolve_policy("./learned") == ("run", "./learned")
 
 
-def test_solve_plans_with_the_shipped_policy(shipped, tmp_path, capsys):
-    """``pushsort solve --policy learned``: resolution, float16 file, float32 weights, a few MCTS iterations."""
-    out = tmp_path / "solve"
-    code = cli.main(["solve", "--objects", "5", "--iterations", "8", "--leaves", "4", "--depth", "2", "--max-steps", "2",
-                     "--engine", "mujoco", "--policy", "learned", "--out", str(out)])
-    result = json.loads((out / "result.json").read_text())
+def test_solve_plans_with_the_shipped_policy(shipped, params, tmp_path, capsys, monkeypatch):
+    """``pushsort solve --policy learned``: resolution, float16 file, float32 weights, a few MCTS
+    iterations; the shipped weights are what chose the rollout actions."""
+    carries, solve = [], E.solve
+
+    def recording_solve(*args, **kwargs):
+        result, carry = solve(*args, **kwargs)
+        carries.append(carry)
+        return result, carry
+
+    monkeypatch.setattr(E, "solve", recording_solve)
+
+    def run(name):
+        return cli.main(["solve", "--objects", "5", "--iterations", "8", "--leaves", "4", "--depth", "2",
+                         "--max-steps", "2", "--engine", "mujoco", "--policy", "learned", "--out", str(tmp_path / name)])
+
+    code = run("solve")
+    result = json.loads((tmp_path / "solve" / "result.json").read_text())
     assert code == (0 if result["success"] else 1)
     assert "rollout policy learned" in capsys.readouterr().out
     assert result["config"]["rollout_policy"]["__type__"] == "LearnedRollout"
     assert result["config"]["rollout_policy"]["config"]["width"] == TINY.width
     assert 1 <= result["steps"] <= 2 and np.isfinite(result["final_reward"])
+    # The same scene and keys with other shipped weights (float16-exact): one that always ranks
+    # the lowest-index valid action first, and one of zero logits, i.e. uniform rollouts. The
+    # ranking plans otherwise than both; the loop compiled once for all three files.
+    misses = E._solve_programs.cache_info().misses
+    for name, weights in (("ranked", ranking_policy(params)), ("uniform", fixed_logits_policy(params, np.zeros(10)))):
+        Pl.export_policy((Pl.LearnedRollout(TINY), weights), shipped, dtype="float16")
+        run(name)
+    assert E._solve_programs.cache_info().misses == misses
+    learned, ranked, uniform = (np.asarray(c.q_values) for c in carries)
+    assert np.isfinite(ranked).all() and not np.array_equal(ranked, uniform)
+    assert not np.array_equal(ranked, learned)  # and the file's weights are what the planner reads
 
 
 # ----------------------------------------------------------------------------------------

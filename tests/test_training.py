@@ -22,6 +22,8 @@ from pushsort_jax import policy as Pl
 from pushsort_jax import train_cli
 from pushsort_jax import training as T
 
+from conftest import ranking_policy
+
 TINY = T.PRESETS["tiny"]
 
 
@@ -245,17 +247,6 @@ def test_learned_policy_plans_in_the_closed_loop(runs):
         config, rollout_policy=E.uniform_rollout))))(arrays, states, keys)
     assert not np.array_equal(np.asarray(ranked.q_values), np.asarray(uniform.q_values))
     assert not np.array_equal(np.asarray(ranked.q_values), q)  # and the weights are what it reads
-
-
-def ranking_policy(params: Pl.PolicyParams) -> Pl.PolicyParams:
-    """``params`` with the last Dense layer (the logits) replaced: kernel 0, bias 100 x (A - 1 - a),
-    so pi_roll always picks the lowest-index valid action, whatever the state."""
-    network = dict(params.network)
-    head = max((k for k in network if k.startswith("Dense_")), key=lambda k: int(k.split("_")[1]))
-    bias = network[head]["bias"]
-    network[head] = dict(kernel=jnp.zeros_like(network[head]["kernel"]),
-                         bias=100.0 * jnp.arange(bias.shape[0] - 1, -1, -1, dtype=bias.dtype))
-    return dataclasses.replace(params, network=network)
 
 
 # ----------------------------------------------------------------------------------------
