@@ -204,6 +204,41 @@ def test_policy_learns_resumes_and_round_trips(runs):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_policy_beats_the_uniform_policy_on_held_out_states(runs, tmp_path):
+    """On the recorded states relabelled with targets that are a function of the state (all of
+    Q on the lowest-index valid action), the tiny policy's validation cross-entropy falls below
+    the uniform policy's, ln |valid actions|, on states it never trained on.
+
+    The rows and layout are the recorded set's: the run compiles nothing new."""
+    from pushsort_jax.training import policy_stage
+
+    data = str(tmp_path / "data")
+    os.makedirs(data)
+    for path, shard in zip(sorted(glob.glob(os.path.join(runs.data, "n*_s*.npz"))), _shards(runs.data)):
+        kept = np.maximum(shard["q_values"], 0).sum(1) > 0  # the recorded set's rows: no new shapes
+        first = np.argmax(shard["valid_mask"], axis=1)
+        shard["q_values"] = np.where(kept[:, None], np.eye(P.NUM_ACTIONS)[first], 0.0).astype(np.float32)
+        # One episode per transition, so that the split holds out states, not only whole episodes.
+        e = shard["episode"]
+        for name in ("seeds", "success", "steps", "failure", "classes", "obstacle_poses", "obstacle_half_extents"):
+            shard[name] = shard[name][e]
+        shard["episode"] = np.arange(len(e), dtype=e.dtype)
+        np.savez(os.path.join(data, os.path.basename(path)), **shard)
+    misses = policy_stage._policy_program.cache_info().misses
+    result = T.train_policy(dataclasses.replace(TINY.policy, epochs=POLICY_EPOCHS), data, runs.ae, str(tmp_path / "p"))
+    assert policy_stage._policy_program.cache_info().misses == misses
+    # The baseline is ln |V| on the held-out rows (oracle: the valid masks themselves).
+    loaded = T.load_transitions(data)
+    _, val = policy_stage.split_episodes(loaded.episode, TINY.policy.val_fraction, TINY.policy.seed)
+    assert len(val) >= 2 and result["val_transitions"] == len(val)
+    last = result["history"][-1]
+    assert last["baseline_val_loss"] == pytest.approx(np.log(loaded.valid_mask[val].sum(1)).mean(), rel=1e-5)
+    assert last["val_loss"] < last["baseline_val_loss"], result["history"]
+
+
+POLICY_EPOCHS = 20
+
+
 def test_policy_on_an_encoder_of_another_image_size_names_the_field(runs, tmp_path):
     model = dataclasses.replace(TINY.policy.model, autoencoder=Pl.AutoencoderConfig(image_size=32, latent_size=16, widths=(8,)))
     with pytest.raises(Pl.CheckpointError, match=r"ae/config.json: mismatched checkpoint: image_size: checkpoint has 64, "
