@@ -2,10 +2,10 @@
 
 Issue 26 judges a planning model (`episode.PlannerConfig.planning_physics`) by the task, and a
 whole sweep cell costs an hour of the CPU. This script explains a cell's result in a minute:
-it replays the states a real episode visited (``trajectories.npz`` of `benchmarks/failures.py`,
+it replays the states a real episode visited (``trajectories.npz`` of `studies/_tools/failures.py`,
 every recorded step of every kept trial), pushes each state with every one of the 10 actions
 through the execution model (``exact``, the reference) and through each ``--models`` model
-(`world.PhysicsConfig.parse` text, or a method name of `configs/planning_model.py`), on the
+(`world.PhysicsConfig.parse` text, or a method name of `studies/planning_model/planning_model.py`), on the
 MuJoCo C engine, and compares what the planner sees:
 
 * per push, over the pushes the reference simulated: how often the model calls a push invalid
@@ -22,7 +22,7 @@ MuJoCo C engine, and compares what the planner sees:
 * ms per push of each model and its speed-up over the reference, timed in the same run, the
   rounds interleaved.
 
-    python benchmarks/model_agreement.py benchmarks/results/failures_table1_20x2_cpu \\
+    python benchmarks/model_agreement.py studies/trap_test/failures_table1_20x2_cpu \\
         --models "10 substeps" "14 substeps, 8 solver iterations" "14 substeps" \\
         --json benchmarks/results/model_agreement_cpu.json
 """
@@ -44,7 +44,7 @@ from pushsort_jax import engines, episode  # noqa: E402
 from pushsort_jax import scene as scene_lib  # noqa: E402
 from pushsort_jax import world as world_lib  # noqa: E402
 
-import failures  # noqa: E402
+from pushsort_jax.studies._tools import failures  # noqa: E402
 from gpu_engines import device_name, write_json  # noqa: E402
 
 
@@ -106,9 +106,9 @@ def push_agreement(start: np.ndarray, ref: dict, out: dict) -> dict:
 
 
 def resolve_model(name: str) -> tuple[str, world_lib.PhysicsConfig | None]:
-    """A ``--models`` entry, a method name of configs/planning_model.py or `PhysicsConfig.parse`
+    """A ``--models`` entry, a method name of studies/planning_model/planning_model.py or `PhysicsConfig.parse`
     text, as ``(its PhysicsConfig.parse text, the physics)``; ``"exact"`` is ``("exact", None)``."""
-    from pushsort_jax.configs import planning_model
+    from pushsort_jax.studies.planning_model import planning_model
 
     method = next((m for m in planning_model.EXPERIMENT.methods if m.name == name), None)
     if method is not None:  # the search's model of that method (its rollouts' own, if any, are not pushed here)
@@ -119,9 +119,9 @@ def resolve_model(name: str) -> tuple[str, world_lib.PhysicsConfig | None]:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("folders", nargs="+", help="output folders of benchmarks/failures.py (trajectories.npz)")
+    p.add_argument("folders", nargs="+", help="output folders of studies/_tools/failures.py (trajectories.npz)")
     p.add_argument("--models", nargs="+", required=True,
-                   help="planning models: method names of configs/planning_model.py or PhysicsConfig.parse text")
+                   help="planning models: method names of studies/planning_model/planning_model.py or PhysicsConfig.parse text")
     p.add_argument("--repeats", type=int, default=3, help="timing rounds (interleaved across models)")
     p.add_argument("--json", default=None)
     args = p.parse_args()

@@ -6,15 +6,15 @@ test ON at the paper's nu = 0.05 (Sec. V-B, VI-A), on 20 cubes of 2 and of 3 cla
 merged at the root (`mcts.RootParallelMCTS`); g_hat is the best reward any tree saw. One tree
 of 500 (configs/table1.py) stalls the trap test on 30 % of 20 x 2 (eval_table1_cpu cut at
 nu 0.05); more search per action removed the stalls on the screening seeds
-(configs/study_budget.py: one tree of 2,000 sorted 16 of 16, seeds 0-15).
+(studies/search_budget/study_budget.py: one tree of 2,000 sorted 16 of 16, seeds 0-15).
 
 Reported on seeds the study configs never tuned on: run it with ``--seed-offset 100``
 (the studies, configs/study_*.py, use seeds below 100):
 
     pushsort eval algorithm1 --engine mujoco --seed-offset 100 --trials 64 --tasks "20 objs, 2 classes" \\
-        --batch-size 8 --out benchmarks/results/eval_algorithm1
+        --batch-size 8 --out results/eval_algorithm1
     pushsort eval algorithm1 --engine mujoco --seed-offset 100 --trials 32 --tasks "20 objs, 3 classes" \\
-        --batch-size 8 --out benchmarks/results/eval_algorithm1
+        --batch-size 8 --out results/eval_algorithm1
 """
 
 import dataclasses

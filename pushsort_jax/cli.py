@@ -133,7 +133,7 @@ SOLVE_FLAGS = {"max_iterations": "--iterations", "num_leaves": "--leaves", "roll
 
 
 # `pushsort solve`'s planning model on the C engine when --planning-physics is not given: the execution
-# model with its resting objects asleep and contact-free pushes skipped (configs/planning_sleep.py: on 32
+# model with its resting objects asleep and contact-free pushes skipped (studies/planning_model/planning_sleep.py: on 32
 # paired seeds it sorted Table I's 20 x 2 100 % against the exact model's 97 %, in 1.1 fewer steps, and its
 # 20 x 4 93.8 % as the exact model did, in 1.7 more; it plans 1.73x faster at one tree and 1.69x with 8 trees:
 # benchmarks/results/planning_model_cpu.json).
@@ -141,7 +141,7 @@ SOLVE_FLAGS = {"max_iterations": "--iterations", "num_leaves": "--leaves", "roll
 HOST_PLANNING_PHYSICS = "sleep_resting=true,skip_contact_free=true"
 
 # Its truncated rollouts stay in that model by default. Rolling them out in 14 substeps with the same shortcuts
-# (`--rollout-physics push_steps=12,settle_steps=2,sleep_resting=true,skip_contact_free=true`, configs/planning_rollouts.py)
+# (`--rollout-physics push_steps=12,settle_steps=2,sleep_resting=true,skip_contact_free=true`, studies/planning_model/planning_rollouts.py)
 # plans 1.6-1.9x faster than the exact model at one tree (benchmarks/results/planning_model_cpu.json) and sorted Table I's
 # 20 x 2 as the exact model did (32 paired seeds: 96.9 %, 0.0 +- 4.6 more steps), but not its 20 x 4: 87.5 % of 32
 # against the exact model's 93.8 % on the same seeds (4 lost, 2 gained) and 17.0 +- 5.9 more steps (+18 %).
@@ -194,6 +194,16 @@ def cmd_solve(args, parser) -> int:
     return 0 if result["success"] else 1
 
 
+def format_config_list(groups: dict[str, dict[str, str]]) -> str:
+    """`pushsort eval --list`: the paper's experiments, then the studies' configs, one study a line."""
+    lines = ["The paper's experiments (configs/):", "  " + " ".join(groups.get("paper", {})), "",
+             "Studies (studies/STUDY/, each with its README):"]
+    studies = {group.removeprefix("study "): names for group, names in groups.items() if group != "paper"}
+    width = max(map(len, studies), default=0)
+    lines += [f"  {study:<{width}}  {' '.join(names)}" for study, names in studies.items()]
+    return "\n".join(lines)
+
+
 def cmd_eval(args, parser) -> int:
     """Run an experiment config's trials (resumable), then write its summary.
 
@@ -213,6 +223,12 @@ def cmd_eval(args, parser) -> int:
         if args.debug:
             raise err  # its traceback, and the one of its cause (a config's SyntaxError, ...)
         _library_error(parser, err, flags)
+
+    if args.list:
+        print(format_config_list(experiment.config_groups()))
+        return 0
+    if args.config is None:
+        parser.error("the following arguments are required: config (or --list)")
 
     try:
         exp = experiment.load_experiment(args.config)
@@ -347,7 +363,11 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="out", help="output directory (default out/)")
     p.set_defaults(func=cmd_solve, subparser=p)
     p = sub.add_parser("eval", help="run an experiment config (configs/NAME.py): batched, sharded, resumable")
-    p.add_argument("config", help="config name in configs/ (e.g. table1, smoke) or a path to a .py config")
+    p.add_argument("config", nargs="?", default=None,
+                   help="config name (the paper's in configs/, e.g. table1, smoke; a study's in studies/STUDY/; "
+                        "--list names them) or a path to a .py config")
+    p.add_argument("--list", action="store_true",
+                   help="list the shipped configs, the paper's experiments apart from the studies', and exit")
     p.add_argument("--trials", type=int, default=None, help="trials per cell (default: the config's, 100 for the paper's)")
     p.add_argument("--seed-offset", type=int, default=0, help="first trial seed (default 0)")
     p.add_argument("--out", default=None,

@@ -136,10 +136,10 @@ class PlannerConfig:
       trap_threshold: nu of IsTrapped (Sec. V-B); default 0.05, the paper's.
       use_trap_test: whether IsTrapped's (g_hat - g(x)) / |g(x)| < nu test ends an episode.
         Off by default, our one departure from Algorithm 1, chosen on evidence (issue 3,
-        benchmarks/results/eval_study_search/): on Table I's 20 cubes of 2 classes (K 8,
+        studies/search_budget/eval_study_search/): on Table I's 20 cubes of 2 classes (K 8,
         n_max 500) Ours sorted 24 of 24 trials with it off (the paper's 100 %) and 17 of 24 with
         nu = 0.05 on the very same trials; lambda 30 or 400 did no better. The look-ahead
-        baselines gain the same way (configs/study_trap.py). ``True`` runs Algorithm 1 as
+        baselines gain the same way (studies/trap_test/study_trap.py). ``True`` runs Algorithm 1 as
         written; a trap-off run also gives every nu afterwards (`evaluate.with_trap_test`).
         The no-contact rule and the step cap end hopeless episodes either way.
       max_no_contact: consecutive actions without contact allowed (Sec. VI-A: 15).
@@ -163,7 +163,7 @@ class PlannerConfig:
         pushes of the accurate model per step, against the search's ~2,000 in the cheap one: a
         multi-fidelity planner whose cheap model ranks, and whose accurate model vets only the
         next push, where a cheap model's error ends a trial (an object carried out of the
-        workspace; benchmarks/results/README.md, issue 26). Ignored without ``planning_physics``
+        workspace; results/README.md, issue 26). Ignored without ``planning_physics``
         (the search's own model is then the accurate one).
       rollout_physics: the physics of the truncated rollouts' steps alone, or None for the
         planning model's (``planning_physics``, else the execution model). Expansions, whose

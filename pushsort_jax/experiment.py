@@ -1,8 +1,9 @@
 """Experiments of Sec. VI as frozen configs: tasks x methods x trials, with the paper's numbers.
 
 One `Experiment` per table or figure of the paper lives in the repository's ``configs/<name>.py``
-(a module defining ``EXPERIMENT``), installed as ``pushsort_jax.configs.<name>``; `load_experiment`
-finds it by name, or a user's own config file by path. `evaluate` runs one.
+(a module defining ``EXPERIMENT``), installed as ``pushsort_jax.configs.<name>``; a study's configs
+live in ``studies/<study>/``, installed as ``pushsort_jax.studies.<study>``. `load_experiment` finds
+either by name (`config_groups`), or a user's own config file by path. `evaluate` runs one.
 
 The config hash (`Experiment.digest`) covers everything that changes a trial's result:
 tasks, methods, physics, the resolved engine and the bytes of every exported policy file a
@@ -51,7 +52,7 @@ class Task:
       physics: the world's physics for this task's trials (the model that executes, and that
         the planner simulates unless its `episode.PlannerConfig.planning_physics` says
         otherwise); None: the experiment's ``physics``. A study of physics settings is then
-        one task per setting on the same scenes (configs/study_fidelity.py).
+        one task per setting on the same scenes (studies/physics_fidelity/study_fidelity.py).
     """
 
     name: str
@@ -221,17 +222,39 @@ def to_jsonable(obj: Any):
 # ----------------------------------------------------------------------------------------
 # Finding configs
 
-CONFIG_PACKAGE = "pushsort_jax.configs"  # the repository's top-level configs/, shipped in the wheel
+CONFIG_PACKAGE = "pushsort_jax.configs"  # the repository's top-level configs/: the paper's experiments
+STUDY_PACKAGE = "pushsort_jax.studies"  # the repository's studies/: one subpackage per study, its CONFIGS
+
+
+def config_groups() -> dict[str, dict[str, str]]:
+    """The shipped configs by group, each name mapped to its module: ``{"paper": {"table1":
+    "pushsort_jax.configs.table1", ...}, "study trap_test": {"study_trap": ...}, ...}``.
+
+    The paper's experiments are the modules of `CONFIG_PACKAGE` not starting with ``_``; a study's
+    configs are the names in its subpackage's ``CONFIGS`` (its other modules are scripts).
+    """
+    package = importlib.import_module(CONFIG_PACKAGE)
+    paper = sorted(m.name for m in pkgutil.iter_modules(package.__path__) if not m.name.startswith("_"))
+    groups = {"paper": {name: f"{CONFIG_PACKAGE}.{name}" for name in paper}}
+    studies = importlib.import_module(STUDY_PACKAGE)
+    for study in sorted(m.name for m in pkgutil.iter_modules(studies.__path__) if m.ispkg and not m.name.startswith("_")):
+        names = getattr(importlib.import_module(f"{STUDY_PACKAGE}.{study}"), "CONFIGS", ())
+        if names:
+            groups[f"study {study}"] = {name: f"{STUDY_PACKAGE}.{study}.{name}" for name in names}
+    return groups
+
+
+def _config_modules() -> dict[str, str]:
+    return {name: module for group in config_groups().values() for name, module in group.items()}
 
 
 def available_configs() -> list[str]:
-    """Names of the shipped configs (the modules of `CONFIG_PACKAGE` not starting with ``_``)."""
-    package = importlib.import_module(CONFIG_PACKAGE)
-    return sorted(m.name for m in pkgutil.iter_modules(package.__path__) if not m.name.startswith("_"))
+    """Names of the shipped configs: the paper's experiments and the studies' (`config_groups`)."""
+    return sorted(_config_modules())
 
 
 def load_experiment(name_or_path: str) -> Experiment:
-    """The ``EXPERIMENT`` of a shipped config by name (``"table1"``, see `available_configs`),
+    """The ``EXPERIMENT`` of a shipped config by name (``"table1"``, ``"study_trap"``; see `config_groups`),
     or of a .py file given by path (a user's own; it imports what it needs, for example
     ``from pushsort_jax.configs._common import cube_tasks``).
 
@@ -244,9 +267,10 @@ def load_experiment(name_or_path: str) -> Experiment:
     by_path = name_or_path.endswith(".py")
     if by_path and not os.path.isfile(name_or_path):
         raise ValueError(f"config file {name_or_path!r} does not exist")
-    if not by_path and name_or_path not in (names := available_configs()):
-        raise ValueError(f"unknown config {name_or_path!r}; available: {', '.join(names)}")
-    module_name = f"{CONFIG_PACKAGE}.{name_or_path}"
+    modules = {} if by_path else _config_modules()
+    if not by_path and name_or_path not in modules:
+        raise ValueError(f"unknown config {name_or_path!r}; available: {', '.join(sorted(modules))}")
+    module_name = None if by_path else modules[name_or_path]
     try:
         module = _import_file(name_or_path) if by_path else importlib.import_module(module_name)
     except Exception as err:  # not KeyboardInterrupt or SystemExit: those are no config's fault

@@ -751,7 +751,7 @@ def export_policy(policy, path: str, dtype: str = "float16") -> dict:
         ValueError naming the array), ``"bfloat16"`` (the same bytes with float32's range,
         3 fewer mantissa bits) or ``"float32"`` (lossless). float16 is the default: on the
         paper-sized network its logits moved 10x less than bfloat16's (max 0.018 against
-        0.18; argmax 64 of 64 states against 63; benchmarks/policy_export.py).
+        0.18; argmax 64 of 64 states against 63; studies/policy_export/policy_export.py).
 
     Returns ``dict(path, dtype, bytes, parameters, config, source)``.
     """

@@ -72,7 +72,7 @@ def action_table() -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True)
 class PhysicsConfig:
-    """Settings of the simulated transition; ``benchmarks/physics_tuning.py`` shows their cost.
+    """Settings of the simulated transition; ``studies/physics_fidelity/physics_tuning.py`` shows their cost.
 
     Attributes:
       timestep: MuJoCo timestep (s).
@@ -81,7 +81,7 @@ class PhysicsConfig:
       solver_iterations: Newton iterations of the constraint solver (an upper bound: it stops
         at convergence). Dense pushes need ~10-20; with 6, one push in ten of a 20-cube
         scene diverged in an earlier sweep; 10 gives the default's divergences but deeper
-        penetration (benchmarks/results/physics_tuning_cpu.txt).
+        penetration (studies/physics_fidelity/physics_tuning_cpu.txt).
       ls_iterations: line-search iterations per Newton iteration; 6 and 10 cost the same as
         20 here and give the same error statistics (same file).
       condim: contact dimensionality between bodies (1 = frictionless, 3 = sliding friction).

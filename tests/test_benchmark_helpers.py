@@ -1,7 +1,9 @@
-"""Pure helpers of benchmarks/ (failures.py's per-trial figures, planning_speed.py's n_max pick, ...) against
+"""Pure helpers of benchmarks/ and of the studies' shared tools (`pushsort_jax.studies._tools`: failures.py's
+per-trial figures, paired.py's pairing; planning_speed.py's n_max pick, ...) against
 hand-counted oracles; no physics."""
 
 import dataclasses
+import json
 import os
 import sys
 
@@ -10,13 +12,13 @@ import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
 import box2d_fidelity  # noqa: E402
-import failures  # noqa: E402
 import model_agreement  # noqa: E402
-import paired_cells  # noqa: E402
 import planning_speed  # noqa: E402
-import search_probe  # noqa: E402
-import substep_cost  # noqa: E402
-import wall_trap  # noqa: E402
+
+from pushsort_jax.studies._tools import failures, search_probe  # noqa: E402
+from pushsort_jax.studies._tools import paired as paired_cells  # noqa: E402
+from pushsort_jax.studies.planning_model import substep_cost  # noqa: E402
+from pushsort_jax.studies.walls import wall_trap  # noqa: E402
 
 from pushsort_jax import episode, mcts  # noqa: E402
 from pushsort_jax import world as world_lib  # noqa: E402
@@ -242,7 +244,7 @@ def test_planning_speed_plans_from_the_recorded_states():
     """``--episode``: one root per asked step, each the state the recorded trial was in then."""
     import argparse
 
-    folder = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "results", "failures_table1_20x2_cpu")
+    folder = os.path.join(os.path.dirname(__file__), "..", "studies", "trap_test", "failures_table1_20x2_cpu")
     parser = argparse.ArgumentParser()
     specs, world, roots = planning_speed.recorded_roots(folder, [0, 7], parser)
     data, meta, *_ = failures.load_kept(folder)
@@ -265,7 +267,7 @@ def test_substep_cost_pairs_rounds_against_the_first_model():
 
 
 def test_substep_cost_replays_every_clear_push_of_the_recorded_states():
-    folder = os.path.join(os.path.dirname(__file__), "..", "benchmarks", "results", "failures_table1_20x2_cpu")
+    folder = os.path.join(os.path.dirname(__file__), "..", "studies", "trap_test", "failures_table1_20x2_cpu")
     spec, world, arrays, objects, starts, ends, meta = substep_cost.recorded_pushes(folder, every=40)
     data, *_ = failures.load_kept(folder)
     steps = range(0, int(data["step"][0]) + 1, 40)
@@ -323,3 +325,19 @@ def test_paired_cells_trap_hazard_counts_searches_up_to_the_trap():
     assert hazard == dict(trapped=1, searches=10, per_search=0.1)
     assert paired_cells.trap_hazard(cell, None) is None  # no nu: no hazard
     assert paired_cells.trap_hazard({0: {k: v for k, v in lines[0].items() if k != "improvements"}}, 0.05) is None
+
+
+def test_paired_cells_refuses_a_cell_of_two_config_hashes(tmp_path):
+    """Lines of one task and method under two config hashes are two configs' trials: no cell of them."""
+    def line(seed, config_hash):
+        return dict(task="T", method="M", seed=seed, success=True, failure_reason="none", steps=3, config_hash=config_hash)
+
+    with open(tmp_path / "results.jsonl", "w") as f:
+        for r in (line(0, "aaaa"), line(1, "aaaa"), line(2, "bbbb")):
+            f.write(json.dumps(r) + "\n")
+    with pytest.raises(SystemExit, match="2 config hashes"):
+        paired_cells.load_cell(f"{tmp_path}|T|M", None)
+    with open(tmp_path / "results.jsonl", "w") as f:
+        for r in (line(0, "aaaa"), line(1, "aaaa")):
+            f.write(json.dumps(r) + "\n")
+    assert sorted(paired_cells.load_cell(f"{tmp_path}|T|M", None)) == [0, 1]

@@ -1,5 +1,5 @@
-"""Config fields added after results were saved (`fields.added_field`), and the two of issue 25's
-screen: a task's own physics (`experiment.Task.physics`) and the pusher's size
+"""Config fields added after results were saved (`fields.added_field`), and the two of the physics
+fidelity study (studies/physics_fidelity/): a task's own physics (`experiment.Task.physics`) and the pusher's size
 (`scene.SceneDistribution.pusher_half_extents`).
 
 Oracle for the hash: the config hash written into committed results by the code before these
@@ -8,6 +8,7 @@ fields existed; a config that does not use them must still produce it.
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 
@@ -20,13 +21,20 @@ from pushsort_jax.experiment import Experiment, Method, Task, to_jsonable
 from pushsort_jax.scene import SceneDistribution, sample_scene
 from pushsort_jax.world import PhysicsConfig
 
-RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "results")
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def committed(folder: str) -> str:
+    """A committed eval folder: the paper's in results/, a study's in studies/<study>/."""
+    found = glob.glob(os.path.join(REPO, "results", folder)) + glob.glob(os.path.join(REPO, "studies", "*", folder))
+    assert len(found) == 1, (folder, found)
+    return found[0]
 
 
 @pytest.mark.parametrize("config, folder", [("table1", "eval_table1_cpu"), ("table2", "eval_table2_cpu"),
                                             ("study_reuse", "eval_study_reuse")])
 def test_configs_that_use_no_added_field_keep_the_hash_of_their_saved_results(config, folder):
-    with open(os.path.join(RESULTS, folder, "results.jsonl")) as f:
+    with open(os.path.join(committed(folder), "results.jsonl")) as f:
         saved = json.loads(f.readline())["config_hash"]
     assert experiment.load_experiment(config).digest("mujoco") == saved
 
@@ -38,7 +46,7 @@ def test_configs_that_use_no_added_field_keep_the_hash_of_their_saved_results(co
     ("planning_rollouts", "eval_planning_rollouts"), ("algorithm1", "eval_algorithm1")])
 def test_the_planning_sweeps_give_the_hash_of_their_committed_folders(config, folder):
     """The sweeps share `configs._common.planning_method`; each still makes the cells its folder holds."""
-    with open(os.path.join(RESULTS, folder, "experiment.json")) as f:
+    with open(os.path.join(committed(folder), "experiment.json")) as f:
         saved = json.load(f)["config_hash"]
     assert experiment.load_experiment(config).digest("mujoco") == saved
 

@@ -19,7 +19,7 @@ import sys
 import zipfile
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SOURCES = ("pyproject.toml", "README.md", "pushsort_jax", "configs")
+SOURCES = ("pyproject.toml", "README.md", "pushsort_jax", "configs", "studies")
 # No PYTHONPATH: a source checkout on it would be the pushsort_jax that pip and the venv see.
 ENV = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"} | {"JAX_PLATFORMS": "cpu"}
 
@@ -36,7 +36,9 @@ def build_wheel(tmp_path) -> str:
     src.mkdir()
     for name in SOURCES:
         if os.path.isdir(os.path.join(REPO, name)):
-            shutil.copytree(os.path.join(REPO, name), src / name, ignore=shutil.ignore_patterns("__pycache__"))
+            # The studies' results folders do not ship (only their .py files do): no need to copy them.
+            ignore = shutil.ignore_patterns("__pycache__", "eval_*", "failures_*", "*.json", "*.jsonl", "*.png", "*.npz")
+            shutil.copytree(os.path.join(REPO, name), src / name, ignore=ignore)
         else:
             shutil.copy(os.path.join(REPO, name), src / name)
     script = "import sys; from setuptools import build_meta; print(build_meta.build_wheel(sys.argv[1]))"
@@ -63,6 +65,9 @@ def test_installed_wheel_finds_its_configs_from_another_directory(tmp_path):
     assert {"pushsort_jax/configs/__init__.py", "pushsort_jax/configs/_common.py",
             "pushsort_jax/configs/table1.py", "pushsort_jax/configs/smoke.py"} <= set(files)
     assert not [f for f in files if f.startswith("configs/")], "configs must ship inside pushsort_jax"
+    assert {"pushsort_jax/studies/__init__.py", "pushsort_jax/studies/trap_test/study_trap.py",
+            "pushsort_jax/studies/_tools/paired.py"} <= set(files)
+    assert not [f for f in files if f.startswith("studies/")], "studies must ship inside pushsort_jax"
 
     venv = fresh_venv(tmp_path, wheel)
     elsewhere = tmp_path / "elsewhere"
@@ -77,6 +82,13 @@ def test_installed_wheel_finds_its_configs_from_another_directory(tmp_path):
     summary = (out / "summary.md").read_text()
     assert "36.1" in summary and "726.5" in summary, summary  # the paper's steps for Ours and ILS-6
     assert "summary.md" in printed
+    # A study's config loads by name from the wheel too, and --list names it apart from the paper's.
+    out = elsewhere / "runs" / "study_trap"
+    run([os.path.join(venv, "bin", "pushsort"), "eval", "study_trap", "--summary-only", "--out", str(out)], cwd=elsewhere)
+    assert json.loads((out / "experiment.json").read_text())["name"] == "study_trap"
+    listed = run([os.path.join(venv, "bin", "pushsort"), "eval", "--list"], cwd=elsewhere)
+    paper, studies = listed.split("Studies")
+    assert "table1" in paper and "study_trap" not in paper and "study_trap" in studies and "table1" not in studies
 
 
 def test_a_users_config_file_by_path_uses_the_shipped_helpers(tmp_path, monkeypatch):

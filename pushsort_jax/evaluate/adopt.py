@@ -7,7 +7,7 @@ without their names, the physics the task runs in, the engine and the policy fil
 same things the config hash covers, one cell at a time), and the seed. `adopt` copies the trial lines of every
 cell of other folders whose key equals a cell of this experiment into this folder, renamed to
 this experiment's task and method and config hash, each marked with where it came from
-(``adopted_from``), so the summary, the trap study and `benchmarks/paired_cells.py` read one
+(``adopted_from``), so the summary, the trap study and `studies/_tools/paired.py` read one
 folder for the whole sweep.
 
 A source folder is matched by the config it recorded (``OUT/experiment.json``), not by today's

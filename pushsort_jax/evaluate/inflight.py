@@ -33,7 +33,7 @@ def _save_inflight(path: str, meta: dict, index: np.ndarray, host: episode_lib.E
 
 def read_inflight(path: str) -> tuple[dict, dict[str, np.ndarray]]:
     """``(meta, arrays)`` of a checkpoint written by `_save_inflight`, for reading a run's lanes
-    outside the eval (``benchmarks/failures.py --checkpoint``): ``arrays`` maps each field of an
+    outside the eval (``studies/_tools/failures.py --checkpoint``): ``arrays`` maps each field of an
     MCTS planner's `episode.EpisodeState` (``"state.object_poses"``, ``"step"``, ``"rewards"``, ...)
     to its ``[lanes, ...]`` array. Raises ValueError if the file holds another state layout.
     """

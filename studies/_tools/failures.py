@@ -23,8 +23,8 @@ then repeats the search from the state where the trial ended with bigger budgets
 finds a clear improvement where n_max 500 found none says more search would free the trial;
 one that finds none says the state is a trap beyond the horizon.
 
-    python benchmarks/failures.py table1 --task "30 objs, 4 classes" --method Ours --seeds 0 1 2 3 \\
-        --engine mujoco --probe 500x3 2000x3 8000x3 500x6 --out benchmarks/results/failures_table1_30x4_cpu
+    python studies/_tools/failures.py table1 --task "30 objs, 4 classes" --method Ours --seeds 0 1 2 3 \\
+        --engine mujoco --probe 500x3 2000x3 8000x3 500x6 --out studies/walls/failures_table1_30x4_cpu
 
 ``--checkpoint`` takes the trials from an eval's in-flight checkpoint (``inflight-*.npz`` in its results
 folder) instead of simulating them: the eval's own trajectories, without the parting above. A lane keeps
@@ -32,8 +32,8 @@ the trial it finished last until the eval's next segment refills it, so copy the
 there (the eval rewrites it every segment). A trial still in flight there is probed at its last state,
 as a failed one is:
 
-    python benchmarks/failures.py algorithm1 --task "20 objs, 3 classes" --seeds 100 --engine mujoco \\
-        --checkpoint inflight-copy.npz --probe 2000x3 --out benchmarks/results/failures_algorithm1_20x3_cpu
+    python studies/_tools/failures.py algorithm1 --task "20 objs, 3 classes" --seeds 100 --engine mujoco \\
+        --checkpoint inflight-copy.npz --probe 2000x3 --out studies/root_parallel/failures_algorithm1_20x3_cpu
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gpu_engines import device_name, write_json
+from pushsort_jax.studies._tools.report import device_name, write_json
 from pushsort_jax import engines, episode, experiment, mcts, scene, show
 from pushsort_jax import world as world_lib
 from pushsort_jax.evaluate import inflight, trials

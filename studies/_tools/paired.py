@@ -11,12 +11,14 @@ each cell also gets IsTrapped's hazard per search (`trap_hazard`): the trials th
 over the searches they made until it did, the rate an episode of n searches survives as
 (1 - hazard)^n.
 
-    python benchmarks/paired_cells.py --nu 0.05 \\
-        --base "benchmarks/results/eval_table1_cpu|20 objs, 2 classes|Ours" \\
-        --cell "benchmarks/results/eval_study_friction|20 x 2, hard ground friction|Ours" \\
-        --json benchmarks/results/study_friction_paired.json
+    python -m pushsort_jax.studies._tools.paired --nu 0.05 \\
+        --base "results/eval_table1_cpu|20 objs, 2 classes|Ours" \\
+        --cell "studies/physics_fidelity/eval_study_friction|20 x 2, hard ground friction|Ours" \\
+        --json studies/physics_fidelity/study_friction_paired.json
 
-Reads results only; any device.
+A cell's lines must share one config hash (``config_hash``, `experiment.Experiment.digest`): lines of
+another version of the config are other trials, not more of the same, so `load_cell` refuses a cell
+that mixes them (`check_one_config`). Reads results only; any device.
 """
 
 from __future__ import annotations
@@ -29,11 +31,9 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-from pushsort_jax.evaluate import results as results_lib  # noqa: E402
-from pushsort_jax.episode import FailureReason  # noqa: E402
-from pushsort_jax.evaluate.trap import with_trap_test  # noqa: E402
+from pushsort_jax.evaluate import results as results_lib
+from pushsort_jax.episode import FailureReason
+from pushsort_jax.evaluate.trap import with_trap_test
 
 
 def load_cell(spec: str, nu: float | None, seeds=None) -> dict[int, dict]:
@@ -45,6 +45,7 @@ def load_cell(spec: str, nu: float | None, seeds=None) -> dict[int, dict]:
     rows = [r for r in results_lib.load_results(folder) if r["task"] == task and r["method"] == method]
     if not rows:
         raise SystemExit(f"no trial lines of task {task!r}, method {method!r} in {folder}")
+    check_one_config(rows, spec)
     out = {}
     for r in rows:
         if seeds is not None and r["seed"] not in seeds:
@@ -53,6 +54,15 @@ def load_cell(spec: str, nu: float | None, seeds=None) -> dict[int, dict]:
         # that nu changes nothing: every cell can be cut alike.
         out[r["seed"]] = with_trap_test(r, nu) if nu is not None and "improvements" in r else r
     return out
+
+
+def check_one_config(rows: list[dict], spec: str) -> None:
+    """Refuse (SystemExit naming the hashes) the lines of one cell that carry different config hashes."""
+    hashes = sorted({str(r.get("config_hash")) for r in rows})
+    if len(hashes) > 1:
+        counts = ", ".join(f"{h}: {sum(str(r.get('config_hash')) == h for r in rows)} lines" for h in hashes)
+        raise SystemExit(f"cell {spec!r} mixes lines of {len(hashes)} config hashes ({counts}); "
+                         "pair one config's lines (one folder each)")
 
 
 def stats(cell: dict[int, dict]) -> dict:

@@ -1,7 +1,7 @@
 """How much improvement each search variant finds from the same states: IsTrapped's quantity
 (g_hat - g(x)) / |g(x)| (Sec. V-B), measured directly instead of through whole trials.
 
-Reads the trajectories that `benchmarks/failures.py` keeps (``trajectories.npz``) and searches the
+Reads the trajectories that `studies/_tools/failures.py` keeps (``trajectories.npz``) and searches the
 states of ``--steps`` of its first trial again, ``--keys`` PRNG keys each, once per variant, on the
 MuJoCo C engine. A variant is ``base`` (the trial's own search: its config's method) or
 comma-separated changes of it: ``leaves=K``, ``iterations=N``, ``depth=D`` (the search), ``trees=T``
@@ -11,16 +11,16 @@ executes, which the search simulates unless the method plans in a model of its o
 the trial's own search had (`episode.planner_search_model`: planning and rollout worlds, reward, lambda).
 Every variant searches the same states with the same keys, so the comparison is paired.
 
-    python benchmarks/search_probe.py benchmarks/results/failures_table1_20x2_cpu \
+    python studies/_tools/search_probe.py studies/trap_test/failures_table1_20x2_cpu \
         --steps 24 32 40 48 56 64 72 80 88 96 104 --keys 3 --variants base leaves=1 margin=0.05 \
-        --json benchmarks/results/search_probe_table1_20x2_seed17.json
+        --json studies/search_budget/search_probe_table1_20x2_seed17.json
 
 Prints each variant's improvements per state, their median and how many fall under nu.
 ``--exhaustive D`` also simulates every one of the 10^D action sequences of D pushes from each state
 (invalid pushes end a sequence, as in a rollout) and prints the best improvement any of them reaches:
 what a perfect search of depth D could report to IsTrapped.
 
-    python benchmarks/search_probe.py benchmarks/results/failures_table1_20x2_cpu --steps 32 48 80 \
+    python studies/_tools/search_probe.py studies/trap_test/failures_table1_20x2_cpu --steps 32 48 80 \
         --keys 1 --variants base --exhaustive 3
 """
 
@@ -35,15 +35,13 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import jax
+import jax.numpy as jnp
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-
-import failures  # noqa: E402
-from pushsort_jax import engines, episode, mcts  # noqa: E402
-from pushsort_jax import scene as scene_lib  # noqa: E402
-from pushsort_jax import world as world_lib  # noqa: E402
+from pushsort_jax.studies._tools import failures
+from pushsort_jax import engines, episode, mcts
+from pushsort_jax import scene as scene_lib
+from pushsort_jax import world as world_lib
 
 
 def parse_variant(text: str, config: episode.PlannerConfig, physics: world_lib.PhysicsConfig):
@@ -109,7 +107,7 @@ def exhaustive_best(step_fn, reward, state, depth: int, num_actions: int) -> lis
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("folder", help="a benchmarks/failures.py output folder (with trajectories.npz)")
+    p.add_argument("folder", help="a studies/_tools/failures.py output folder (with trajectories.npz)")
     p.add_argument("--steps", type=int, nargs="+", required=True, help="actions of the trial whose states to search")
     p.add_argument("--keys", type=int, default=3, help="PRNG keys per state (default 3)")
     p.add_argument("--variants", nargs="+", default=["base"])

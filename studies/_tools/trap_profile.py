@@ -8,9 +8,9 @@ step, for the trials the test would end ("trapped at nu") and the others ("solve
 prints where the trapped ones stall: the step, the share of the trial's (test-off) length, g(x)
 against the g(x) the trial ended sorted with, and the actions it then still took to sort.
 
-    python benchmarks/trap_profile.py benchmarks/results/eval_table1_cpu --task "20 objs, 2 classes" \
-        --method Ours --nu 0.05 --png benchmarks/results/trap_profile_table1_20x2.png \
-        --json benchmarks/results/trap_profile_table1_20x2.json
+    python studies/_tools/trap_profile.py results/eval_table1_cpu --task "20 objs, 2 classes" \
+        --method Ours --nu 0.05 --png studies/trap_test/trap_profile_table1_20x2.png \
+        --json studies/trap_test/trap_profile_table1_20x2.json
 
 Reads results only (no simulation); any device.
 """
@@ -24,9 +24,7 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-from pushsort_jax.evaluate import results as results_lib  # noqa: E402
+from pushsort_jax.evaluate import results as results_lib
 
 
 def first_below(improvements, steps: int, nu: float) -> int | None:

@@ -9,7 +9,7 @@ replays from the variant's own pre-push state, so errors do not compound), singl
 milliseconds per push, the speedup over the default in the same run, and issue 13's gate for
 a new default (`passes_gate`).
 
-    python benchmarks/physics_tuning.py --objects 20 --scenes 8 --pushes 20 --json out/tuning.json
+    python studies/physics_fidelity/physics_tuning.py --objects 20 --scenes 8 --pushes 20 --json out/tuning.json
 """
 
 from __future__ import annotations

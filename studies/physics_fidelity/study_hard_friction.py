@@ -1,6 +1,6 @@
-"""Issue 25's second screen: the suspects of configs/study_fidelity.py again, on top of hard
+"""Issue 25's second screen: the suspects of studies/physics_fidelity/study_fidelity.py again, on top of hard
 ground friction (`world.PhysicsConfig.ground_friction_hard`, the first screen's gain: Table I's
-20 x 2 at nu = 0.05 from 65 % to 84 % on seeds 0-31, benchmarks/results/eval_study_friction/).
+20 x 2 at nu = 0.05 from 65 % to 84 % on seeds 0-31, studies/physics_fidelity/eval_study_friction/).
 
 Algorithm 1 as written (trap test on, nu = 0.05), Table I's "Ours" (n_max 500, K 8, d_max 3),
 20 cubes of 2 classes, one setting changed per row besides the hard friction; the same seeds

@@ -11,7 +11,7 @@ same thread count, in interleaved rounds (median of each):
 
 Also checks that both end in the same final poses. Prints env-steps/s of both and the ratio.
 
-    python benchmarks/c_batch.py --objects 20 --pushes 256 --threads 2 --json out/c_batch.json
+    python studies/planning_model/c_batch.py --objects 20 --pushes 256 --threads 2 --json out/c_batch.json
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from pushsort_jax import scene as S
 from pushsort_jax import world as W
 from pushsort_jax.engines import common, mujoco_c
 
-from gpu_engines import write_json
+from pushsort_jax.studies._tools.report import write_json
 
 
 def inputs(world, specs, sim: mujoco_c.Simulator):

@@ -9,7 +9,7 @@ skipped, seconds per action (the first, compiling call left out) and their ratio
 both settings executed the same actions (they may part where a skipped push's sub-millimetre
 difference tips a choice).
 
-    python benchmarks/contact_free.py --scenes 3 --actions 10 --json out/contact_free.json
+    python studies/planning_model/contact_free.py --scenes 3 --actions 10 --json out/contact_free.json
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from pushsort_jax import episode as E, mcts as M
 from pushsort_jax import scene as S
 from pushsort_jax.engines import mujoco_c
 
-from gpu_engines import device_name, write_json
+from pushsort_jax.studies._tools.report import device_name, write_json
 
 
 def main():

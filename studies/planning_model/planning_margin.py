@@ -1,7 +1,7 @@
 """Issue 26's sweep, continued: a cheap planning model that keeps a safety distance from the
 workspace's edge (`world.PhysicsConfig.edge_margin`).
 
-The sweep's best-agreeing cheap model, 14 substeps of 10 ms (configs/planning_model.py; per push
+The sweep's best-agreeing cheap model, 14 substeps of 10 ms (studies/planning_model/planning_model.py; per push
 top-1 agreement 0.95 with the execution model, benchmarks/results/model_agreement_cpu.txt), carries
 objects about 5 % shorter than the execution model. Its trials that fail end in
 ``invalid_state``: the executed push carried a cube out of the workspace where the planning model
@@ -9,10 +9,10 @@ had it stop inside. Here the planning model also counts a push invalid that carr
 within 1 cm of an edge (about the model's p95 error of one push), so the search keeps that
 distance; execution is unchanged (the default model, no margin). Same planner (Table I's Ours,
 n_max 500, K 8, d_max 3, trap test off, nu applied afterwards), tasks, scenes, seeds and batch as
-configs/planning_model.py, so its cells pair with that sweep's trial for trial.
+studies/planning_model/planning_model.py, so its cells pair with that sweep's trial for trial.
 
     pushsort eval planning_margin --engine mujoco --trials 32 --tasks "20 objs, 2 classes" \\
-        --out benchmarks/results/eval_planning_margin
+        --out studies/planning_model/eval_planning_margin
 """
 
 from pushsort_jax.configs._common import planning_method, planning_sweep

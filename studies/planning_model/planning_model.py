@@ -12,21 +12,21 @@ by side.
 
 This is every candidate the sweep has tried: first fewer substeps, longer substeps and fewer
 solver iterations everywhere (`FIRST`), then the families that grew from them, each of which has
-a config of its own for its cells (configs/planning_skip.py, planning_checked.py,
+a config of its own for its cells (studies/planning_model/planning_skip.py, planning_checked.py,
 planning_margin.py, planning_sleep.py, planning_sleep_substeps.py, planning_rollouts.py). A cell
 is the same cell under any config (`evaluate.adopt.cell_key`), so this config's folder takes the
 trials the family configs ran instead of running them again:
 
     pushsort eval planning_model --engine mujoco --trials 32 --summary-only \
-        --out benchmarks/results/eval_planning_model --adopt benchmarks/results/eval_table1_cpu \
-        benchmarks/results/eval_planning_model_v0 benchmarks/results/eval_planning_{skip,checked,margin} \
-        benchmarks/results/eval_planning_{sleep,sleep_substeps,sleep_substeps_18,rollouts}
+        --out studies/planning_model/eval_planning_model --adopt results/eval_table1_cpu \
+        studies/planning_model/eval_planning_model_v0 results/eval_planning_{skip,checked,margin} \
+        results/eval_planning_{sleep,sleep_substeps,sleep_substeps_18,rollouts}
 
 The default becomes the cheapest model whose success is within one standard error of the exact
 model's and whose steps are at most 5 % more.
 """
 
-from pushsort_jax.configs import (
+from pushsort_jax.studies.planning_model import (
     planning_checked,
     planning_margin,
     planning_rollouts,

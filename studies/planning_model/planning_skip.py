@@ -12,11 +12,11 @@ The first model pushes in 14 substeps of 7.5 ms (105 ms, the execution model 28 
 against 0.947 at 10 ms, whose checked cell sorted as often as the exact model but in 7.5 more
 steps).
 Same planner (Table I's Ours, n_max 500, K 8, d_max 3, trap test off, nu applied afterwards), tasks,
-scenes, seeds and batch as configs/planning_model.py; "checked" as in configs/planning_checked.py
+scenes, seeds and batch as studies/planning_model/planning_model.py; "checked" as in studies/planning_model/planning_checked.py
 (the execution model vets the chosen push).
 
     pushsort eval planning_skip --engine mujoco --trials 32 --tasks "20 objs, 2 classes" \\
-        --methods "14 substeps of 7.5 ms, checked, contact-free skipped" --out benchmarks/results/eval_planning_skip
+        --methods "14 substeps of 7.5 ms, checked, contact-free skipped" --out studies/planning_model/eval_planning_skip
 """
 
 from pushsort_jax.configs._common import planning_method, planning_sweep

@@ -8,15 +8,15 @@ simulated push up to round-off). Such an object feels no force, so it would not 
 push comes out as simulated up to the solver's round-off (1e-12 m, tests/test_sleep_resting.py). The first model is therefore the
 exact model, computed faster; its cell checks that on the task, trial by trial, against Table I's
 "Ours" on the same seeds (`eval_table1_cpu/`). The second one also answers contact-free pushes
-without simulating them (configs/planning_skip.py), which leaves resting objects where they were
+without simulating them (studies/planning_model/planning_skip.py), which leaves resting objects where they were
 where the simulation moves them by tenths of a millimetre.
 
 Same planner (Table I's Ours, n_max 500, K 8, d_max 3, trap test off, nu applied afterwards), tasks,
-scenes, seeds and batch as configs/planning_model.py. `benchmarks/planning_speed.py --models
+scenes, seeds and batch as studies/planning_model/planning_model.py. `benchmarks/planning_speed.py --models
 sleep_resting=true sleep_resting=true,skip_contact_free=true` times them.
 
     pushsort eval planning_sleep --engine mujoco --trials 16 --tasks "20 objs, 2 classes" \\
-        --methods "exact, resting objects asleep" --out benchmarks/results/eval_planning_sleep
+        --methods "exact, resting objects asleep" --out studies/planning_model/eval_planning_sleep
 """
 
 from pushsort_jax.configs._common import planning_method, planning_sweep

@@ -1,22 +1,22 @@
 """Issue 26's sweep, continued: fewer substeps on top of the two exact-or-nearly shortcuts.
 
-configs/planning_sleep.py found that the exact model with its resting objects asleep and its
+studies/planning_model/planning_sleep.py found that the exact model with its resting objects asleep and its
 contact-free pushes skipped plans as well as the exact model (32 of 32 sorted, -1.1 +- 5.4
-steps paired), 1.26-1.42x faster. Fewer substeps alone (configs/planning_model.py,
+steps paired), 1.26-1.42x faster. Fewer substeps alone (studies/planning_model/planning_model.py,
 planning_skip.py, planning_checked.py) cost 6-8 more steps at 14 substeps; this config asks
 whether 21 or 18 substeps (18 or 15 of pushing, 3 of settling, the same 5 ms timestep, against 24 and 4) with both
 shortcuts keep the exact model's success and steps.
 
 Same planner (Table I's Ours, n_max 500, K 8, d_max 3, trap test off, nu applied afterwards), tasks,
-scenes, seeds and batch as configs/planning_model.py, so every cell pairs with Table I's "Ours"
-(`eval_table1_cpu/`) seed by seed (`benchmarks/paired_cells.py`).
+scenes, seeds and batch as studies/planning_model/planning_model.py, so every cell pairs with Table I's "Ours"
+(`eval_table1_cpu/`) seed by seed (`studies/_tools/paired.py`).
 
     pushsort eval planning_sleep_substeps --engine mujoco --trials 32 --tasks "20 objs, 2 classes" \\
         --methods "21 substeps, resting objects asleep, contact-free skipped" \\
-        --out benchmarks/results/eval_planning_sleep_substeps
+        --out studies/planning_model/eval_planning_sleep_substeps
     pushsort eval planning_sleep_substeps --engine mujoco --trials 32 --tasks "20 objs, 2 classes" \\
         --methods "18 substeps, resting objects asleep, contact-free skipped" \\
-        --out benchmarks/results/eval_planning_sleep_substeps_18
+        --out studies/planning_model/eval_planning_sleep_substeps_18
 
 (Two directories of one config only so that the two cells could run side by side: a results directory is
 locked by the run that writes it.)

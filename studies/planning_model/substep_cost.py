@@ -2,7 +2,7 @@
 
 Issue 26 asks for a planning model 1.8x cheaper than the execution model. This script explains
 what limits it on the CPU. It replays the states of a real episode (``trajectories.npz`` of
-`benchmarks/failures.py`, its first kept trial, every ``--every``-th recorded step) and pushes
+`studies/_tools/failures.py`, its first kept trial, every ``--every``-th recorded step) and pushes
 each state with every action whose path is clear, in the engine's own batched call
 (`engines.mujoco_c.Simulator.simulate`, one thread), and reports:
 
@@ -18,8 +18,8 @@ each state with every action whose path is clear, in the engine's own batched ca
   (``--solver-variants``: warm start, Jacobian, solver, tolerances, islands, integrator), with
   the ratio to the default and the largest object error they cause (mm), all in one run.
 
-    python benchmarks/substep_cost.py benchmarks/results/failures_table1_20x2_cpu \\
-        --json benchmarks/results/substep_cost_cpu.json
+    python studies/planning_model/substep_cost.py studies/trap_test/failures_table1_20x2_cpu \\
+        --json studies/planning_model/substep_cost_cpu.json
 """
 
 from __future__ import annotations
@@ -29,17 +29,15 @@ import os
 import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import mujoco
+import numpy as np
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+from pushsort_jax import scene as scene_lib
+from pushsort_jax import world as world_lib
+from pushsort_jax.engines import common, mujoco_c
 
-from pushsort_jax import scene as scene_lib  # noqa: E402
-from pushsort_jax import world as world_lib  # noqa: E402
-from pushsort_jax.engines import common, mujoco_c  # noqa: E402
-
-import failures  # noqa: E402
-from gpu_engines import device_name, write_json  # noqa: E402
+from pushsort_jax.studies._tools import failures
+from pushsort_jax.studies._tools.report import device_name, write_json
 
 MODELS = ("exact", "sleep_resting=true", "push_steps=12,settle_steps=2",
           "push_steps=12,settle_steps=2,sleep_resting=true")
@@ -163,7 +161,7 @@ def step_all(model, init: np.ndarray, controls: np.ndarray) -> np.ndarray:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("folder", help="an output folder of benchmarks/failures.py (trajectories.npz)")
+    p.add_argument("folder", help="an output folder of studies/_tools/failures.py (trajectories.npz)")
     p.add_argument("--every", type=int, default=3, help="every N-th recorded state")
     p.add_argument("--models", nargs="+", default=list(MODELS))
     p.add_argument("--solver-variants", nargs="*", default=list(SOLVER_VARIANTS), choices=list(SOLVER_VARIANTS))

@@ -16,7 +16,7 @@ make them exercise what a trained network would (rounding is measured, not learn
   statistic), so that activations are normalised as in a trained network instead of passing
   through the initial mean 0 / variance 1 unchanged, layer after layer.
 
-    python benchmarks/policy_export.py --json /tmp/policy_export_cpu.json
+    python studies/policy_export/policy_export.py --json /tmp/policy_export_cpu.json
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from pushsort_jax import scene as S
 from pushsort_jax.pytree import stack
 from pushsort_jax.training import KEY_IMPL
 
-from gpu_engines import device_name, write_json
+from pushsort_jax.studies._tools.report import device_name, write_json
 
 
 def calibrated_params(config: Pl.PolicyConfig, params: Pl.PolicyParams, latents, poses) -> Pl.PolicyParams:

@@ -3,7 +3,7 @@ Algorithm 1 as written (trap test on, nu = 0.05).
 
 `mcts.RootParallelMCTS`: 8 independent trees of Table I's "Ours" (n_max 500 each, K 8, d_max 3),
 merged at the root; g_hat is the best reward any tree saw. That is 4,000 iterations an action,
-the budget that `configs/study_budget.py` (one tree of 2,000) showed to avoid the trap test's
+the budget that `studies/search_budget/study_budget.py` (one tree of 2,000) showed to avoid the trap test's
 false alarms. The one-tree row on the same seeds is `eval_table1_cpu/` cut at nu = 0.05.
 """
 

@@ -4,7 +4,7 @@ A small study harness until `pushsort eval` exists: for each setting (lambda, tr
 K) it runs ``--trials`` random scenes as one `jax.vmap(run_episode)` and prints success %,
 mean +- standard error of steps over the successes, the failure reasons and wall time.
 
-    python benchmarks/closed_loop.py --objects 20 --classes 2 --trials 20 --lam 100 400 --json out/loop.json
+    python studies/search_budget/closed_loop.py --objects 20 --classes 2 --trials 20 --lam 100 400 --json out/loop.json
 """
 
 from __future__ import annotations

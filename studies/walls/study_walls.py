@@ -1,7 +1,7 @@
 """Issue 15's wall study: Table I's "Ours" against the same planner searching g with the walls
 counted as obstacles (`episode.WallReward`, our variant of Eq. 5, not the paper's).
 
-Why: the one 30-cube, 4-class failure analysed so far (benchmarks/results/README.md, "why a
+Why: the one 30-cube, 4-class failure analysed so far (results/README.md, "why a
 30-cube, 4-class trial fails") is a cube pushed against the bottom wall in the first 15 actions,
 around which the planner then built another class's cluster; no search up to n_max 8000 or
 d_max 6 finds a way out. Keeping class centres off the walls should keep clusters from forming

@@ -3,13 +3,13 @@
 A pusher confined to the workspace cannot get between an edge and a cube that lies closer to it
 than the pusher is thick, so such a cube can only be pushed along that edge (or not at all once
 cubes of the other class surround it). This script reads the trajectories that
-`benchmarks/failures.py` keeps (``trajectories.npz``) and prints, every ``--every`` actions of each
+`studies/_tools/failures.py` keeps (``trajectories.npz``) and prints, every ``--every`` actions of each
 trial: how many cubes are out of the pusher's reach at an edge (gap to the edge smaller than the
 pusher's depth, 2 cm), the smallest gap, g(x) and the search's improvement (g_hat - g(x)) / |g(x)|;
 ``--png`` draws the states at ``--steps``.
 
-    python benchmarks/wall_trap.py benchmarks/results/failures_table1_20x2_cpu --every 8 \
-        --steps 0 16 40 80 --png benchmarks/results/wall_trap_table1_20x2_seed17.png
+    python studies/walls/wall_trap.py studies/trap_test/failures_table1_20x2_cpu --every 8 \
+        --steps 0 16 40 80 --png studies/walls/wall_trap_table1_20x2_seed17.png
 
 Reads results only (no simulation); any device.
 """
@@ -22,10 +22,8 @@ import sys
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-import failures  # noqa: E402
-from pushsort_jax import scene as scene_lib  # noqa: E402
+from pushsort_jax.studies._tools import failures
+from pushsort_jax import scene as scene_lib
 
 
 def edge_gaps(object_poses: np.ndarray, workspace, half_side: float) -> np.ndarray:
@@ -41,7 +39,7 @@ def edge_gaps(object_poses: np.ndarray, workspace, half_side: float) -> np.ndarr
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("folder", help="a benchmarks/failures.py output folder (with trajectories.npz)")
+    p.add_argument("folder", help="a studies/_tools/failures.py output folder (with trajectories.npz)")
     p.add_argument("--every", type=int, default=8, help="print every this many actions (default 8)")
     p.add_argument("--steps", type=int, nargs="*", default=[], help="actions to draw with --png")
     p.add_argument("--png", default=None)
