@@ -23,6 +23,7 @@ queries, writing new nodes, the Eq. (8)-(9) backup); the search itself is in
 from __future__ import annotations
 
 import math
+import os
 from typing import Any
 
 import jax
@@ -403,3 +404,38 @@ def reroot(tree: Tree, node: jax.Array, max_nodes: int) -> Tree:
         return is_open.at[i].set(valid_row[i] & node_is_open(out.replace(open_subtree=is_open), i))
 
     return out.replace(open_subtree=jax.lax.fori_loop(0, capacity, reopen, jnp.zeros(capacity, bool)))
+
+
+# Memory: what a search's trees may take (`mcts.MCTSConfig.check_memory`).
+
+def device_or_first(device=None):
+    return jax.devices()[0] if device is None else device
+
+
+def gib(num_bytes: float) -> str:
+    return f"{num_bytes / 2**30:.1f} GiB"
+
+
+def free_memory_bytes(device=None) -> int | None:
+    """Free memory of ``device`` (default: the first): ``bytes_limit - bytes_in_use`` of its
+    ``memory_stats()`` where the backend reports them (GPU, TPU), else the host's available
+    physical memory (CPU); None if neither is known."""
+
+    stats = None
+    try:
+        stats = device_or_first(device).memory_stats()
+    except Exception:  # backends without memory statistics
+        stats = None
+    if stats and "bytes_limit" in stats:
+        return int(stats["bytes_limit"]) - int(stats.get("bytes_in_use", 0))
+    try:  # MemAvailable counts the page cache the kernel would give back; free pages do not
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None

@@ -25,8 +25,6 @@ each state with every action whose path is clear, in the engine's own batched ca
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 import time
 
 import mujoco

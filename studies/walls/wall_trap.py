@@ -17,8 +17,6 @@ Reads results only (no simulation); any device.
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 
 import numpy as np
 
