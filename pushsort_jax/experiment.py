@@ -213,10 +213,16 @@ def to_jsonable(obj: Any):
     if isinstance(obj, dict):
         return {str(k): to_jsonable(v) for k, v in obj.items()}
     if callable(obj):
-        return f"{getattr(obj, '__module__', '?')}.{getattr(obj, '__qualname__', repr(obj))}"
+        name = f"{getattr(obj, '__module__', '?')}.{getattr(obj, '__qualname__', repr(obj))}"
+        return HASHED_AS.get(name, name)
     if isinstance(obj, (int, float, str, bool, type(None))):
         return obj
     return repr(obj)
+
+
+#: Callables that moved to a module of their own since results were committed, by the name those
+#: results were hashed under: the move changes no trial, so it must not change a config's hash.
+HASHED_AS = {"pushsort_jax.rewards.reward": "pushsort_jax.episode.reward"}
 
 
 # ----------------------------------------------------------------------------------------

@@ -85,7 +85,7 @@ class PhysicsConfig:
         batch at once, simulate them and give the same answer (`engines.common.contact_free`).
       sleep_resting: start every push in MuJoCo C with the objects that rest alone asleep,
         and skip them in every stage of the step until something awake touches them (MuJoCo's
-        sleeping, ``mjENBL_SLEEP`` with ``sleep_tolerance`` 0; `engines.mujoco_c.start_asleep`
+        sleeping, ``mjENBL_SLEEP`` with ``sleep_tolerance`` 0; `engines.mujoco_sleep.start_asleep`
         picks the objects that neither accelerate at the first substep nor share a constraint
         with another object). Such an object feels no force, so it would not have moved: the
         result is the simulated one up to the solver's round-off (1e-12 m on dense pushes,

@@ -3,8 +3,8 @@
 `push` has the signature and outputs of every engine's (`engines.mjx.push`) and is written
 for ONE instance; callers vmap it. Path checking, the target pose and validity
 (`common.finish_push`) stay in JAX; only the simulation of the push, the counterpart of MJX's
-``lax.scan`` of ``mjx.step``, goes to the host through ``jax.pure_callback`` with
-``vmap_method="expand_dims"``. So ``jax.vmap(push)``, and a vmap of vmaps (trials x K leaves,
+``lax.scan`` of ``mjx.step``, goes to the host through JAX's ``buffer_callback``
+(`common.host_simulate`). So ``jax.vmap(push)``, and a vmap of vmaps (trials x K leaves,
 as the search does), becomes ONE host call per batch, which steps every unblocked push with
 ``mujoco.rollout`` on a pool of C threads (the GIL is released for the whole batch); its
 arguments and results travel packed in one array each way (`common.host_simulate`).
@@ -48,9 +48,6 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
-import ctypes
-import functools
-import glob
 import itertools
 import math
 import os
@@ -64,6 +61,7 @@ from mujoco import rollout as mj_rollout
 
 from pushsort_jax import world as world_lib
 from pushsort_jax.engines import common
+from pushsort_jax.engines.mujoco_sleep import sleeps, start_asleep  # noqa: F401 - sleeps: re-exported
 from pushsort_jax.world import PushInfo, SceneArrays, World, WorldState
 
 _FULL_PHYSICS = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -90,66 +88,6 @@ def engine_model(world: World) -> mujoco.MjModel:
         model.opt.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
         model.opt.sleep_tolerance = 0.0
     return model
-
-
-def sleeps(model: mujoco.MjModel) -> bool:
-    """Whether ``model`` lets resting trees sleep (`PhysicsConfig.sleep_resting`)."""
-    return bool(model.opt.enableflags & mujoco.mjtEnableBit.mjENBL_SLEEP)
-
-
-# MuJoCo's ``tree_asleep`` of a tree that is awake and must rest 10 substeps before it may sleep
-# (``kAwake`` in engine_sleep.c).
-_AWAKE = -(1 + mujoco.mjMINAWAKE)
-
-
-@functools.cache
-def _mj_update_sleep():
-    """MuJoCo's ``mj_updateSleep`` (exported by libmujoco, declared in its engine_sleep.h only):
-    recomputes every derived sleep array (awake trees, bodies, dofs and their counts) from
-    ``tree_asleep``, as MuJoCo does after putting trees to sleep itself. Called through ctypes on
-    the bindings' ``_address`` pointers; tests/test_sleep_resting.py checks its effect, so a MuJoCo
-    release that changes either fails there."""
-    here = os.path.dirname(mujoco.__file__)
-    found = [f for pattern in ("libmujoco.so*", "libmujoco*.dylib", "mujoco.dll")
-             for f in sorted(glob.glob(os.path.join(here, pattern)))]
-    if not found:
-        raise RuntimeError(f"sleep_resting: no MuJoCo shared library in {here}, so mj_updateSleep cannot be called")
-    fn = ctypes.CDLL(found[0]).mj_updateSleep
-    fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-    fn.restype = None
-    return fn
-
-
-def start_asleep(model: mujoco.MjModel, data: mujoco.MjData, awake_tree: int) -> int:
-    """Put to sleep every tree that rests alone at a push's first substep; returns how many.
-
-    ``data`` holds the push's start: its poses, zero velocities and the first mocap target. One
-    ``mj_forward`` gives every tree's acceleration and the constraint islands. A tree with zero
-    acceleration that shares no constraint with another tree would not move in the plain
-    simulation until something that moves touches it: it goes to sleep now, as a sleep cycle of
-    its own (the state ``mj_sleep`` gives it), and MuJoCo wakes it when an awake tree touches it.
-    Trees that accelerate, trees in an island of several (objects pressed against each other, whose
-    soft contacts never leave them exactly at rest: none of 484 such islands in one search's
-    pushes was) and ``awake_tree`` (the pusher's) stay awake, with MuJoCo's full countdown.
-    MuJoCo's own sleeping sends a tree to sleep only after 10 substeps at zero velocity; this
-    sleeps it from the first substep, where that changes nothing.
-    """
-    mujoco.mj_forward(model, data)
-    ntree = model.ntree
-    rests = np.ones(ntree, bool)
-    rests[model.dof_treeid[data.qacc != 0]] = False  # velocities are zero at a push's start
-    rests[awake_tree] = False
-    if data.nisland:  # a tree in an island of several stays awake (`tree_island`: -1 where in none)
-        island = data.tree_island
-        rests &= (island < 0) | (data.island_ntree[np.maximum(island, 0)] <= 1)
-    data.tree_asleep[:] = np.where(rests, _tree_ids(ntree), _AWAKE)  # a cycle of one: the tree itself
-    _mj_update_sleep()(model._address, data._address)
-    return int(np.count_nonzero(rests))
-
-
-@functools.cache
-def _tree_ids(ntree: int) -> np.ndarray:
-    return np.arange(ntree)
 
 
 def trial_model(world: World, arrays: SceneArrays, base: mujoco.MjModel | None = None) -> mujoco.MjModel:
@@ -234,8 +172,8 @@ class Simulator:
     """Host side of the C engine for one world: thread pool, per-thread data, model cache.
 
     `simulate` is the raw batched call (host numpy in and out); `host_push` is what the
-    ``pure_callback`` of `push` runs. Calls are serialised by a lock (one pool, one set of
-    per-thread data); ``num_calls`` and ``num_simulated`` count host calls and simulated
+    ``buffer_callback`` of `push` runs (`common.host_simulate`). Calls are serialised by a lock
+    (one pool, one set of per-thread data); ``num_calls`` and ``num_simulated`` count host calls and simulated
     pushes, for tests and benchmarks.
     """
 
@@ -411,7 +349,7 @@ class Simulator:
             future.result()
 
     def host_push(self, obstacle_poses, obstacle_half_extents, friction_scale, object_poses, pusher_pose, end, skip):
-        """The ``pure_callback`` body: any leading batch axes (size 1 where unbatched).
+        """The host callback's body: any leading batch axes (size 1 where unbatched).
 
         Returns poses ``[*batch, 1 + N, 3]`` float32, touched ``[*batch]`` bool, penetration
         and speed ``[*batch]`` float32. Pushes marked ``skip`` (blocked or contact-free) are not

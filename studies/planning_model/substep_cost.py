@@ -13,7 +13,7 @@ each state with every action whose path is clear, in the engine's own batched ca
   same at each thread count, paired against the first model's first count: how each scales;
 * for a sleeping model (``sleep_resting=true``), how many trees start a push asleep, how many
   are awake per substep, the cost of a substep by the number awake, and the cost of
-  `engines.mujoco_c.start_asleep` (the per-push set-up that sleeping needs);
+  `engines.mujoco_sleep.start_asleep` (the per-push set-up that sleeping needs);
 * ms per push of the exact model under MuJoCo solver settings a planning model could change
   (``--solver-variants``: warm start, Jacobian, solver, tolerances, islands, integrator), with
   the ratio to the default and the largest object error they cause (mm), all in one run.
