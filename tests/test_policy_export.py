@@ -325,8 +325,9 @@ def test_wheel_ships_a_policy_file_put_in_the_package(tmp_path, exported):
     src.mkdir()
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(os.path.join(repo, name), src / name)
-    for name in ("pushsort_jax", "configs"):
-        shutil.copytree(os.path.join(repo, name), src / name, ignore=shutil.ignore_patterns("__pycache__", "*.msgpack"))
+    for name in ("pushsort_jax", "configs", "studies"):  # the studies' results do not ship: not copied
+        shutil.copytree(os.path.join(repo, name), src / name, ignore=shutil.ignore_patterns(
+            "__pycache__", "*.msgpack", "eval_*", "failures_*", "*.json", "*.jsonl", "*.png", "*.npz"))
     shutil.copy(exported["bfloat16"], src / "pushsort_jax" / "policies" / "learned.msgpack")
     script = "import sys; from setuptools import build_meta; print(build_meta.build_wheel(sys.argv[1]))"
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
