@@ -4,7 +4,7 @@ For each object count, on the same aimed scenes (`scene.aim_pusher`, so every pu
 real contacts) and the same physics, in one run:
 
 * ``c_jit``: `engines.mujoco_c.push` under ``jax.jit(jax.vmap(...))``, i.e. what the planner
-  sees: path check, target pose and validity in XLA, one ``pure_callback`` per batch that
+  sees: path check, target pose and validity in XLA, one ``buffer_callback`` per batch (`engines.common.host_simulate`) that
   steps every push with ``mujoco.rollout`` on ``--threads`` C threads;
 * ``c_raw``: the same pushes through `Simulator.simulate` alone (host numpy in and out), so
   the cost of the callback path (XLA around it, marshalling, model lookup) is visible;
@@ -156,7 +156,7 @@ def main():
             entry["ratio_threads"] = raw_r["env_steps_per_s"] / one_r["env_steps_per_s"]
             row["c"].append(entry)
             print(f" C engine, batch {b} (median of {args.rounds} interleaved rounds; best in brackets)", flush=True)
-            print(_line("jit + pure_callback", jit_r) + f"   (compile {jit_r['compile_s']:.1f}s)")
+            print(_line("jit + buffer_callback", jit_r) + f"   (compile {jit_r['compile_s']:.1f}s)")
             print(_line(f"raw rollout {args.threads} thr", raw_r) + f"   jit/raw {entry['ratio_jit_over_raw']:.3f}")
             print(_line("raw rollout 1 thr", one_r) + f"   {args.threads} thr/1 thr {entry['ratio_threads']:.2f}", flush=True)
         if args.mjx_batch:

@@ -1,6 +1,6 @@
 """Does a cheap planning model judge the pushes the way the execution model does?
 
-Issue 26 judges a planning model (`episode.PlannerConfig.planning_physics`) by the task, and a
+The planning-model study (studies/planning_model/) judges a planning model (`episode.PlannerConfig.planning_physics`) by the task, and a
 whole sweep cell costs an hour of the CPU. This script explains a cell's result in a minute:
 it replays the states a real episode visited (``trajectories.npz`` of `studies/_tools/failures.py`,
 every recorded step of every kept trial), pushes each state with every one of the 10 actions

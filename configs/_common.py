@@ -31,7 +31,7 @@ def paper_cells(rows):
 
 
 def algorithm1_screen(name, description, tasks, **method_options):
-    """One of issue 25's screens: Algorithm 1 as written (the trap test on, nu = 0.05) as Table I's
+    """One screen of the studies of Algorithm 1 as written (studies/): Algorithm 1 as written (the trap test on, nu = 0.05) as Table I's
     "Ours" (n_max 500, K 8, d_max 3; ``method_options`` go to `methods`), one task per setting
     tried, batch 16, so that every row runs the same seeds as the others."""
     return Experiment(name=name, description=description, tasks=tuple(tasks),
@@ -40,7 +40,7 @@ def algorithm1_screen(name, description, tasks, **method_options):
 
 def planning_method(name, planning="exact", *, rollouts=None, checked=False):
     """Table I's "Ours" (n_max 500, K 8, d_max 3, trap test off) planning in another physics model
-    than the one that executes (issue 26's sweep: `episode.PlannerConfig.planning_physics`).
+    than the one that executes (the planning-model study's sweep, studies/planning_model/: `episode.PlannerConfig.planning_physics`).
 
     ``planning``: the search's model as `world.PhysicsConfig.parse` reads it (``"exact"``: the
     execution model itself); ``rollouts``: the truncated rollouts' model, if not the search's
@@ -60,7 +60,7 @@ def planning_method(name, planning="exact", *, rollouts=None, checked=False):
 
 
 def planning_sweep(name, description, planning_methods):
-    """One of issue 26's sweeps: 20 cubes of 2 and of 4 classes, batch 16, executing in the
+    """One of the planning-model study's sweeps: 20 cubes of 2 and of 4 classes, batch 16, executing in the
     default model, so that every method of every sweep runs the same scenes and seeds."""
     return Experiment(name=name, description=description, tasks=cube_tasks((20,), (2, 4)),
                       methods=tuple(planning_methods), batch_size=16)

@@ -1,4 +1,4 @@
-"""Algorithm 1 as the paper wrote it (issue 25): Table I's "Ours" with IsTrapped's improvement
+"""Algorithm 1 as the paper wrote it (studies/trap_test/ and studies/root_parallel/ say why): Table I's "Ours" with IsTrapped's improvement
 test ON at the paper's nu = 0.05 (Sec. V-B, VI-A), on 20 cubes of 2 and of 3 classes.
 
 "Ours" here is the paper's MCTS "with 8 threads" (Sec. VI-E) read as root parallelisation:

@@ -84,7 +84,7 @@ class PlannerConfig:
       lam: lambda of the reward (Eq. 3-5).
       trap_threshold: nu of IsTrapped (Sec. V-B); default 0.05, the paper's.
       use_trap_test: whether IsTrapped's (g_hat - g(x)) / |g(x)| < nu test ends an episode.
-        Off by default, our one departure from Algorithm 1, chosen on evidence (issue 3,
+        Off by default, our one departure from Algorithm 1, chosen on evidence (studies/search_budget/,
         studies/search_budget/eval_study_search/): on Table I's 20 cubes of 2 classes (K 8,
         n_max 500) Ours sorted 24 of 24 trials with it off (the paper's 100 %) and 17 of 24 with
         nu = 0.05 on the very same trials; lambda 30 or 400 did no better. The look-ahead
@@ -112,7 +112,7 @@ class PlannerConfig:
         pushes of the accurate model per step, against the search's ~2,000 in the cheap one: a
         multi-fidelity planner whose cheap model ranks, and whose accurate model vets only the
         next push, where a cheap model's error ends a trial (an object carried out of the
-        workspace; results/README.md, issue 26). Ignored without ``planning_physics``
+        workspace; studies/planning_model/README.md). Ignored without ``planning_physics``
         (the search's own model is then the accurate one).
       rollout_physics: the physics of the truncated rollouts' steps alone, or None for the
         planning model's (``planning_physics``, else the execution model). Expansions, whose

@@ -170,7 +170,7 @@ def wall_terms(centroids: jax.Array, classes: jax.Array, workspace: tuple[float,
     with d_w(mu_i) the distance of the class mean to wall w (the wall's nearest point plays
     the obstacle centroid x_o of Eq. 5). It falls as a class centre nears a wall, so a
     search that adds it to E_i^obst keeps clusters off the walls, where the pusher cannot
-    get behind an object (results/README.md, issue 15: a cube pinned against a
+    get behind an object (studies/walls/README.md: a cube pinned against a
     wall inside another class's cluster is a trap beyond the search horizon). Give it its
     own, larger ``lam`` than g's, so that it only acts within a few centimetres of a wall.
     Classes without objects give 0.

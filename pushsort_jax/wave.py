@@ -96,7 +96,7 @@ class SearchModel:
 
     All callables are written for ONE instance.  The search applies
     ``jax.vmap(step)`` once per wave over the K expansions and once per rollout
-    step over the K rollouts, so ``step`` may be a ``jax.pure_callback`` with a
+    step over the K rollouts, so ``step`` may be a host callback with a
     batched vmap method.
 
     Attributes:

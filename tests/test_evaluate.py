@@ -197,7 +197,7 @@ def test_the_summary_has_the_papers_columns_and_counts(resumed):
 
 
 def test_the_summary_says_how_many_duplicate_lines_it_ignored(tmp_path, resumed):
-    """Two runs on one folder before runs locked it: every trial line twice (issue 27). The
+    """Two runs on one folder before runs locked it: every trial line twice. The
     first line of each trial counts, and summary.md says how many it left out."""
     out, _ = resumed
     rows = lines(os.path.join(out, "results.jsonl"))

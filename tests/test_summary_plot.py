@@ -1,4 +1,4 @@
-"""summary.png's layout: one panel per task, about 1600 px wide for Table I (issue 15)."""
+"""summary.png's layout: one panel per task, about 1600 px wide for Table I."""
 
 from PIL import Image
 

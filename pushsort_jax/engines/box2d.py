@@ -4,9 +4,10 @@ The paper plans and executes in Box2D; our other engines are MuJoCo's. This engi
 study hold everything else fixed (scenes, search, reward, closed loop) and change only the
 transition model, to see which results depend on it. It has the signature and outputs of
 every engine's push (`engines.mjx.push`), written for ONE instance; ``jax.vmap(push)`` becomes
-one host call per batch (``jax.pure_callback`` with ``vmap_method="expand_dims"``), which
+one host call per batch (JAX's ``buffer_callback``, `common.host_simulate`), which
 simulates the pushes one after the other on the calling thread (Box2D holds the GIL). So it
-is a reference to compare against, not a fast engine: about 2-3 ms a push on one core.
+is a reference to compare against, not a fast engine: about 2 ms a push on one core, the search included
+(studies/box2d/README.md: 63 s per action of a 16-lane batch of 32,000 pushes).
 
 Model (what a top-down Box2D world needs, with the same `world.PhysicsConfig` numbers as the
 MuJoCo model where they have a meaning here):
@@ -192,7 +193,7 @@ class Simulator:
         return poses, touched, penetration, speed
 
     def host_push(self, obstacle_poses, obstacle_half_extents, friction_scale, object_poses, pusher_pose, end, skip):
-        """The ``pure_callback`` body: any leading batch axes (size 1 where unbatched)."""
+        """The host callback's body: any leading batch axes (size 1 where unbatched)."""
         args = [np.asarray(a) for a in (obstacle_poses, obstacle_half_extents, friction_scale,
                                         object_poses, pusher_pose, end, skip)]
         leads = [a.shape[:a.ndim - k] for a, k in zip(args, _CORE_NDIM)]

@@ -6,7 +6,7 @@ model (timestep 1 ms, 5x the substeps, 50 solver iterations). Per variant it pri
 substeps per push, pushes that diverged, the worst final penetration, the median and
 95th-percentile object-position error against the reference after each push (the reference
 replays from the variant's own pre-push state, so errors do not compound), single-thread
-milliseconds per push, the speedup over the default in the same run, and issue 13's gate for
+milliseconds per push, the speedup over the default in the same run, and the gate for
 a new default (`passes_gate`).
 
     python studies/physics_fidelity/physics_tuning.py --objects 20 --scenes 8 --pushes 20 --json out/tuning.json
@@ -54,7 +54,7 @@ VARIANTS = {
     "ls_iterations=6,cone=elliptic": dict(ls_iterations=6, cone="elliptic"),
     # Ground friction as viscous damping instead of frictionloss rows (`ground_damping`).
     "ground=damping": dict(),
-    # Ground friction as Coulomb's (issue 25): hard friction rows (no creep), and an octagon of
+    # Ground friction as Coulomb's (studies/physics_fidelity/): hard friction rows (no creep), and an octagon of
     # directions instead of the square of the slide joints.
     "ground_friction_hard=True": dict(ground_friction_hard=True),
     "ground_friction_hard=True,ground_friction_directions=4": dict(ground_friction_hard=True,
@@ -127,7 +127,7 @@ def seconds_for(timing):
 
 
 def passes_gate(row, default):
-    """Issue 13's gate for a new default: no diverged push, final penetration under 1 mm, and
+    """The gate for a new default: no diverged push, final penetration under 1 mm, and
     the error against the converged reference no worse than the default's (median and p95)."""
     return (row["diverged"] == 0 and row["penetration_max_mm"] < 1.0
             and row["error_p50_mm"] <= default["error_p50_mm"] and row["error_p95_mm"] <= default["error_p95_mm"])

@@ -1,4 +1,4 @@
-"""Issue 25's screen: which part of our transition model or scenes keeps Algorithm 1 as written
+"""The physics-fidelity study's first screen: which part of our transition model or scenes keeps Algorithm 1 as written
 (IsTrapped's improvement test on, nu = 0.05) from the paper's success on Table I's 20 cubes of
 2 classes.
 
@@ -6,7 +6,7 @@ One task per suspect, every one changing a single setting of the default (Table 
 `world.PhysicsConfig()`); the method is Table I's "Ours" (n_max 500, K 8, d_max 3) with the trap
 test ON, so success and steps are Algorithm 1's own. The same seeds for every task: the physics
 rows share their scenes with the default, the pusher row its objects (the pusher's start is
-drawn for its size), the packing row only its seeds. Tune on seeds 0-99 (issue 25); the default
+drawn for its size), the packing row only its seeds. Tune on seeds 0-99 (the study's tuning seeds); the default
 row at the same batch shape is Table I's "Ours" cut at nu = 0.05 (`evaluate.with_trap_test`,
 exact), so `eval_table1_cpu/` already holds it for seeds 0-98.
 """

@@ -1,4 +1,4 @@
-"""Issue 25's fifth screen: the candidate defaults, with a ground friction the engines agree on.
+"""The physics-fidelity study's last screen: the candidate defaults, with a ground friction the engines agree on.
 
 Hard ground friction (`world.PhysicsConfig.ground_friction_hard`, the first screen's gain) gives
 the friction rows the contacts' impedance: solimp 0.99-0.999, which stops the creep, and a time

@@ -1,4 +1,4 @@
-"""Issue 25's ground-friction study: Algorithm 1 as written (IsTrapped's improvement test on,
+"""The ground-friction screen: Algorithm 1 as written (IsTrapped's improvement test on,
 nu = 0.05) on Table I's 20 cubes of 2 classes, with the ground's friction modelled as Coulomb
 friction should behave.
 

@@ -1,4 +1,4 @@
-"""Issue 25's second screen: the suspects of studies/physics_fidelity/study_fidelity.py again, on top of hard
+"""The physics-fidelity study's second screen: the suspects of studies/physics_fidelity/study_fidelity.py again, on top of hard
 ground friction (`world.PhysicsConfig.ground_friction_hard`, the first screen's gain: Table I's
 20 x 2 at nu = 0.05 from 65 % to 84 % on seeds 0-31, studies/physics_fidelity/eval_study_friction/).
 

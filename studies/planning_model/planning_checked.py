@@ -1,4 +1,4 @@
-"""Issue 26's sweep, continued: a cheap model ranks, the accurate model vets the next push
+"""The planning-model sweep, continued: a cheap model ranks, the accurate model vets the next push
 (`episode.PlannerConfig.check_action`).
 
 The sweep's best-agreeing cheap model, 14 substeps of 10 ms (studies/planning_model/planning_model.py), plans

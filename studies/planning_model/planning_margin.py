@@ -1,4 +1,4 @@
-"""Issue 26's sweep, continued: a cheap planning model that keeps a safety distance from the
+"""The planning-model sweep, continued: a cheap planning model that keeps a safety distance from the
 workspace's edge (`world.PhysicsConfig.edge_margin`).
 
 The sweep's best-agreeing cheap model, 14 substeps of 10 ms (studies/planning_model/planning_model.py; per push

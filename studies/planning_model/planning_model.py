@@ -1,4 +1,4 @@
-"""Issue 26's sweep: plan in a cheaper physics model than the one that executes
+"""The planning-model sweep: plan in a cheaper physics model than the one that executes
 (`episode.PlannerConfig.planning_physics`, `rollout_physics`), judged by the task.
 
 Table I's "Ours" (n_max 500, K 8, d_max 3) on 20 cubes of 2 and of 4 classes, one method per

@@ -1,4 +1,4 @@
-"""Issue 26's sweep, continued: a cheaper model for the truncated rollouts alone.
+"""The planning-model sweep, continued: a cheaper model for the truncated rollouts alone.
 
 Every iteration makes 1 + d_max pushes: one expansion, whose state the tree keeps and plans on
 from, and d_max = 3 rollout steps, whose states only give the rollout's g_max (Eq. 8) and are

@@ -1,4 +1,4 @@
-"""Issue 26's sweep, continued: planning models that skip contact-free pushes
+"""The planning-model sweep, continued: planning models that skip contact-free pushes
 (`world.PhysicsConfig.skip_contact_free`).
 
 A third to a half of a search's pushes keep clear of every object (`world.push_touches_nothing`,

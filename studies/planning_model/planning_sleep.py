@@ -1,4 +1,4 @@
-"""Issue 26's sweep, continued: the exact model with its resting objects asleep
+"""The planning-model sweep, continued: the exact model with its resting objects asleep
 (`world.PhysicsConfig.sleep_resting`), alone and with contact-free pushes skipped.
 
 In a push most objects rest and nothing touches them. MuJoCo C then puts them to sleep from the

@@ -1,4 +1,4 @@
-"""Issue 26's sweep, continued: fewer substeps on top of the two exact-or-nearly shortcuts.
+"""The planning-model sweep, continued: fewer substeps on top of the two exact-or-nearly shortcuts.
 
 studies/planning_model/planning_sleep.py found that the exact model with its resting objects asleep and its
 contact-free pushes skipped plans as well as the exact model (32 of 32 sorted, -1.1 +- 5.4

@@ -1,6 +1,6 @@
 """Where a push's time goes in MuJoCo C: substeps, sleeping objects, contacts and solver settings.
 
-Issue 26 asks for a planning model 1.8x cheaper than the execution model. This script explains
+The planning-model study asks for a planning model 1.8x cheaper than the execution model. This script explains
 what limits it on the CPU. It replays the states of a real episode (``trajectories.npz`` of
 `studies/_tools/failures.py`, its first kept trial, every ``--every``-th recorded step) and pushes
 each state with every action whose path is clear, in the engine's own batched call

@@ -1,4 +1,4 @@
-"""Issue 25's next screen: the paper's "8 threads" (Sec. VI-E) read as root parallelisation,
+"""Root parallelisation: the paper's "8 threads" (Sec. VI-E) read as root parallelisation,
 Algorithm 1 as written (trap test on, nu = 0.05).
 
 `mcts.RootParallelMCTS`: 8 independent trees of Table I's "Ours" (n_max 500 each, K 8, d_max 3),

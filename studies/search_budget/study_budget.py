@@ -1,4 +1,4 @@
-"""Issue 25's search-budget screen: Algorithm 1 as written (trap test on, nu = 0.05) with more
+"""The search-budget screen: Algorithm 1 as written (trap test on, nu = 0.05) with more
 iterations per action than Table I's n_max = 500.
 
 The paper ran its MCTS "with 8 threads" (Sec. VI-E) and gives n_max = 500 without saying whether

@@ -1,4 +1,4 @@
-"""Issue 3's tree-reuse study (Sec. VII's future work): Ours with and without reusing the
+"""The tree-reuse study (Sec. VII's future work): Ours with and without reusing the
 executed action's subtree, at the same number of new iterations per action (K 8, d_max 3,
 step cap 300).
 

@@ -1,4 +1,4 @@
-"""Issue 3's study of Ours' free parameters on Table I's 20 cubes of 2 classes (n_max 500,
+"""The study of Ours' free parameters on Table I's 20 cubes of 2 classes (n_max 500,
 d_max 3, step cap 300): lambda of the reward (Eqs. 3-5; the paper gives none), K, the leaves
 per wave (virtual loss spreads a wave's K leaves; the paper's sequential MCTS is K = 1), and
 nu of IsTrapped's improvement test (Sec. V-B).

@@ -1,4 +1,4 @@
-"""Issue 25's third screen: the paper's sequential MCTS (K = 1 leaf per wave) against our batched
+"""Sequential against batched search: the paper's sequential MCTS (K = 1 leaf per wave) against our batched
 waves (K = 8), on the same seeds, with the trap test on (Algorithm 1 as written, nu = 0.05).
 
 Algorithm 1 selects, expands, rolls out and backs up one leaf at a time. Our waves select K

@@ -1,6 +1,6 @@
-"""Issue 25's fourth screen: a pusher that may reach past the workspace's edges.
+"""Walls study: a pusher that may reach past the workspace's edges.
 
-The trapped trials' pictures (results/README.md, issue 25) show cubes pushed against a
+The trapped trials' pictures (studies/walls/README.md) show cubes pushed against a
 workspace edge early, while the classes are still mixed, and a cluster of the other class formed
 around them there. A pusher confined to the workspace, like the objects, can never get between
 such a cube and the edge: the cube lies closer to the edge than the pusher (2 cm) is thick, so

@@ -1,4 +1,4 @@
-"""Issue 15's wall study: Table I's "Ours" against the same planner searching g with the walls
+"""Walls study: Table I's "Ours" against the same planner searching g with the walls
 counted as obstacles (`episode.WallReward`, our variant of Eq. 5, not the paper's).
 
 Why: the one 30-cube, 4-class failure analysed so far (results/README.md, "why a
