@@ -9,7 +9,7 @@ nu 0.05); more search per action removed the stalls on the screening seeds
 (studies/search_budget/study_budget.py: one tree of 2,000 sorted 16 of 16, seeds 0-15).
 
 Reported on seeds the study configs never tuned on: run it with ``--seed-offset 100``
-(the studies, configs/study_*.py, use seeds below 100):
+(the studies, studies/*/study_*.py, use seeds below 100):
 
     pushsort eval algorithm1 --engine mujoco --seed-offset 100 --trials 64 --tasks "20 objs, 2 classes" \\
         --batch-size 8 --out results/eval_algorithm1
