@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import os
 import time
 
@@ -36,18 +35,7 @@ import pushsort_jax as P
 from pushsort_jax import engines
 from pushsort_jax import scene as S
 from pushsort_jax.pytree import stack
-
-
-def device_name() -> str:
-    d = jax.devices()[0]
-    return f"CPU, {os.cpu_count()} cores" if d.platform == "cpu" else getattr(d, "device_kind", str(d))
-
-
-def write_json(path: str, payload: dict) -> None:
-    """Write a benchmark's figures (rewritten after every row, so an interrupted run keeps them)."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with open(path, "w") as f:
-        json.dump(payload, f, indent=1)
+from pushsort_jax.reports import device_name, write_json  # noqa: F401 - the other benchmarks import them from here
 
 
 def pushes(specs, batch: int):

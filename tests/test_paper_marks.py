@@ -1,4 +1,4 @@
-"""What a summary's table shows (issue 42): cells not run as the paper ran them are marked, with
+"""What a summary's table shows: cells not run as the paper ran them are marked, with
 their figure at the paper's nu; left-out lines and adopted trials of another batch shape are said.
 
 Hand-made trial lines only: nothing is planned or compiled."""

@@ -48,7 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pushsort_jax.studies._tools.report import device_name, write_json
+from pushsort_jax.reports import device_name, write_json
 from pushsort_jax import engines, episode, experiment, mcts, scene, show
 from pushsort_jax import world as world_lib
 from pushsort_jax.evaluate import inflight, trials

@@ -29,7 +29,7 @@ from pushsort_jax import scene as S
 from pushsort_jax import world as W
 from pushsort_jax.engines import common, mujoco_c
 
-from pushsort_jax.studies._tools.report import write_json
+from pushsort_jax.reports import write_json
 
 
 def inputs(world, specs, sim: mujoco_c.Simulator):

@@ -24,7 +24,7 @@ from pushsort_jax import episode as E, mcts as M
 from pushsort_jax import scene as S
 from pushsort_jax.engines import mujoco_c
 
-from pushsort_jax.studies._tools.report import device_name, write_json
+from pushsort_jax.reports import device_name, write_json
 
 
 def main():

@@ -35,7 +35,7 @@ from pushsort_jax import world as world_lib
 from pushsort_jax.engines import common, mujoco_c
 
 from pushsort_jax.studies._tools import failures
-from pushsort_jax.studies._tools.report import device_name, write_json
+from pushsort_jax.reports import device_name, write_json
 
 MODELS = ("exact", "sleep_resting=true", "push_steps=12,settle_steps=2",
           "push_steps=12,settle_steps=2,sleep_resting=true")

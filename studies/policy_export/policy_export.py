@@ -37,7 +37,7 @@ from pushsort_jax import scene as S
 from pushsort_jax.pytree import stack
 from pushsort_jax.training import KEY_IMPL
 
-from pushsort_jax.studies._tools.report import device_name, write_json
+from pushsort_jax.reports import device_name, write_json
 
 
 def calibrated_params(config: Pl.PolicyConfig, params: Pl.PolicyParams, latents, poses) -> Pl.PolicyParams:

@@ -1,4 +1,9 @@
-"""The device line and the figures file of a study's script (the same form as the benchmarks')."""
+"""The device line and the figures file of a benchmark or a study's script.
+
+Every figure names its device (`device_name`: "CPU, N cores" or the GPU's name), and a script
+that measures many rows rewrites its JSON after each one (`write_json`), so an interrupted run
+keeps the rows it has.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +14,7 @@ import jax
 
 
 def device_name() -> str:
+    """``"CPU, N cores"``, or the name of JAX's first device (``"NVIDIA H200"``)."""
     d = jax.devices()[0]
     return f"CPU, {os.cpu_count()} cores" if d.platform == "cpu" else getattr(d, "device_kind", str(d))
 
