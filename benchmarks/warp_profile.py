@@ -5,7 +5,7 @@ dense scenes as in `gpu_engines.py`), timed after compilation, median of ``--rep
 
 * ``engine``: the engine as the planner calls it, ``jax.jit(jax.vmap(push))`` (`engines.warp`):
   path check, target pose, the batched simulation, validity; with ``WarpSettings.compact``
-  (the default) and without (``engine_uncompacted``), so that compaction's own cost (a sort,
+  (the default on a GPU) and without (``engine_uncompacted``), so that compaction's own cost (a sort,
   a gather and a ``lax.switch``, whose branch index the host reads) shows on pushes that all
   need simulating.
 * ``step_calls``: the simulation alone, `warp.Simulator.simulate_all`: one ``mjx.step`` XLA FFI
@@ -147,7 +147,7 @@ def main():
     gpu = jax.default_backend() == "gpu"
     specs = S.sample_aimed_scenes(S.SceneDistribution(num_objects=args.objects, num_classes=2), args.scenes)
     world = P.make_world(specs[0])
-    compacted, uncompacted = warp.make_push(), warp.make_push(warp.WarpSettings(compact=False))
+    compacted, uncompacted = warp.make_push(warp.WarpSettings(compact=True)), warp.make_push(warp.WarpSettings(compact=False))
     sim = uncompacted.simulator(world)
     substeps = world.physics.num_substeps
     device = device_name()

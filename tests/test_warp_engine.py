@@ -103,7 +103,7 @@ def test_trials_times_leaves_is_one_simulation_call(world, scenes, compact):
     push = jax.vmap(jax.vmap(functools.partial(engine, world)))
     calls = _step_calls(jax.jit(push).lower(*jax.tree.map(grid, (arrays, states, actions))).as_text())
     worlds = TRIALS * LEAVES
-    sizes = engine.simulator(world).call_sizes(worlds) if compact else [worlds]
+    sizes = engine.simulator(world).call_sizes(worlds)
     assert sizes[-1] == worlds and (len(sizes) > 1) == compact
     assert sorted(_call_worlds(world, call) for call in calls) == sizes  # mjx.step, inside each scan over substeps
     contacts, _ = warp_engine.WarpSettings().sizes(world)
@@ -181,7 +181,8 @@ def test_each_wave_of_the_search_is_one_simulation_per_push_step(world, scenes):
     args = (stack([P.scene_arrays(s) for s in specs]), stack([P.initial_state(s) for s in specs]),
             jax.random.split(jax.random.key(0), TRIALS))
     calls = _step_calls(jax.jit(jax.vmap(plan)).lower(*args).as_text())
-    # The expansions' substep scan and the rollout step's, each once per compacted call size.
+    # The expansions' substep scan and the rollout step's, each once per call size (one size on the
+    # CPU, where the default engine does not compact).
     sizes = warp_engine.push.simulator(world).call_sizes(TRIALS * LEAVES)
     assert sorted(_call_worlds(world, call) for call in calls) == sorted(2 * sizes)
 
@@ -247,7 +248,7 @@ def test_compaction_simulates_only_the_needed_pushes_and_answers_as_without_it(w
                       if W.path_blocked(world, P.scene_arrays(specs[0]), P.initial_state(specs[0]).pusher_pose, a))
     args = _batch(specs, actions, friction)
     skip_world = W.cached_world(world.layout, dataclasses.replace(world.physics, skip_contact_free=True))
-    counted = warp_engine.make_push(warp_engine.WarpSettings(count_pushes=True))
+    counted = warp_engine.make_push(warp_engine.WarpSettings(compact=True, count_pushes=True))
     plain = warp_engine.make_push(warp_engine.WarpSettings(compact=False))
     run = lambda push: jax.device_get(jax.jit(jax.vmap(functools.partial(push, skip_world)))(*args))
     (new, info), (ref, ref_info) = run(counted), run(plain)
@@ -294,3 +295,16 @@ def test_warp_agrees_with_c_on_the_worst_20_cube_push_within_its_stated_toleranc
 def test_warp_agrees_with_c_on_the_worst_20_cube_push_within_the_8_cube_tolerance(worst_20_cubes):
     warp, c = worst_20_cubes
     assert np.abs(warp - c).max() < FIDELITY_TOL, np.abs(warp - c).max()
+
+
+def test_settings_parse_from_text_with_one_clear_error_per_bad_field():
+    """`WarpSettings.parse`, what ``benchmarks/planning_speed.py --warp-settings`` reads."""
+    S = warp_engine.WarpSettings
+    assert S.parse("default") == S() and S.parse("") == S()
+    assert S.parse("compact=false,buckets=4") == S(compact=False, buckets=4)
+    assert S.parse("compact=none,count_pushes=true,graph_mode=WARP") == S(count_pushes=True, graph_mode="WARP")
+    for text, message in (("speed=1", "is not FIELD=VALUE"), ("compact=maybe", "compact takes true or false"),
+                          ("buckets=four", "buckets takes an integer"), ("buckets=0", "buckets: must be a positive int"),
+                          ("graph_mode=FAST", "graph_mode: expected None or one of")):
+        with pytest.raises(ValueError, match=message):
+            S.parse(text)

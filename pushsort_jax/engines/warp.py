@@ -5,7 +5,7 @@ ONE instance; callers vmap it. Path checking, the target pose and validity
 (`common.finish_push`) stay in JAX; the simulation of the push goes to MuJoCo Warp through
 ``mjx.step`` with ``impl="warp"``, an XLA FFI call that steps every world of a batch at once.
 
-Compaction (``WarpSettings.compact``, on by default): only the pushes that need physics go to
+Compaction (``WarpSettings.compact``, on by default on a GPU): only the pushes that need physics go to
 MuJoCo Warp, gathered into a call of one of a few fixed sizes; blocked pushes and, with
 ``physics.skip_contact_free``, contact-free ones are answered without it, as on the C engine.
 
@@ -83,7 +83,10 @@ class WarpSettings:
         gathered to the front and simulated in ONE call of the smallest of ``buckets`` sizes
         that holds them (``B/buckets, 2B/buckets, ..., B``: one compiled call per size). The
         answers are those of simulating every push, since the others' results are discarded.
-        False simulates every push of the batch (the engine before compaction).
+        False simulates every push of the batch (the engine before compaction). None (the
+        default): on where JAX's default backend is a GPU, off on the CPU, where Warp's CPU
+        backend only serves tests and each call size would compile its own program (about 25 s
+        more per program there).
       buckets: how many call sizes compaction chooses from (more: less padding, more compiled
         calls).
       count_pushes: count the pushes simulated (`WarpEngine.num_simulated`, `num_offered`) through a
@@ -93,7 +96,7 @@ class WarpSettings:
     contacts_per_world: int | None = None
     constraints_per_world: int | None = None
     graph_mode: str | None = None
-    compact: bool = True
+    compact: bool | None = None
     buckets: int = 8
     count_pushes: bool = False
 
@@ -112,9 +115,9 @@ class WarpSettings:
             if not sep or name not in fields:
                 raise ValueError(f"warp settings {text!r}: {item!r} is not FIELD=VALUE of {sorted(fields)}")
             if name in ("compact", "count_pushes"):
-                if value.lower() not in ("true", "false", "1", "0"):
+                if value.lower() not in ("true", "false", "1", "0") + (("none",) if name == "compact" else ()):
                     raise ValueError(f"warp settings: {name} takes true or false, got {value!r}")
-                values[name] = value.lower() in ("true", "1")
+                values[name] = None if value.lower() == "none" else value.lower() in ("true", "1")
             elif name == "graph_mode":
                 values[name] = None if value == "default" else value
             else:
@@ -127,9 +130,10 @@ class WarpSettings:
     def __post_init__(self):
         if not isinstance(self.buckets, int) or isinstance(self.buckets, bool) or self.buckets < 1:
             raise ValueError(f"buckets: must be a positive int, got {self.buckets!r}")
-        for name in ("compact", "count_pushes"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"{name}: must be True or False, got {getattr(self, name)!r}")
+        if self.compact is not None and not isinstance(self.compact, bool):
+            raise ValueError(f"compact: must be None, True or False, got {self.compact!r}")
+        if not isinstance(self.count_pushes, bool):
+            raise ValueError(f"count_pushes: must be True or False, got {self.count_pushes!r}")
         for name in ("contacts_per_world", "constraints_per_world"):
             v = getattr(self, name)
             if v is not None and (not isinstance(v, int) or v < 1):
@@ -167,6 +171,7 @@ class Simulator:
         self.bad_qacc_bit = int(O.BADQACC)
         self.physics = world.physics
         self.settings = settings
+        self.compact = settings.compact if settings.compact is not None else jax.default_backend() != "cpu"
         self.model = mujoco_c.engine_model(world)  # world MJCF + the two contact sensors
         self.ntendon = self.model.ntendon
         self.contacts_per_world, self.constraints_per_world = settings.sizes(world)
@@ -269,7 +274,10 @@ class Simulator:
     # Simulation
 
     def call_sizes(self, batch: int) -> list[int]:
-        """The world counts a compacted call of ``batch`` pushes may simulate (`WarpSettings.compact`)."""
+        """The world counts a call of ``batch`` pushes may simulate: ``[batch]`` uncompacted,
+        else one per bucket (`WarpSettings.compact`)."""
+        if not self.compact:
+            return [batch]
         buckets = self.settings.buckets
         return sorted({max(1, -(-batch * j // buckets)) for j in range(1, buckets + 1)})
 
@@ -285,7 +293,7 @@ class Simulator:
         args = (obstacle_poses, obstacle_half_extents, friction_scale, object_poses, start, end)
         batch = object_poses.shape[0]
         needed = jnp.asarray(needed, bool).reshape(batch)
-        if not self.settings.compact:
+        if not self.compact:
             self._count(needed, batch)
             return self.simulate_all(*args)
         unmoved = (jnp.concatenate([start[:, None], object_poses], 1), jnp.zeros(batch, bool), jnp.zeros(batch),
