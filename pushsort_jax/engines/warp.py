@@ -296,10 +296,9 @@ class Simulator:
         if not self.compact:
             self._count(needed, batch)
             return self.simulate_all(*args)
-        unmoved = (jnp.concatenate([start[:, None], object_poses], 1), jnp.zeros(batch, bool), jnp.zeros(batch),
-                   jnp.zeros(batch), jnp.zeros(batch, bool), jnp.zeros(batch, bool))
-        unmoved = tuple(jnp.asarray(u, o) for u, o in zip(unmoved, (jnp.float32, bool, jnp.float32, jnp.float32,
-                                                                    bool, bool)))
+        no, zero = jnp.zeros(batch, bool), jnp.zeros(batch, jnp.float32)
+        # (poses, touched, penetration, speed, overflow, solver_limit), as `simulate_all` returns them.
+        unmoved = (jnp.concatenate([start[:, None], object_poses], 1).astype(jnp.float32), no, zero, zero, no, no)
         order = jnp.argsort(~needed, stable=True)  # the needed pushes first
         count = jnp.sum(needed)
         sizes = self.call_sizes(batch)
