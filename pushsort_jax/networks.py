@@ -137,14 +137,15 @@ class Encoder(nn.Module):
 
     @nn.compact
     def __call__(self, images: jax.Array) -> jax.Array:
-        x = images
+        # Centred on the blank floor: the floor is zero, the objects are what the code must carry.
+        x = images - jnp.asarray(render_lib.FLOOR_COLOR)
         for width in self.config.widths:
             x = nn.relu(nn.Conv(width, (4, 4), strides=(2, 2), padding="SAME")(x))
         return nn.sigmoid(nn.Conv(self.config.latent_channels, (3, 3), padding="SAME")(x))
 
 
 class Decoder(nn.Module):
-    """``[B, L, L, C] -> [B, S, S, 3]`` in [0, 1] (Fig. 3, right half), mirroring `Encoder`."""
+    """``[B, L, L, C] -> [B, S, S, 3]``, colours in about [0, 1] (Fig. 3, right half), mirroring `Encoder`."""
 
     config: AutoencoderConfig
 
@@ -154,7 +155,11 @@ class Decoder(nn.Module):
         x = nn.relu(nn.Conv(widths[-1] if widths else 16, (3, 3), padding="SAME")(latents))
         for width in reversed(widths):
             x = nn.relu(nn.ConvTranspose(width, (4, 4), strides=(2, 2), padding="SAME")(x))
-        return nn.sigmoid(nn.Conv(3, (3, 3), padding="SAME")(x))
+        # The blank floor plus a linear correction, not a sigmoid: most target pixels are the
+        # white floor (1.0), which a sigmoid reaches only when saturated, where its gradient
+        # vanishes; trained with MSE at the paper's scale, the sigmoid decoder collapsed to a
+        # blank floor (validation MSE equal to the baseline's). This one starts at the baseline.
+        return jnp.asarray(render_lib.FLOOR_COLOR) + nn.Conv(3, (3, 3), padding="SAME")(x)
 
 
 class Autoencoder(nn.Module):

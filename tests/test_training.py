@@ -89,8 +89,11 @@ def test_autoencoder_learns_and_resumes(runs):
     assert (second["start_epoch"], second["epochs_done"]) == (3, 3)
     history = second["history"]
     assert [row["epoch"] for row in history] == [1, 2, 3]
-    assert history[-1]["train_loss"] < 0.5 * history[0]["train_loss"]
     assert history[-1]["val_loss"] < history[0]["val_loss"]
+    # It learns the objects, not only the floor: below the blank-floor image's MSE (a decoder
+    # whose sigmoid saturates on the white floor stays above it, and at the paper's scale
+    # collapses onto it exactly).
+    assert history[-1]["val_loss"] < 0.95 * history[-1]["baseline_val_loss"], history
     for name in ("config.json", "history.json", "loss.png"):
         assert os.path.exists(os.path.join(runs.ae, name))
     config, encoder = T.load_encoder(runs.ae, expect=TINY.autoencoder.model)
