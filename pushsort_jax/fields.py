@@ -30,3 +30,51 @@ def hashed_fields(obj) -> list[dataclasses.Field]:
     """The fields of dataclass ``obj`` that its config hash covers."""
     return [f for f in dataclasses.fields(obj)
             if not (OMIT_WHEN in f.metadata and getattr(obj, f.name) == f.metadata[OMIT_WHEN])]
+
+
+def parse_overrides(cls, text: str, base=None, *, what: str, identity: tuple[str, ...] = ("",)):
+    """``base`` (default: ``cls()``) with the overrides of ``text``, ``"FIELD=VALUE,FIELD=VALUE"``,
+    each value read as its field's declared type: ``bool`` (true/false), ``int``, ``float``,
+    ``tuple`` of floats (``a:b:c``), ``str``, and ``None`` (``None`` or ``none``) where the type
+    allows it. A text in ``identity`` is ``base`` itself. Every bad item raises one ValueError
+    that starts ``"{what}: "`` and names the field, the value or the fields there are; a value
+    that the class's own checks refuse keeps their message after that prefix.
+
+    `world.PhysicsConfig.parse` and `engines.warp.WarpSettings.parse` are this."""
+    base = cls() if base is None else base
+    text = text.strip()
+    if text in identity:
+        return base
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    changes = {}
+    for item in text.split(","):
+        name, sep, value = (part.strip() for part in item.partition("="))
+        if not sep or not name or not value:
+            raise ValueError(f"{what}: expected FIELD=VALUE[,FIELD=VALUE...], got {item!r} in {text!r}")
+        if name not in fields:
+            raise ValueError(f"{what}: unknown field {name!r}; fields: {', '.join(fields)}")
+        # The field's declared type, as written ("float | None"): a string under postponed
+        # annotations, else the class (its name) or a union (its str).
+        declared = fields[name].type
+        kind = declared if isinstance(declared, str) else getattr(declared, "__name__", str(declared))
+        try:
+            if "None" in kind and value.lower() == "none":
+                parsed = None
+            elif kind.startswith("bool"):
+                parsed = {"true": True, "false": False}[value.lower()]
+            elif kind.startswith("tuple"):
+                parsed = tuple(float(v) for v in value.split(":"))
+            elif kind.startswith("int"):
+                parsed = int(value)
+            elif kind.startswith("float"):
+                parsed = float(value)
+            else:
+                parsed = value
+        except (KeyError, ValueError):
+            expected = kind.replace(" | None", " or None")
+            raise ValueError(f"{what}: {name}={value!r} is not a valid {expected}") from None
+        changes[name] = parsed
+    try:
+        return dataclasses.replace(base, **changes)
+    except ValueError as err:  # a field's own check, e.g. "push_steps: must be at least 1"
+        raise ValueError(f"{what}: {err}") from None

@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from pushsort_jax.fields import added_field
+from pushsort_jax.fields import added_field, parse_overrides
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,44 +180,7 @@ class PhysicsConfig:
         ``"FIELD=VALUE,FIELD=VALUE"`` (e.g. ``"push_steps=12,settle_steps=2"``); ``""`` or
         ``"exact"`` is ``base`` itself. A ValueError starting ``physics:`` names an unknown field or
         a bad value."""
-        base = cls() if base is None else base
-        text = text.strip()
-        if text in ("", "exact"):
-            return base
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        changes = {}
-        for item in text.split(","):
-            name, sep, value = (part.strip() for part in item.partition("="))
-            if not sep or not name or not value:
-                raise ValueError(f"physics: expected FIELD=VALUE[,FIELD=VALUE...], got {item!r} in {text!r}")
-            if name not in fields:
-                raise ValueError(f"physics: unknown field {name!r}; fields: {', '.join(fields)}")
-            # The field's declared type, as written ("float | None"): a string under postponed
-            # annotations, else the class (its name) or a union (its str).
-            declared = fields[name].type
-            kind = declared if isinstance(declared, str) else getattr(declared, "__name__", str(declared))
-            optional = "None" in kind
-            try:
-                if optional and value == "None":
-                    parsed = None
-                elif kind.startswith("bool"):
-                    parsed = {"true": True, "false": False}[value.lower()]
-                elif kind.startswith("tuple"):
-                    parsed = tuple(float(v) for v in value.split(":"))
-                elif kind.startswith("int"):
-                    parsed = int(value)
-                elif kind.startswith("float"):
-                    parsed = float(value)
-                else:
-                    parsed = value
-            except (KeyError, ValueError):
-                expected = kind.replace(" | None", " or None")
-                raise ValueError(f"physics: {name}={value!r} is not a valid {expected}") from None
-            changes[name] = parsed
-        try:
-            return dataclasses.replace(base, **changes)
-        except ValueError as err:  # a field's own check, e.g. "push_steps: must be at least 1"
-            raise ValueError(f"physics: {err}") from None
+        return parse_overrides(cls, text, base, what="physics", identity=("", "exact"))
 
     def overrides(self, base: "PhysicsConfig | None" = None) -> str:
         """The fields that differ from ``base`` (default: the defaults), as `parse` reads them;

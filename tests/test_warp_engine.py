@@ -303,8 +303,11 @@ def test_settings_parse_from_text_with_one_clear_error_per_bad_field():
     assert S.parse("default") == S() and S.parse("") == S()
     assert S.parse("compact=false,buckets=4") == S(compact=False, buckets=4)
     assert S.parse("compact=none,count_pushes=true,graph_mode=WARP") == S(count_pushes=True, graph_mode="WARP")
-    for text, message in (("speed=1", "is not FIELD=VALUE"), ("compact=maybe", "compact takes true or false"),
-                          ("buckets=four", "buckets takes an integer"), ("buckets=0", "buckets: must be a positive int"),
+    assert S.parse("contacts_per_world=64,compact=true") == S(contacts_per_world=64, compact=True)
+    for text, message in (("speed=1", "warp settings: unknown field 'speed'"), ("compact", "expected FIELD=VALUE"),
+                          ("compact=maybe", "compact='maybe' is not a valid bool or None"),
+                          ("buckets=four", "buckets='four' is not a valid int"),
+                          ("buckets=0", "warp settings: buckets: must be a positive int"),
                           ("graph_mode=FAST", "graph_mode: expected None or one of")):
         with pytest.raises(ValueError, match=message):
             S.parse(text)

@@ -50,6 +50,7 @@ import numpy as np
 from pushsort_jax import world as world_lib
 from pushsort_jax.engines import common
 from pushsort_jax.engines import mujoco_c
+from pushsort_jax.fields import parse_overrides
 from pushsort_jax.world import PushInfo, SceneArrays, World, WorldState
 
 INSTALL_HINT = "pip install -e '.[cuda]' (mujoco-mjx[warp] and warp-lang)"
@@ -104,28 +105,7 @@ class WarpSettings:
     def parse(cls, text: str) -> "WarpSettings":
         """Settings from ``"field=value,..."`` (``""`` or ``"default"``: the defaults), e.g.
         ``"compact=false"`` or ``"buckets=4,graph_mode=WARP"``; one clear error per bad field."""
-        text = text.strip()
-        if text in ("", "default"):
-            return cls()
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        values = {}
-        for item in text.split(","):
-            name, sep, value = item.partition("=")
-            name, value = name.strip(), value.strip()
-            if not sep or name not in fields:
-                raise ValueError(f"warp settings {text!r}: {item!r} is not FIELD=VALUE of {sorted(fields)}")
-            if name in ("compact", "count_pushes"):
-                if value.lower() not in ("true", "false", "1", "0") + (("none",) if name == "compact" else ()):
-                    raise ValueError(f"warp settings: {name} takes true or false, got {value!r}")
-                values[name] = None if value.lower() == "none" else value.lower() in ("true", "1")
-            elif name == "graph_mode":
-                values[name] = None if value == "default" else value
-            else:
-                try:
-                    values[name] = None if value.lower() == "none" else int(value)
-                except ValueError:
-                    raise ValueError(f"warp settings: {name} takes an integer, got {value!r}") from None
-        return cls(**values)
+        return parse_overrides(cls, text, what="warp settings", identity=("", "default"))
 
     def __post_init__(self):
         if not isinstance(self.buckets, int) or isinstance(self.buckets, bool) or self.buckets < 1:
