@@ -10,9 +10,24 @@ each batch size. Every engine runs through our own ``jax.jit(jax.vmap(push))``:
 
 The C engine's results on the distinct scenes are the reference: every row reports the
 largest difference of any final object or pusher position from it (mm), the 99th percentile,
-and for warp the pushes whose buffers overflowed (failed pushes) or whose solver hit its
-iteration limit. Each row also gives its ratio to the C engine at the same batch (or at the
-largest batch C ran). Prints a table; ``--json PATH`` writes
+the scene of the largest, and for warp the pushes whose buffers overflowed (failed pushes) or
+whose solver hit its iteration limit (the C engine does not report that: its 0 is no
+measurement). The percentiles are over the batch: with 256 scenes tiled, the 99th is about
+the third-worst scene's error. Each row also gives its ratio to the C engine at the same batch
+(or at the largest batch C ran).
+
+Where a batch tiles the scenes, a row also says how far apart the answers to the copies of one
+push lie (``copy_spread_mm``, ``scenes_copies_differ``): 0 for a deterministic engine. MuJoCo
+Warp is not deterministic on a GPU by default (``opt.deterministic`` is
+``DeterminismType.NONE``: unordered atomics), and some dense 20-cube pushes turn a
+rounding-sized difference into millimetres, so there a batch of copies samples each such push
+many times, and its maximum and 99th percentile exceed what one answer per scene gives.
+``--perturb 1e-7`` shows the same on a deterministic engine: every copy but the first starts
+with its objects moved by that much (on Warp's CPU backend some pushes' answers then move by
+10 mm). ``--warp-settings`` gives one warp row per `engines.warp.WarpSettings` (e.g.
+``compact=false compact=true``).
+
+Prints a table; ``--json PATH`` writes
 ``{"device", "host_cpus", "rows": [{"engine", "objects", "batch", "env_steps_per_s",
 "max_error_mm_vs_c", ...}]}``.
 
@@ -23,6 +38,7 @@ largest batch C ran). Prints a table; ``--json PATH`` writes
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import os
 import time
@@ -38,17 +54,26 @@ from pushsort_jax.pytree import stack
 from pushsort_jax.reports import device_name, write_json  # noqa: F401 - the other benchmarks import them from here
 
 
-def pushes(specs, batch: int):
-    """Arrays, states and actions (all 0: the pusher is aimed) of ``batch`` pushes tiled over the scenes."""
+def pushes(specs, batch: int, perturb: float = 0.0):
+    """Arrays, states and actions (all 0: the pusher is aimed) of ``batch`` pushes tiled over the scenes.
+
+    ``perturb`` (m): every copy but the first of each scene has its objects moved by a normal
+    offset of this deviation in x and y (seeded), to see how far a push's answer moves for a
+    rounding-sized change of its start (`--perturb`)."""
     pick = lambda xs: stack([xs[i % len(xs)] for i in range(batch)])
-    return (pick([P.scene_arrays(s) for s in specs]), pick([P.initial_state(s) for s in specs]),
-            jnp.zeros(batch, jnp.int32))
+    states = pick([P.initial_state(s) for s in specs])
+    if perturb > 0 and batch > len(specs):
+        offset = np.random.default_rng(0).normal(0.0, perturb, states.object_poses.shape[:-1] + (2,))
+        offset[:len(specs)] = 0.0
+        moved = states.object_poses.at[..., :2].add(jnp.asarray(offset, jnp.float32))
+        states = dataclasses.replace(states, object_poses=moved)
+    return pick([P.scene_arrays(s) for s in specs]), states, jnp.zeros(batch, jnp.int32)
 
 
-def run_engine(world, push_fn, specs, batch: int, repeats: int):
+def run_engine(world, push_fn, specs, batch: int, repeats: int, perturb: float = 0.0):
     """``(seconds per call [median], compile seconds, (state, info) of the last call)``."""
     fn = jax.jit(jax.vmap(functools.partial(push_fn, world)))
-    args = pushes(specs, batch)
+    args = pushes(specs, batch, perturb)
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn(*args))
     compile_s = time.perf_counter() - t0
@@ -66,6 +91,18 @@ def positions(state) -> np.ndarray:
     return np.concatenate([np.asarray(s.pusher_pose)[:, None, :2], np.asarray(s.object_poses)[..., :2]], 1)
 
 
+def copy_spread(pos: np.ndarray, scenes: int) -> tuple[float | None, int]:
+    """``(mm, scenes)``: how far apart the answers to the tiled copies of one push lie, at most (over
+    every scene, object and pusher position), and how many scenes' copies differ by more than 1 um.
+    Tiled copies are the same push, so a deterministic engine gives 0; None if nothing is tiled."""
+    if len(pos) <= scenes:
+        return None, 0
+    spread = np.abs(pos - pos[:scenes][np.arange(len(pos)) % scenes]).max(axis=(1, 2))  # [batch], m
+    per_scene = np.zeros(scenes)
+    np.maximum.at(per_scene, np.arange(len(pos)) % scenes, spread)
+    return float(per_scene.max() * 1e3), int(np.sum(per_scene > 1e-6))
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--engines", nargs="+", default=["mujoco", "warp", "mjx"])
@@ -75,12 +112,34 @@ def main():
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--c-max-batch", type=int, default=16384, help="largest batch for the C engine")
     p.add_argument("--mjx-max-batch", type=int, default=4096, help="largest batch for MJX's JAX implementation")
+    p.add_argument("--warp-settings", nargs="+", default=None, metavar="FIELD=VALUE,...",
+                   help="with --engines warp: one warp row per `engines.warp.WarpSettings` (e.g. compact=false "
+                        "compact=true; 'default' for the defaults) instead of the default engine's")
+    p.add_argument("--perturb", type=float, default=0.0, metavar="METRES",
+                   help="move the objects of every tiled copy but the first by a normal offset of this deviation "
+                        "(e.g. 1e-7): how far rounding-sized changes move each engine's answers (copy_spread_mm)")
     p.add_argument("--json", default=None)
     args = p.parse_args()
     for name, value in (("--scenes", args.scenes), ("--repeats", args.repeats), *(("--batch", b) for b in args.batch)):
         if value < 1:
             p.error(f"{name} must be at least 1, got {value}")
     resolved = {name: engines.resolve_engine(name) for name in args.engines}  # one clear error if unavailable
+    if args.warp_settings and "warp" in resolved:
+        from pushsort_jax.engines import warp
+
+        variants = {}
+        for name in args.engines:
+            if name != "warp":
+                variants[name] = resolved[name]
+                continue
+            for text in args.warp_settings:
+                try:
+                    variants[f"warp[{text}]"] = ("warp", warp.make_push(warp.WarpSettings.parse(text)))
+                except ValueError as err:
+                    p.error(f"--warp-settings: {err}")
+        resolved = variants
+    elif args.warp_settings:
+        p.error("--warp-settings needs --engines warp")
     limits = {"mujoco": args.c_max_batch, "mjx": args.mjx_max_batch}
     device = device_name()
     print(f"device: {device}   host CPUs: {os.cpu_count()}   engines: {', '.join(args.engines)}", flush=True)
@@ -92,13 +151,14 @@ def main():
         _, _, (ref_state, _) = run_engine(world, c_push, specs, args.scenes, 0)
         reference = positions(ref_state)  # [scenes, 1 + N, 2]
         c_rate = {}
-        for name in args.engines:
-            _, push_fn = resolved[name]
+        for name, (kind, push_fn) in resolved.items():
             for batch in sorted(args.batch):
-                if batch > limits.get(name, batch):
+                if batch > limits.get(kind, batch):
                     continue
-                seconds, compile_s, (state, info) = run_engine(world, push_fn, specs, batch, args.repeats)
-                error = np.abs(positions(state) - reference[np.arange(batch) % args.scenes]).max(axis=(1, 2)) * 1e3
+                seconds, compile_s, (state, info) = run_engine(world, push_fn, specs, batch, args.repeats, args.perturb)
+                final = positions(state)
+                error = np.abs(final - reference[np.arange(batch) % args.scenes]).max(axis=(1, 2)) * 1e3
+                spread, spread_scenes = copy_spread(final, args.scenes)
                 info = jax.device_get(info)
                 rate = batch * world.physics.num_substeps / seconds
                 if name == "mujoco":
@@ -107,10 +167,11 @@ def main():
                 row = dict(engine=name, objects=n, batch=batch, env_steps_per_s=rate, pushes_per_s=batch / seconds,
                            seconds_per_call=seconds, compile_s=compile_s,
                            max_error_mm_vs_c=float(error.max()), p99_error_mm_vs_c=float(np.percentile(error, 99)),
-                           worst_scene=int(np.argmax(error[:args.scenes])),
+                           worst_scene=int(np.argmax(error)) % args.scenes,  # the scene of the max, whichever copy
                            invalid=int(np.sum(~np.asarray(info.valid))),
                            overflow=int(np.sum(np.asarray(info.overflow))),
                            solver_limit=int(np.sum(np.asarray(info.solver_limit))),
+                           copy_spread_mm=spread, scenes_copies_differ=spread_scenes,
                            ratio_vs_c=None if base is None else rate / base)
                 rows.append(row)
                 ratio = "" if base is None else f"  {row['ratio_vs_c']:7.2f}x C"
@@ -118,7 +179,9 @@ def main():
                       f"({batch / seconds / 1e3:7.2f} k pushes/s, compile {compile_s:5.1f} s){ratio}  "
                       f"error vs C max {row['max_error_mm_vs_c']:6.2f} mm, p99 {row['p99_error_mm_vs_c']:5.2f} mm "
                       f"(scene {row['worst_scene']})  invalid {row['invalid']}  overflow {row['overflow']}  "
-                      f"solver limit {row['solver_limit']}", flush=True)
+                      f"solver limit {row['solver_limit']}"
+                      + ("" if spread is None else f"  copies differ up to {spread:.2f} mm ({spread_scenes} scenes)"),
+                      flush=True)
                 if args.json:
                     write_json(args.json, dict(device=device, host_cpus=os.cpu_count(), args=vars(args), rows=rows))
 

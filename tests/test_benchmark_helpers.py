@@ -12,6 +12,7 @@ import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
 import box2d_fidelity  # noqa: E402
+import gpu_engines  # noqa: E402
 import model_agreement  # noqa: E402
 import planning_speed  # noqa: E402
 
@@ -22,6 +23,33 @@ from pushsort_jax.studies.walls import wall_trap  # noqa: E402
 
 from pushsort_jax import episode, mcts  # noqa: E402
 from pushsort_jax import world as world_lib  # noqa: E402
+
+
+def test_gpu_engines_copy_spread_is_how_far_the_copies_of_one_push_disagree():
+    """gpu_engines.copy_spread: 0 for identical copies; else the largest difference (mm) from the first copy of
+    the same scene, and how many scenes' copies differ (more than 1 um)."""
+    scenes = np.arange(3 * 5 * 2, dtype=float).reshape(3, 5, 2)
+    tiled = scenes[np.arange(7) % 3]  # 7 pushes: copies 0, 1 and 2 of scene 0, copies 0 and 1 of scenes 1 and 2
+    assert gpu_engines.copy_spread(tiled, 3) == (0.0, 0)
+    assert gpu_engines.copy_spread(tiled[:3], 3) == (None, 0)
+    tiled[6, 4, 1] += 0.002  # scene 0's third copy, 2 mm off
+    tiled[4, 0, 0] -= 0.0005  # scene 1's second copy
+    spread, differ = gpu_engines.copy_spread(tiled, 3)
+    assert differ == 2 and spread == pytest.approx(2.0)
+
+
+def test_gpu_engines_perturb_moves_every_copy_but_the_first():
+    import pushsort_jax as P
+    from pushsort_jax import scene as S
+
+    specs = S.sample_aimed_scenes(S.SceneDistribution(num_objects=4, num_classes=2), 2)
+    _, plain, _ = gpu_engines.pushes(specs, 5)
+    _, moved, _ = gpu_engines.pushes(specs, 5, perturb=1e-6)
+    offset = np.asarray(moved.object_poses) - np.asarray(plain.object_poses)
+    assert np.all(offset[:2] == 0) and np.all(offset[2:, :, 2] == 0)  # the first copies, and every yaw, unmoved
+    assert 0 < np.abs(offset[2:, :, :2]).max() < 1e-5
+    np.testing.assert_array_equal(moved.pusher_pose, plain.pusher_pose)
+    assert P.initial_state(specs[0]).object_poses.shape == plain.object_poses.shape[1:]
 
 
 @pytest.mark.parametrize("flags, expected", [

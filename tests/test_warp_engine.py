@@ -3,8 +3,10 @@
 `test_engines.py` runs the engine contract on every engine, Warp included; this module checks
 what is Warp's own: one simulation per batched call however the vmaps nest, per-world
 obstacles and friction, buffer overflows reported as failed pushes, agreement with the C
-oracle on dense scenes with obstacles, and the one-line error when it cannot run. Layout: 8
-cubes, 1 obstacle (conftest); each jitted function compiles once.
+oracle on dense scenes with obstacles, compaction (`WarpSettings.compact`: the GPU's default
+path, run here on the CPU) answering as the uncompacted engine and C do, and the one-line
+error when it cannot run. Layout: 8 cubes, 1 obstacle (conftest); each jitted function
+compiles once.
 """
 
 import functools
@@ -261,6 +263,57 @@ def test_compaction_simulates_only_the_needed_pushes_and_answers_as_without_it(w
     assert needed <= counted.simulator(skip_world).num_needed < len(specs)
     with pytest.raises(AttributeError, match="count_pushes"):
         plain.num_simulated
+
+
+def test_the_default_engine_compacts_on_a_gpu_only(world, monkeypatch):
+    """`WarpSettings.compact` None (the default) resolves by JAX's default backend when the simulator is made."""
+    for backend, compact in (("gpu", True), ("cuda", True), ("cpu", False)):
+        monkeypatch.setattr(jax, "default_backend", lambda backend=backend: backend)
+        assert warp_engine.make_push().simulator(world).compact is compact, backend
+
+
+@pytest.fixture(scope="module")
+def as_on_a_gpu(world, cases):
+    """The default Warp engine as it is made on a GPU (compacting), the uncompacted engine and C, on
+    conftest's `cases` with one more blocked push in the middle: 18 pushes, 3 of them blocked and
+    interleaved with the others, so the 15 needed pushes are gathered into a call of 16 worlds that
+    simulates one blocked push as padding. Returns ``(gpu_default, simulator, plain, c)``."""
+    index = len(cases.kinds) // 2
+    arrays, states = list(cases.arrays), list(cases.states)
+    arrays.insert(index, cases.arrays[cases.where("wall")[0]])
+    states.insert(index, cases.states[cases.where("wall")[0]])
+    actions = np.insert(cases.actions, index, cases.actions[cases.where("wall")[0]])
+    args = stack(arrays), stack(states), jnp.asarray(actions)
+    gpu_default = warp_engine.make_push()
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(jax, "default_backend", lambda: "gpu")
+        simulator = gpu_default.simulator(world)  # made now, so it compacts as on a GPU
+    run = lambda push: jax.device_get(jax.jit(jax.vmap(functools.partial(push, world)))(*args))
+    plain = warp_engine.make_push(warp_engine.WarpSettings(compact=False))
+    return run(gpu_default), simulator, run(plain), run(mujoco_c.push)
+
+
+def test_compaction_as_on_a_gpu_answers_as_without_it_and_as_c(as_on_a_gpu):
+    """The GPU's default path on the CPU: blocked pushes left out of the call, the needed ones
+    gathered from between them and scattered back, a padding world simulated and discarded. Every
+    answer is the uncompacted engine's, and agrees with MuJoCo C within the fidelity tolerance."""
+    (new, info), simulator, (ref, ref_info), (c_new, c_info) = as_on_a_gpu
+    assert simulator.compact
+    blocked = np.asarray(c_info.path_blocked)
+    needed = int(np.sum(~blocked))
+    assert blocked.sum() == 3 and np.flatnonzero(blocked).max() > np.flatnonzero(~blocked).min()  # the gather permutes
+    call = min(size for size in simulator.call_sizes(len(blocked)) if size >= needed)
+    assert call > needed, (call, needed)  # the call holds padding
+    for a, b in zip(jax.tree.leaves((new, info)), jax.tree.leaves((ref, ref_info))):
+        np.testing.assert_allclose(a, b, atol=1e-6)
+    for field in ("path_blocked", "valid", "contact"):
+        np.testing.assert_array_equal(getattr(info, field), getattr(c_info, field), err_msg=field)
+    np.testing.assert_array_equal(new.object_poses[blocked], c_new.object_poses[blocked])  # as they started
+    kept = np.asarray(c_info.valid)
+    assert kept.sum() >= 10
+    for got, want in ((new.object_poses, c_new.object_poses), (new.pusher_pose, c_new.pusher_pose)):
+        diff = np.abs(np.asarray(got)[kept][..., :2] - np.asarray(want)[kept][..., :2]).max()
+        assert diff < FIDELITY_TOL, diff
 
 
 WORST_20_CUBE_SEED = 87

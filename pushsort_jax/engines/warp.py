@@ -82,7 +82,9 @@ class WarpSettings:
         those answered without contact (`common.contact_free`). The batch's needed pushes are
         gathered to the front and simulated in ONE call of the smallest of ``buckets`` sizes
         that holds them (``B/buckets, 2B/buckets, ..., B``: one compiled call per size). The
-        answers are those of simulating every push, since the others' results are discarded.
+        answers are those of simulating every push, since the others' results are discarded
+        (on the CPU within 1e-6 m, tests/test_warp_engine.py; on a GPU up to MuJoCo Warp's
+        rounding, which is not deterministic there by default, compacted or not).
         False simulates every push of the batch (the engine before compaction). None (the
         default): on where JAX's default backend is a GPU, off on the CPU, where Warp's CPU
         backend only serves tests and each call size would compile its own program (about 25 s
