@@ -3,6 +3,7 @@
 import dataclasses
 import functools
 import math
+import os
 
 import jax
 import jax.numpy as jnp
@@ -15,6 +16,21 @@ from pushsort_jax import scene as scene_lib
 from pushsort_jax import world as world_lib
 from pushsort_jax.engines import mjx
 from pushsort_jax.pytree import stack
+
+# XLA's CPU compiler options for the test session and every process it starts (the evals of
+# test_evaluate, test_install's venv and the notebooks' kernels inherit the environment). The
+# suite's time is mostly XLA compiling the tests' programs on the CPU, programs that spend their
+# run time in MuJoCo's C engine (host callbacks) or in small kernels: the elemental emitters
+# instead of the fusion emitters, and LLVM -O1 instead of -O2, compile them about twice as fast
+# and run them as fast (-O0 would slow the training tests' image and network kernels several
+# fold). XLA reads XLA_FLAGS when JAX starts its backend, which no import above does, so this
+# comes before any JAX computation. A flag already in XLA_FLAGS is left as given;
+# PUSHSORT_TEST_XLA_DEFAULTS=1 keeps XLA's defaults.
+TEST_XLA_FLAGS = ("--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=1")
+if os.environ.get("PUSHSORT_TEST_XLA_DEFAULTS") != "1":
+    _given = os.environ.get("XLA_FLAGS", "")
+    os.environ["XLA_FLAGS"] = " ".join(
+        [f for f in TEST_XLA_FLAGS if f.split("=")[0] not in _given] + [_given]).strip()
 
 
 def aimed_scene(seed: int, num_objects: int = 8, num_obstacles: int = 0, num_classes: int = 2) -> scene_lib.SceneSpec:

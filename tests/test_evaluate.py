@@ -410,7 +410,7 @@ def _compare(rows, reference):
 
 def test_trials_sharded_over_two_devices_match_one_device(tmp_path, resumed):
     out, _ = resumed
-    env = dict(ENV, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    env = dict(ENV, XLA_FLAGS=(ENV.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip())
     subprocess.run([sys.executable, "-c", SHARD_RUN, str(tmp_path)], cwd=REPO, env=env, check=True, timeout=600)
     rows = lines(tmp_path / "results.jsonl")
     assert len(rows) == 3 and {r["num_devices"] for r in rows} == {2}
