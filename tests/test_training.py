@@ -22,7 +22,7 @@ from pushsort_jax import policy as Pl
 from pushsort_jax import train_cli
 from pushsort_jax import training as T
 
-from conftest import ranking_policy
+from conftest import fixed_logits_policy, ranking_policy
 
 TINY = T.PRESETS["tiny"]
 
@@ -276,10 +276,11 @@ def test_learned_policy_plans_in_the_closed_loop(runs):
     for b in range(len(steps)):
         assert (np.asarray(out.actions)[b, :steps[b]] >= 0).all()
     # The policy is what chose the rollout actions: one that ranks the actions in a fixed order
-    # (the lowest-index valid one always) plans otherwise than uniform rollouts of the same keys.
+    # (the lowest-index valid one always) plans otherwise than uniform rollouts of the same keys
+    # (zero logits, as `mcts.uniform_rollout_policy`'s). The weights are an argument: the three
+    # batches run in the one compiled loop.
     ranked = jax.device_get(run(arrays, states, keys, None, ranking_policy(params)))
-    uniform = jax.jit(jax.vmap(functools.partial(E.run_episode, problem, dataclasses.replace(
-        config, rollout_policy=E.uniform_rollout))))(arrays, states, keys)
+    uniform = jax.device_get(run(arrays, states, keys, None, fixed_logits_policy(params, np.zeros(P.NUM_ACTIONS))))
     assert not np.array_equal(np.asarray(ranked.q_values), np.asarray(uniform.q_values))
     assert not np.array_equal(np.asarray(ranked.q_values), q)  # and the weights are what it reads
 

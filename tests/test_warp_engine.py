@@ -24,6 +24,7 @@ from pushsort_jax.engines import mujoco_c
 from pushsort_jax.engines import warp as warp_engine
 from pushsort_jax.pytree import stack
 
+from conftest import BACK
 from test_world import FIDELITY_TOL  # an engine against MuJoCo C after one push, in metres
 
 TRIALS, LEAVES = 2, 3
@@ -95,11 +96,12 @@ def _call_worlds(world, call: str) -> int:
 def test_trials_times_leaves_is_one_simulation_call(world, scenes, compact):
     """vmap over trials of a vmap over leaves, as the search does: ONE Warp call per substep
     over all trials x leaves worlds, with a contact buffer sized for all of them. Compacted
-    (`WarpSettings.compact`), the program holds one such call per call size, of which one runs."""
+    (`WarpSettings.compact`), the program holds one such call per call size, of which one runs:
+    two sizes here (each Warp call costs seconds to lower on the CPU)."""
     specs = [scenes[i % len(scenes)] for i in range(TRIALS * LEAVES)]
     arrays, states, actions = _batch(specs, np.zeros(len(specs)))
     grid = lambda x: x.reshape((TRIALS, LEAVES) + x.shape[1:])
-    engine = warp_engine.make_push(warp_engine.WarpSettings(compact=compact))
+    engine = warp_engine.make_push(warp_engine.WarpSettings(compact=compact, buckets=2))
     push = jax.vmap(jax.vmap(functools.partial(engine, world)))
     calls = _step_calls(jax.jit(push).lower(*jax.tree.map(grid, (arrays, states, actions))).as_text())
     worlds = TRIALS * LEAVES
@@ -239,16 +241,19 @@ def test_a_skip_contact_free_world_is_answered_without_its_contact_free_pushes(w
 def test_compaction_simulates_only_the_needed_pushes_and_answers_as_without_it(world, dense):
     """`WarpSettings.compact` on a batch with blocked and, with ``skip_contact_free``, contact-free
     pushes: the pushes simulated are the needed ones, padded to the smallest call size that holds
-    them, and every answer is the uncompacted engine's (the same worlds, simulated in a smaller call)."""
+    them, and every answer is the uncompacted engine's (the same worlds, simulated in a smaller call).
+    Two call sizes, 4 and 8 (each Warp call costs seconds to lower and compile on the CPU), for 8
+    pushes of which 1 is blocked and 4 contact-free: the 3 needed go in a call of 4."""
     import dataclasses
 
     specs, actions, friction = dense
     actions = actions.copy()
     actions[0] = next(a for a in range(P.NUM_ACTIONS)  # one push whose own path is blocked
                       if W.path_blocked(world, P.scene_arrays(specs[0]), P.initial_state(specs[0]).pusher_pose, a))
+    actions[1:3] = BACK  # and two more contact-free ones (stepping back), beside the dense batch's two
     args = _batch(specs, actions, friction)
     skip_world = W.cached_world(world.layout, dataclasses.replace(world.physics, skip_contact_free=True))
-    counted = warp_engine.make_push(warp_engine.WarpSettings(compact=True, count_pushes=True))
+    counted = warp_engine.make_push(warp_engine.WarpSettings(compact=True, count_pushes=True, buckets=2))
     plain = warp_engine.make_push(warp_engine.WarpSettings(compact=False))
     run = lambda push: jax.device_get(jax.jit(jax.vmap(functools.partial(push, skip_world)))(*args))
     (new, info), (ref, ref_info) = run(counted), run(plain)
@@ -258,7 +263,7 @@ def test_compaction_simulates_only_the_needed_pushes_and_answers_as_without_it(w
     assert info.path_blocked[0] and counted.num_offered == len(specs)
     sizes = counted.simulator(skip_world).call_sizes(len(specs))
     assert counted.num_simulated == min(size for size in sizes if size >= counted.simulator(skip_world).num_needed)
-    assert needed <= counted.simulator(skip_world).num_needed < len(specs)
+    assert needed <= counted.simulator(skip_world).num_needed < counted.num_simulated < len(specs)  # padded, smaller
     with pytest.raises(AttributeError, match="count_pushes"):
         plain.num_simulated
 
