@@ -115,7 +115,8 @@ def cmd_collect(args, parser) -> int:
         parser.error(f"--iterations/--leaves/--depth: {err}")
     config = _override(preset, trials=args.trials, batch_trials=args.batch_trials, engine=args.engine,
                        object_counts=tuple(args.objects) if args.objects else None, planner=planner,
-                       max_steps=args.max_steps, scene_workers=args.scene_workers)
+                       max_steps=args.max_steps, scene_workers=args.scene_workers,
+                       segment_actions=args.segment_actions)
     return _collect(config, args)
 
 
@@ -251,6 +252,8 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--engine", help="physics: mujoco (default), mjx, warp, box2d or auto")
     p.add_argument("--scene-workers", type=_number("--scene-workers", minimum=-1),
                    help="processes sampling scenes (0: none, -1: one per CPU)")
+    p.add_argument("--segment-actions", type=_number("--segment-actions", minimum=1),
+                   help="actions per segment of a batch: its trials in flight are saved after each (default 8)")
     p.set_defaults(func=cmd_collect, subparser=p)
 
     p = stages.add_parser("policy", help="train the ResNet-18 rollout policy on collected data (Fig. 4)")

@@ -34,8 +34,20 @@ def runs(tmp_path_factory):
     ae = dataclasses.replace(TINY.autoencoder, epochs=2)
     out.ae_first = T.train_autoencoder(ae, out.ae)
     out.ae_second = T.train_autoencoder(dataclasses.replace(ae, epochs=3), out.ae)
-    collect = dataclasses.replace(TINY.collect, trials=2, batch_trials=2)
+    # Segments of 2 actions: the tiny episodes take several, so a run stopped after each one
+    # has trials in flight to save and resume (one compiled segment program for all of them).
+    collect = dataclasses.replace(TINY.collect, trials=2, batch_trials=2, segment_actions=2)
     out.collect_first = T.collect(collect, out.data)
+    # The same batch collected by calls that each run one segment (a budget shorter than any)
+    # and stop: every call but the last leaves the trials in flight in a file the next resumes.
+    out.cut, out.cut_calls = str(root / "cut"), []
+    while True:
+        result = T.collect(collect, out.cut, time_budget=1e-9)
+        inflight = glob.glob(os.path.join(out.cut, "inflight-*.npz"))
+        steps = [int(np.max(np.load(p)["leaf3"])) for p in inflight]  # EpisodeState.step: after state (2 leaves), key
+        out.cut_calls.append((result["stopped_early"], [os.path.basename(p) for p in inflight], steps))
+        if not result["stopped_early"] or len(out.cut_calls) > 40:
+            break
     out.collect_second = T.collect(dataclasses.replace(collect, trials=4), out.data)
     out.collect_third = T.collect(dataclasses.replace(collect, trials=4), out.data)
     policy = dataclasses.replace(TINY.policy, epochs=2)
@@ -141,6 +153,29 @@ def test_collect_extends_without_repeating_seeds(runs):
     assert not glob.glob(os.path.join(runs.data, "*.tmp*"))
 
 
+def test_a_collect_stopped_after_every_segment_resumes_to_the_same_shard(runs):
+    """Interrupting a batch between segments and resuming it from its in-flight file changes
+    nothing (oracle: the shard of the same batch collected in one call, array for array)."""
+    calls = runs.cut_calls
+    assert len(calls) >= 3 and not calls[-1][0] and all(stopped for stopped, _, _ in calls[:-1])
+    name = f"inflight-n06_s{TINY.collect.seed_offset:07d}-{TINY.collect.seed_offset + 1:07d}.npz"
+    assert all(files == [name] for _, files, _ in calls[:-1]) and calls[-1][1] == []  # removed with the shard
+    steps = [s[0] for _, _, s in calls[:-1]]
+    assert steps == sorted(steps) and len(set(steps)) == len(steps)  # every call made progress
+    (whole,), (cut,) = _shards(runs.data)[:1], _shards(runs.cut)
+    assert whole.keys() == cut.keys()
+    for key in whole:
+        np.testing.assert_array_equal(cut[key], whole[key], err_msg=key)
+
+
+def test_a_data_set_grows_on_another_engine(runs):
+    """The engine is no part of a data set's identity (each shard's meta names its own): the
+    C engine's data set, extended on MJX, has nothing left to collect and raises nothing."""
+    result = T.collect(dataclasses.replace(TINY.collect, trials=4, batch_trials=2, engine="mjx"), runs.data)
+    assert result["shards"] == [] and result["engine"] == "mjx"
+    assert {json.loads(str(s["meta"]))["engine"] for s in _shards(runs.data)} == {"mujoco"}
+
+
 def test_collect_into_a_data_set_of_other_settings_names_the_field(runs):
     other = dataclasses.replace(TINY.collect, planner=M.MCTSConfig(max_iterations=32, num_leaves=8, rollout_depth=2))
     with pytest.raises(Pl.CheckpointError, match=r"collect.json: mismatched data set: planner.max_iterations: "
@@ -236,6 +271,9 @@ def test_policy_beats_the_uniform_policy_on_held_out_states(runs, tmp_path):
     assert len(val) >= 2 and result["val_transitions"] == len(val)
     last = result["history"][-1]
     assert last["baseline_val_loss"] == pytest.approx(np.log(loaded.valid_mask[val].sum(1)).mean(), rel=1e-5)
+    # One-hot targets: their entropy, the floor, is 0; a random valid action is Q's best once in |V|.
+    assert last["floor_val_loss"] == pytest.approx(0.0, abs=1e-6)
+    assert last["chance_val_agreement"] == pytest.approx((1.0 / loaded.valid_mask[val].sum(1)).mean(), rel=1e-5)
     assert last["val_loss"] < last["baseline_val_loss"], result["history"]
 
 
@@ -344,3 +382,20 @@ def test_train_all_chains_the_three_stages_and_stops_when_the_budget_runs_out(tm
     assert cli.main(["train", "all", "--preset", "tiny", "--out", root, "--time-budget", "5"]) == 0
     assert [c[0] for c in calls] == ["ae", "collect"]
     assert "ran out in the collect stage" in capsys.readouterr().out
+
+
+def test_the_linear_probe_study_fits_its_training_states_between_its_yardsticks(runs):
+    """studies/policy_data/linear_probe.py: the targets' entropy is the floor (oracle: uniform
+    targets over k valid actions have entropy ln k, one-hot ones 0), and on the tiny run the
+    probe fits its training states below the uniform policy and no lower than that floor."""
+    from pushsort_jax.studies.policy_data import linear_probe
+
+    targets = np.array([[0.5, 0.5, 0.0], [0.0, 1.0, 0.0], [1 / 3, 1 / 3, 1 / 3]])
+    valid = np.array([[True, True, False], [True, True, True], [True, True, True]])
+    np.testing.assert_allclose(linear_probe.entropy(targets, valid), [np.log(2), 0.0, np.log(3)], rtol=1e-6)
+    out = linear_probe.main(["--data", runs.data, "--encoder", runs.ae, "--preset", "tiny", "--folds", "2",
+                             "--holdout", "1", "--l2", "0", "--steps", "200", "--lr", "1e-2"])
+    (row,) = out["rows"]
+    assert out["episodes"] == len(np.unique(T.load_transitions(runs.data).episode))
+    assert row["train_floor"] - 1e-6 <= row["train_ce"] < row["train_uniform"], row
+    assert row["val_floor"] <= row["val_uniform"] and 0 <= row["val_chance"] <= 1, row

@@ -27,8 +27,43 @@ from pushsort_jax.world import WorldState
 
 
 @functools.lru_cache(maxsize=8)
-def _runner(problem: episode_lib.Problem, config: episode_lib.PlannerConfig):
-    return jax.jit(jax.vmap(functools.partial(episode_lib.run_episode, problem, config)))
+def _segment_programs(problem: episode_lib.Problem, config: episode_lib.PlannerConfig, actions: int):
+    """The batch's jitted ``init(arrays, states, keys)`` and ``segment(arrays, carry)``: the
+    trials' `episode.EpisodeState` after at most ``actions`` more actions each (vmapped here).
+    The carry holds its PRNG key as raw ``u32`` data, so that it saves as a plain array."""
+    def init(arrays, states, keys):
+        carry = jax.vmap(functools.partial(episode_lib.init_episode, problem, config))(arrays, states, keys)
+        return carry.replace(key=jax.random.key_data(carry.key))
+
+    def segment(arrays, carry):
+        carry = carry.replace(key=jax.random.wrap_key_data(carry.key))
+        carry = jax.vmap(lambda a, c: episode_lib.continue_episode(problem, config, a, a, c, actions))(arrays, carry)
+        return carry.replace(key=jax.random.key_data(carry.key))
+
+    return jax.jit(init), jax.jit(segment)
+
+
+def inflight_path(out: str, num_objects: int, seeds: Sequence[int]) -> str:
+    """Where collect keeps the trials in flight of the batch of ``seeds`` (removed once its shard is written)."""
+    return os.path.join(out, f"inflight-n{num_objects:02d}_s{seeds[0]:07d}-{seeds[-1]:07d}.npz")
+
+
+def _load_inflight(path: str, meta: dict, template: episode_lib.EpisodeState):
+    """The carry saved at ``path`` for the same data set, cube count and seeds, else None."""
+    if not os.path.exists(path):
+        return None
+    try:
+        with np.load(path) as z:
+            saved = json.loads(str(z["meta"]))
+            leaves = [z[f"leaf{i}"] for i in range(len(jax.tree.leaves(template)))]
+    except (OSError, ValueError, KeyError) as err:
+        _log(f"ignoring {path}: unreadable ({err}); its batch starts again")
+        return None
+    if saved != meta or any(x.shape != t.shape or x.dtype != t.dtype
+                            for x, t in zip(leaves, jax.tree.leaves(template))):
+        _log(f"ignoring {path}: saved by another data set, batch or engine state; its batch starts again")
+        return None
+    return jax.tree.unflatten(jax.tree.structure(template), [jnp.asarray(x) for x in leaves])
 
 
 @functools.lru_cache(maxsize=8)
@@ -95,7 +130,9 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
     if os.path.exists(manifest):
         with open(manifest) as f:
             stored = json.load(f)
-        mismatches = policy_lib.config_mismatches(identity, stored.get("config", {}))
+        # A manifest may hold a field that became extendable since it was written (the engine).
+        mismatches = policy_lib.config_mismatches(
+            identity, {k: v for k, v in stored.get("config", {}).items() if k not in _EXTENDABLE})
         if mismatches:
             raise CheckpointError(f"{manifest}: mismatched data set: " + "; ".join(mismatches)
                                   + " (collect into another --out)")
@@ -104,8 +141,10 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
     # Trap test off: an expert episode runs on until it sorts, and every step of it is data.
     planner = episode_lib.PlannerConfig(planner=config.planner, lam=config.lam, max_steps=config.max_steps,
                                         use_trap_test=False)
+    if config.segment_actions < 1:
+        raise ValueError(f"segment_actions: must be at least 1, got {config.segment_actions}")
     written, totals = [], dict(transitions=0, episodes=0, solved=0)
-    t_start, last_batch = time.perf_counter(), 0.0
+    t_start, last_segment, segments_run = time.perf_counter(), 0.0, 0
     stopped = False
     _log(f"collect: cubes {list(config.object_counts)}, {config.num_obstacles} obstacle(s), {config.trials} trials each, "
          f"{config.batch_trials} per batch, engine {engine}, n_max {config.planner.max_iterations}, "
@@ -118,9 +157,6 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
         if not missing:
             _log(f"n={num_objects}: all {config.trials} trials already collected")
         for start in range(0, len(missing), config.batch_trials):
-            if time_budget is not None and time.perf_counter() - t_start + last_batch > time_budget:
-                stopped = True
-                break
             t0 = time.perf_counter()
             seeds = missing[start:start + config.batch_trials]
             specs = _sample_scenes(dist, seeds, config.scene_workers)
@@ -132,7 +168,37 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
             states = stack([world_lib.initial_state(s) for s in padded])
             keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.key(s), num_objects))(
                 jnp.asarray(pad_batch(seeds, config.batch_trials)))
-            result = jax.device_get(_runner(problem, planner)(arrays, states, keys))
+            init, segment = _segment_programs(problem, planner, config.segment_actions)
+            carry = init(arrays, states, keys)
+            inflight = inflight_path(out, num_objects, seeds)
+            meta = dict(config=identity, num_objects=num_objects, seeds=list(seeds), batch_trials=config.batch_trials,
+                        engine=engine)
+            restored = _load_inflight(inflight, meta, carry)
+            if restored is not None:
+                carry = restored
+                _log(f"n={num_objects} seeds {seeds[0]}-{seeds[-1]}: continuing the batch in flight at step "
+                     f"{int(np.max(np.asarray(carry.step)))}")
+            # Segments until every trial is done; the first segment of a call always runs (a
+            # budget shorter than one segment would otherwise never progress).
+            batch_segments = 0
+            while not bool(np.all(np.asarray(carry.done))):
+                if segments_run and time_budget is not None and \
+                        time.perf_counter() - t_start + last_segment > time_budget:
+                    stopped = True
+                    break
+                batch_segments += 1
+                t_seg = time.perf_counter()
+                carry = jax.block_until_ready(segment(arrays, carry))
+                host = jax.device_get(carry)
+                files.write_npz(inflight, compress=True, meta=np.asarray(json.dumps(meta)),
+                                **{f"leaf{i}": x for i, x in enumerate(jax.tree.leaves(host))})
+                last_segment, segments_run = time.perf_counter() - t_seg, segments_run + 1
+            if stopped:
+                if batch_segments:
+                    _log(f"n={num_objects} seeds {seeds[0]}-{seeds[-1]}: trials in flight saved to "
+                         f"{os.path.basename(inflight)} at step {int(np.max(np.asarray(carry.step)))}")
+                break
+            result = jax.device_get(carry)
             shard = _transitions(config, world, result, arrays, len(seeds))
             shard["seeds"] = np.asarray(seeds, np.int64)
             shard["meta"] = np.asarray(json.dumps(dict(
@@ -140,6 +206,8 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
                 workspace=list(world.layout.workspace), engine=engine, versions=episode_lib.versions())))
             path = os.path.join(out, f"n{num_objects:02d}_s{seeds[0]:07d}-{seeds[-1]:07d}.npz")
             files.write_npz(path, **shard)
+            if os.path.exists(inflight):
+                os.remove(inflight)
             written.append(path)
             last_batch = time.perf_counter() - t0
             solved = int(shard["success"].sum())

@@ -19,6 +19,9 @@ def plot_history(path: str, history: list[dict], title: str, keys=("train_loss",
     baseline = history[-1].get("baseline_val_loss") if history else None
     if baseline is not None:
         ax.axhline(baseline, ls="--", c="0.5", label="baseline (val)")
+    floor = history[-1].get("floor_val_loss") if history else None
+    if floor is not None:  # the policy run's: the targets' entropy, the least cross-entropy there is
+        ax.axhline(floor, ls=":", c="0.3", label="floor (val): targets' entropy")
     ax.set_xlabel("epoch")
     ax.set_ylabel("loss")
     ax.set_title(title, fontsize=9)

@@ -97,8 +97,15 @@ def _policy_program(config: PolicyTrainConfig):
         masked = jnp.where(batch["valid"], logits, -jnp.inf)
         # Agreement: the policy's favourite is one of Q's best actions (ties are common).
         chosen = jnp.take_along_axis(batch["targets"], jnp.argmax(masked, -1)[:, None], axis=-1)[:, 0]
+        best = batch["valid"] & (batch["targets"] >= jnp.max(batch["targets"], -1, keepdims=True) - 1e-6)
         agree = chosen >= jnp.max(batch["targets"], -1) - 1e-6
-        return ce, uniform, agree
+        # The two other yardsticks: the entropy of the targets, the least cross-entropy any
+        # policy can reach (its gap to the uniform's is all there is to learn), and the
+        # agreement of a uniformly random choice among the valid actions.
+        floor = -jnp.sum(jnp.where(batch["valid"] & (batch["targets"] > 0),
+                                   batch["targets"] * jnp.log(jnp.where(batch["targets"] > 0, batch["targets"], 1.0)), 0.0), -1)
+        chance = jnp.sum(best, -1) / jnp.maximum(jnp.sum(batch["valid"], -1), 1)
+        return ce, uniform, agree, floor, chance
 
     init = jax.jit(lambda: policy_lib.init_policy_network(config.model, init_key))
     return types.SimpleNamespace(tx=tx, init=init, train_step=jax.jit(train_step), eval_step=jax.jit(eval_step))
@@ -110,8 +117,10 @@ def train_policy(config: PolicyTrainConfig, data_dir: str, encoder_dir: str, out
 
     The run directory's checkpoints hold the encoder too, so `policy.load_policy(out)` needs
     nothing else. Per epoch: the mean training cross-entropy, the validation cross-entropy,
-    the validation agreement of the policy's and Q's argmax, and (as baseline) the
-    validation cross-entropy of the uniform policy over the valid actions.
+    the validation agreement of the policy's and Q's argmax, and as yardsticks the validation
+    cross-entropy of the uniform policy over the valid actions (``baseline_val_loss``), the
+    targets' entropy (``floor_val_loss``, the least any policy reaches) and the agreement of a
+    uniformly random valid action (``chance_val_agreement``).
     """
     check_positive(config, "batch_size", "epochs", integer=True)
     check_positive(config, "learning_rate")
@@ -156,11 +165,10 @@ def train_policy(config: PolicyTrainConfig, data_dir: str, encoder_dir: str, out
 
     def evaluate(state, rows):
         if len(rows) == 0:
-            return None, None, None
-        sums = np.zeros(3)
+            return (None,) * 5
+        sums = np.zeros(5)
         for batch, _, count in batches(rows):
-            ce, uniform, agree = (np.asarray(x)[:count] for x in eval_step(state, tensors, batch))
-            sums += (ce.sum(), uniform.sum(), agree.sum())
+            sums += [np.asarray(x)[:count].sum() for x in eval_step(state, tensors, batch)]
         return tuple(float(v) for v in sums / len(rows))
 
     def run_epoch(epoch, state):
@@ -172,9 +180,9 @@ def train_policy(config: PolicyTrainConfig, data_dir: str, encoder_dir: str, out
             weights_seen += count
             if sys.stdout.isatty():
                 _progress(epoch, config.epochs, k + 1, total, float(loss))
-        val, uniform, agree = evaluate(state, val_rows)
+        val, uniform, agree, floor, chance = evaluate(state, val_rows)
         row = dict(train_loss=float(sum(losses) / weights_seen), val_loss=val, val_agreement=agree,
-                   baseline_val_loss=uniform)
+                   baseline_val_loss=uniform, floor_val_loss=floor, chance_val_agreement=chance)
         return state, {k: v for k, v in row.items() if v is not None}
 
     summary = _epoch_loop(store, state, config.epochs, run_epoch, "policy: cross-entropy to Q(A)/sum Q", time_budget,

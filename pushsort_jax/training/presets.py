@@ -95,6 +95,10 @@ class CollectConfig:
       solved_only: record only solved episodes' transitions (the paper); False records all.
       seed_offset: first scene seed (see `SEED_OFFSET`).
       scene_workers: processes that sample scenes (0: in this process; -1: one per CPU).
+      segment_actions: actions per jitted segment of a batch (`episode.continue_episode`):
+        after each, the batch's trials in flight are saved (``inflight-<shard>.npz``) and the
+        time budget is checked, so an interrupted batch loses at most one segment and a rerun
+        continues it. The segment length changes no result.
     """
 
     object_counts: tuple[int, ...] = (16, 20, 24)
@@ -109,6 +113,7 @@ class CollectConfig:
     solved_only: bool = True
     seed_offset: int = SEED_OFFSET
     scene_workers: int = -1
+    segment_actions: int = 8
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,9 +170,11 @@ PRESETS: dict[str, Preset] = {
     ),
 }
 
-# Fields that may change between a run and its resumption.
+# Fields that may change between a run and its resumption. A data set may grow on another engine
+# (the C engine on a CPU, then MuJoCo Warp on a GPU): each shard's meta names the engine that
+# simulated it, and a batch in flight resumes only on its own.
 _RESUMABLE = ("epochs",)
-_EXTENDABLE = ("trials", "batch_trials", "object_counts", "scene_workers")
+_EXTENDABLE = ("trials", "batch_trials", "object_counts", "scene_workers", "segment_actions", "engine")
 
 
 def _identity(config, exclude: Sequence[str]) -> dict:
