@@ -60,7 +60,10 @@ def pushes(specs, batch: int, perturb: float = 0.0):
     ``perturb`` (m): every copy but the first of each scene has its objects moved by a normal
     offset of this deviation in x and y (seeded), to see how far a push's answer moves for a
     rounding-sized change of its start (`--perturb`)."""
-    pick = lambda xs: stack([xs[i % len(xs)] for i in range(batch)])
+    # The distinct scenes stacked once, then tiled by a gather on the device (no `batch` host
+    # copies of the scenes' pytrees).
+    tile = np.arange(batch) % len(specs)
+    pick = lambda xs: jax.tree.map(lambda x: x[tile], stack(xs))
     states = pick([P.initial_state(s) for s in specs])
     if perturb > 0 and batch > len(specs):
         offset = np.random.default_rng(0).normal(0.0, perturb, states.object_poses.shape[:-1] + (2,))

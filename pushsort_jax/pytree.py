@@ -8,6 +8,7 @@ import math
 
 import jax
 import jax.numpy
+import numpy
 
 
 def pytree_dataclass(cls):
@@ -49,6 +50,16 @@ def pad_batch(items, width: int) -> list:
 def stack(trees, xp=jax.numpy):
     """Stack a list of same-structure pytrees along a new leading axis (a batch of trials).
 
-    ``xp=numpy`` keeps the batch on the host (for `jax.make_array_from_callback`).
+    The leaves are stacked on the host, then (unless ``xp=numpy``, which keeps the batch on the
+    host for `jax.make_array_from_callback`) moved to the default device once: JAX's own stack
+    of B arrays is one concatenation of B operands, which XLA compiles anew for every B and takes
+    minutes over at thousands of trials (149 s for 2,048 scenes on 2 CPU cores, against
+    milliseconds here). PRNG key leaves, which numpy cannot hold, stack in JAX.
     """
-    return jax.tree.map(lambda *leaves: xp.stack([xp.asarray(x) for x in leaves]), *trees)
+    def leaf(*leaves):
+        if any(isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) for x in leaves):
+            return jax.numpy.stack(leaves)
+        host = numpy.stack([numpy.asarray(x) for x in leaves])
+        return host if xp is numpy else jax.numpy.asarray(host)
+
+    return jax.tree.map(leaf, *trees)
