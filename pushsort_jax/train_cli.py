@@ -244,7 +244,7 @@ def add_parsers(subparsers) -> None:
     _common(p)
     p.add_argument("--trials", type=_number("--trials", minimum=1), help="trials per cube count in total (more extends)")
     p.add_argument("--objects", type=_number("--objects", minimum=2), nargs="+", help="cube counts (full: 16 20 24)")
-    p.add_argument("--batch-trials", type=_number("--batch-trials", minimum=1), help="trials per vmapped batch")
+    p.add_argument("--batch-trials", type=_number("--batch-trials", minimum=1), help="lanes: trials planned at once (a lane takes the next seed when its trial ends)")
     p.add_argument("--iterations", type=_number("--iterations", minimum=1), help="n_max of the planner")
     p.add_argument("--leaves", type=_number("--leaves", minimum=1), help="K, leaves per wave")
     p.add_argument("--depth", type=_number("--depth", minimum=0), help="d_max, rollout depth")

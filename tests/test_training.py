@@ -38,15 +38,16 @@ def runs(tmp_path_factory):
     # has trials in flight to save and resume (one compiled segment program for all of them).
     collect = dataclasses.replace(TINY.collect, trials=2, batch_trials=2, segment_actions=2)
     out.collect_first = T.collect(collect, out.data)
-    # The same batch collected by calls that each run one segment (a budget shorter than any)
-    # and stop: every call but the last leaves the trials in flight in a file the next resumes.
+    # Three trials on two lanes, collected by calls that each run one segment (a budget shorter
+    # than any) and stop: every call but the last leaves the lanes in a file the next resumes,
+    # and the third trial starts in the lane the first to end frees.
     out.cut, out.cut_calls = str(root / "cut"), []
     while True:
-        result = T.collect(collect, out.cut, time_budget=1e-9)
+        result = T.collect(dataclasses.replace(collect, trials=3), out.cut, time_budget=1e-9)
         inflight = glob.glob(os.path.join(out.cut, "inflight-*.npz"))
-        steps = [int(np.max(np.load(p)["leaf3"])) for p in inflight]  # EpisodeState.step: after state (2 leaves), key
+        steps = [np.load(p)["leaf3"].tolist() for p in inflight]  # EpisodeState.step: after state (2 leaves), key
         out.cut_calls.append((result["stopped_early"], [os.path.basename(p) for p in inflight], steps))
-        if not result["stopped_early"] or len(out.cut_calls) > 40:
+        if not result["stopped_early"] or len(out.cut_calls) > 60:
             break
     out.collect_second = T.collect(dataclasses.replace(collect, trials=4), out.data)
     out.collect_third = T.collect(dataclasses.replace(collect, trials=4), out.data)
@@ -145,7 +146,7 @@ def _shards(directory):
 
 def test_collect_extends_without_repeating_seeds(runs):
     offset = TINY.collect.seed_offset
-    assert len(runs.collect_first["shards"]) == 1 and len(runs.collect_second["shards"]) == 1
+    assert runs.collect_first["shards"] and runs.collect_second["shards"]
     assert runs.collect_third["shards"] == []  # nothing left to collect
     seeds = [list(s["seeds"]) for s in _shards(runs.data)]
     assert sorted(sum(seeds, [])) == list(range(offset, offset + 4))
@@ -153,19 +154,34 @@ def test_collect_extends_without_repeating_seeds(runs):
     assert not glob.glob(os.path.join(runs.data, "*.tmp*"))
 
 
-def test_a_collect_stopped_after_every_segment_resumes_to_the_same_shard(runs):
-    """Interrupting a batch between segments and resuming it from its in-flight file changes
-    nothing (oracle: the shard of the same batch collected in one call, array for array)."""
+def _episodes(directory) -> dict:
+    """``{seed: {field: array}}``: each recorded episode of a data directory, whatever shard holds it."""
+    out = {}
+    for shard in _shards(directory):
+        for e, seed in enumerate(shard["seeds"].tolist()):
+            rows = shard["episode"] == e
+            out[seed] = {k: shard[k][rows] for k in ("t", "object_poses", "pusher_pose", "q_values", "valid_mask", "action")}
+            out[seed].update({k: shard[k][e] for k in ("success", "steps", "failure", "classes", "obstacle_poses",
+                                                        "obstacle_half_extents")})
+    return out
+
+
+def test_a_collect_stopped_after_every_segment_resumes_to_the_same_episodes(runs):
+    """Interrupting the lanes between segments, resuming them from their in-flight file and
+    starting a trial in a lane another freed changes no episode (oracle: the same seeds
+    collected without interruption, the third in a fresh batch of its own, array for array)."""
     calls = runs.cut_calls
     assert len(calls) >= 3 and not calls[-1][0] and all(stopped for stopped, _, _ in calls[:-1])
-    name = f"inflight-n06_s{TINY.collect.seed_offset:07d}-{TINY.collect.seed_offset + 1:07d}.npz"
-    assert all(files == [name] for _, files, _ in calls[:-1]) and calls[-1][1] == []  # removed with the shard
+    assert all(files == ["inflight-n06.npz"] for _, files, _ in calls[:-1]) and calls[-1][1] == []
     steps = [s[0] for _, _, s in calls[:-1]]
-    assert steps == sorted(steps) and len(set(steps)) == len(steps)  # every call made progress
-    (whole,), (cut,) = _shards(runs.data)[:1], _shards(runs.cut)
-    assert whole.keys() == cut.keys()
-    for key in whole:
-        np.testing.assert_array_equal(cut[key], whole[key], err_msg=key)
+    assert all(a != b for a, b in zip(steps, steps[1:]))  # every call ran a segment
+    cut, whole = _episodes(runs.cut), _episodes(runs.data)
+    offset = TINY.collect.seed_offset
+    assert sorted(cut) == [offset, offset + 1, offset + 2]
+    for seed in cut:
+        assert cut[seed].keys() == whole[seed].keys()
+        for key in cut[seed]:
+            np.testing.assert_array_equal(cut[seed][key], whole[seed][key], err_msg=f"seed {seed}: {key}")
 
 
 def test_a_data_set_grows_on_another_engine(runs):

@@ -20,7 +20,7 @@ from pushsort_jax import policy as policy_lib
 from pushsort_jax import scene as scene_lib
 from pushsort_jax import world as world_lib
 from pushsort_jax.policy import CheckpointError
-from pushsort_jax.pytree import pad_batch, stack
+from pushsort_jax.pytree import stack
 from pushsort_jax.training.loop import _log
 from pushsort_jax.training.presets import _EXTENDABLE, CollectConfig, _identity
 from pushsort_jax.world import WorldState
@@ -43,27 +43,28 @@ def _segment_programs(problem: episode_lib.Problem, config: episode_lib.PlannerC
     return jax.jit(init), jax.jit(segment)
 
 
-def inflight_path(out: str, num_objects: int, seeds: Sequence[int]) -> str:
-    """Where collect keeps the trials in flight of the batch of ``seeds`` (removed once its shard is written)."""
-    return os.path.join(out, f"inflight-n{num_objects:02d}_s{seeds[0]:07d}-{seeds[-1]:07d}.npz")
+def inflight_path(out: str, num_objects: int) -> str:
+    """Where collect keeps the trials in flight of one cube count (removed once all are written)."""
+    return os.path.join(out, f"inflight-n{num_objects:02d}.npz")
 
 
 def _load_inflight(path: str, meta: dict, template: episode_lib.EpisodeState):
-    """The carry saved at ``path`` for the same data set, cube count and seeds, else None."""
+    """``(carry, lane_seeds)`` saved at ``path`` for the same data set, cube count and lanes, else None."""
     if not os.path.exists(path):
         return None
     try:
         with np.load(path) as z:
             saved = json.loads(str(z["meta"]))
+            lane_seeds = z["lane_seeds"]
             leaves = [z[f"leaf{i}"] for i in range(len(jax.tree.leaves(template)))]
     except (OSError, ValueError, KeyError) as err:
-        _log(f"ignoring {path}: unreadable ({err}); its batch starts again")
+        _log(f"ignoring {path}: unreadable ({err}); its trials start again")
         return None
     if saved != meta or any(x.shape != t.shape or x.dtype != t.dtype
                             for x, t in zip(leaves, jax.tree.leaves(template))):
-        _log(f"ignoring {path}: saved by another data set, batch or engine state; its batch starts again")
+        _log(f"ignoring {path}: saved by another data set, batch width or engine; its trials start again")
         return None
-    return jax.tree.unflatten(jax.tree.structure(template), [jnp.asarray(x) for x in leaves])
+    return jax.tree.unflatten(jax.tree.structure(template), [jnp.asarray(x) for x in leaves]), lane_seeds
 
 
 @functools.lru_cache(maxsize=8)
@@ -110,7 +111,7 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
     """Run Algorithm 1 with pi_roll^0 and record its transitions as shards (see module docstring).
 
     Returns ``dict(shards=[paths written], transitions=..., episodes=..., solved=...,
-    stopped_early=...)``. Shard arrays (E episodes of the batch, T recorded transitions):
+    stopped_early=...)``. Shard arrays (E episodes that ended in one segment, T recorded transitions):
     ``seeds [E]``, ``success [E]``, ``steps [E]``, ``failure [E]``, ``classes [E, N]``,
     ``obstacle_poses [E, M, 3]``, ``obstacle_half_extents [E, M, 2]``; ``episode [T]`` (row
     in the E axis), ``t [T]`` (step index), ``object_poses [T, N, 3]``, ``pusher_pose [T, 3]``,
@@ -144,82 +145,135 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
     if config.segment_actions < 1:
         raise ValueError(f"segment_actions: must be at least 1, got {config.segment_actions}")
     written, totals = [], dict(transitions=0, episodes=0, solved=0)
-    t_start, last_segment, segments_run = time.perf_counter(), 0.0, 0
-    stopped = False
+    clock = _Clock(time_budget, time.perf_counter())
     _log(f"collect: cubes {list(config.object_counts)}, {config.num_obstacles} obstacle(s), {config.trials} trials each, "
          f"{config.batch_trials} per batch, engine {engine}, n_max {config.planner.max_iterations}, "
          f"K {config.planner.num_leaves}, d_max {config.planner.rollout_depth}, device {jax.devices()[0].platform}")
+    stopped = False
     for num_objects in config.object_counts:
-        dist = _scene_distribution(config, num_objects)
-        wanted = range(config.seed_offset, config.seed_offset + config.trials)
-        done = shard_seeds(out, num_objects)
-        missing = [s for s in wanted if s not in done]
-        if not missing:
-            _log(f"n={num_objects}: all {config.trials} trials already collected")
-        for start in range(0, len(missing), config.batch_trials):
-            t0 = time.perf_counter()
-            seeds = missing[start:start + config.batch_trials]
-            specs = _sample_scenes(dist, seeds, config.scene_workers)
-            # Pad the batch to a fixed width (one compiled program); padded rows are dropped.
-            padded = pad_batch(specs, config.batch_trials)
-            world = world_lib.cached_world(world_lib.Layout.of(specs[0]))
-            problem = episode_lib.Problem(world=world, num_classes=config.num_classes, eps=specs[0].eps, plan_push=push_fn)
-            arrays = stack([world_lib.scene_arrays(s) for s in padded])
-            states = stack([world_lib.initial_state(s) for s in padded])
-            keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.key(s), num_objects))(
-                jnp.asarray(pad_batch(seeds, config.batch_trials)))
-            init, segment = _segment_programs(problem, planner, config.segment_actions)
-            carry = init(arrays, states, keys)
-            inflight = inflight_path(out, num_objects, seeds)
-            meta = dict(config=identity, num_objects=num_objects, seeds=list(seeds), batch_trials=config.batch_trials,
-                        engine=engine)
-            restored = _load_inflight(inflight, meta, carry)
-            if restored is not None:
-                carry = restored
-                _log(f"n={num_objects} seeds {seeds[0]}-{seeds[-1]}: continuing the batch in flight at step "
-                     f"{int(np.max(np.asarray(carry.step)))}")
-            # Segments until every trial is done; the first segment of a call always runs (a
-            # budget shorter than one segment would otherwise never progress).
-            batch_segments = 0
-            while not bool(np.all(np.asarray(carry.done))):
-                if segments_run and time_budget is not None and \
-                        time.perf_counter() - t_start + last_segment > time_budget:
-                    stopped = True
-                    break
-                batch_segments += 1
-                t_seg = time.perf_counter()
-                carry = jax.block_until_ready(segment(arrays, carry))
-                host = jax.device_get(carry)
-                files.write_npz(inflight, compress=True, meta=np.asarray(json.dumps(meta)),
-                                **{f"leaf{i}": x for i, x in enumerate(jax.tree.leaves(host))})
-                last_segment, segments_run = time.perf_counter() - t_seg, segments_run + 1
-            if stopped:
-                if batch_segments:
-                    _log(f"n={num_objects} seeds {seeds[0]}-{seeds[-1]}: trials in flight saved to "
-                         f"{os.path.basename(inflight)} at step {int(np.max(np.asarray(carry.step)))}")
-                break
-            result = jax.device_get(carry)
-            shard = _transitions(config, world, result, arrays, len(seeds))
-            shard["seeds"] = np.asarray(seeds, np.int64)
-            shard["meta"] = np.asarray(json.dumps(dict(
-                config=policy_lib.config_to_dict(config), num_objects=num_objects, shapes=list(world.layout.shapes),
-                workspace=list(world.layout.workspace), engine=engine, versions=episode_lib.versions())))
-            path = os.path.join(out, f"n{num_objects:02d}_s{seeds[0]:07d}-{seeds[-1]:07d}.npz")
-            files.write_npz(path, **shard)
-            if os.path.exists(inflight):
-                os.remove(inflight)
-            written.append(path)
-            last_batch = time.perf_counter() - t0
-            solved = int(shard["success"].sum())
-            totals["transitions"] += len(shard["t"])
-            totals["episodes"] += len(seeds)
-            totals["solved"] += solved
-            _log(f"n={num_objects} seeds {seeds[0]}-{seeds[-1]}: solved {solved}/{len(seeds)}, "
-                 f"{len(shard['t'])} transitions, {last_batch:.1f}s -> {os.path.basename(path)}")
+        stopped = _collect_cube_count(config, out, num_objects, planner, engine, push_fn, identity, clock, written, totals)
         if stopped:
             _log("stopping: the time budget would run out; rerun the same command to continue")
             break
     return dict(shards=written, stopped_early=stopped, engine=engine, **totals)
+
+
+@dataclasses.dataclass
+class _Clock:
+    """The time budget of one `collect` call, checked before each segment."""
+
+    budget: float | None
+    start: float
+    last_segment: float = 0.0
+    segments: int = 0
+
+    def out_of_time(self) -> bool:
+        # The first segment of a call always runs: a budget shorter than one segment would
+        # otherwise never progress.
+        return (self.segments > 0 and self.budget is not None
+                and time.perf_counter() - self.start + self.last_segment > self.budget)
+
+
+def _collect_cube_count(config: CollectConfig, out: str, num_objects: int, planner: episode_lib.PlannerConfig,
+                        engine: str, push_fn, identity: dict, clock: _Clock, written: list, totals: dict) -> bool:
+    """The trials of one cube count on ``batch_trials`` lanes; True if the time budget stopped it.
+
+    The lanes run segment by segment (`episode.continue_episode`). After each segment the
+    trials that ended are written as a shard, their lanes take the next seeds, and the lanes
+    are saved (`inflight_path`): a trial that ends early frees its lane for the next instead of
+    idling until the batch's slowest ends, and a stopped or killed run loses at most the
+    segment in flight. A trial's episode is its own whatever lane it runs in and whoever runs
+    beside it (vmapped lanes; its PRNG key comes from its seed)."""
+    dist = _scene_distribution(config, num_objects)
+    done = shard_seeds(out, num_objects)
+    queue = [s for s in range(config.seed_offset, config.seed_offset + config.trials) if s not in done]
+    if not queue:
+        _log(f"n={num_objects}: all {config.trials} trials already collected")
+        return False
+    width = config.batch_trials
+    padding = scene_lib.sample_scene(dist, seed=queue[0])  # the layout of this cube count; idle lanes' scene
+    world = world_lib.cached_world(world_lib.Layout.of(padding))
+    problem = episode_lib.Problem(world=world, num_classes=config.num_classes, eps=padding.eps, plan_push=push_fn)
+    init, segment = _segment_programs(problem, planner, config.segment_actions)
+
+    def lane_inputs(specs, seeds):
+        keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.key(s), num_objects))(jnp.asarray(seeds))
+        return (stack([world_lib.scene_arrays(s) for s in specs]), stack([world_lib.initial_state(s) for s in specs]), keys)
+
+    def idle_done(carry, lane_seeds):
+        return carry.replace(done=carry.done | jnp.asarray(lane_seeds < 0))
+
+    lane_seeds = np.full(width, -1, np.int64)
+    lane_specs = [padding] * width
+    arrays, states, keys = lane_inputs(lane_specs, np.maximum(lane_seeds, 0))
+    carry = init(arrays, states, keys)
+    inflight = inflight_path(out, num_objects)
+    meta = dict(config=identity, num_objects=num_objects, batch_trials=width, engine=engine)
+    restored = _load_inflight(inflight, meta, carry)
+    if restored is not None:
+        carry, saved_seeds = restored
+        # A lane whose trial a shard already holds (a run killed between the two writes) is idle.
+        lane_seeds = np.where(np.isin(saved_seeds, list(done)) | ~np.isin(saved_seeds, queue), -1, saved_seeds)
+        busy = np.nonzero(lane_seeds >= 0)[0]
+        for lane, spec in zip(busy, _sample_scenes(dist, lane_seeds[busy].tolist(), config.scene_workers)):
+            lane_specs[lane] = spec
+        arrays = lane_inputs(lane_specs, np.maximum(lane_seeds, 0))[0]
+        queue = [s for s in queue if s not in set(lane_seeds.tolist())]
+        _log(f"n={num_objects}: continuing {len(busy)} trials in flight (step {int(np.max(np.asarray(carry.step)))})")
+    carry = idle_done(carry, lane_seeds)
+    while True:
+        idle = np.nonzero(lane_seeds < 0)[0][:len(queue)]
+        if len(idle):
+            seeds, queue = queue[:len(idle)], queue[len(idle):]
+            for lane, spec in zip(idle, _sample_scenes(dist, seeds, config.scene_workers)):
+                lane_specs[lane] = spec
+            lane_seeds[idle] = seeds
+            fresh = lane_inputs(lane_specs, np.maximum(lane_seeds, 0))
+            new = np.zeros(width, bool)
+            new[idle] = True
+            take = lambda a, b: jnp.where(jnp.asarray(new).reshape((width,) + (1,) * (a.ndim - 1)), a, b)  # noqa: E731
+            carry = jax.tree.map(take, init(*fresh), carry)
+            arrays = fresh[0]
+            carry = idle_done(carry, lane_seeds)
+        if not np.any(lane_seeds >= 0):
+            break
+        if clock.out_of_time():
+            _log(f"n={num_objects}: {int(np.sum(lane_seeds >= 0))} trials in flight saved to {os.path.basename(inflight)}")
+            return True
+        t0 = time.perf_counter()
+        carry = jax.block_until_ready(segment(arrays, carry))
+        host = jax.device_get(carry)
+        clock.last_segment, clock.segments = time.perf_counter() - t0, clock.segments + 1
+        ended = np.nonzero((lane_seeds >= 0) & np.asarray(host.done))[0]
+        if len(ended):
+            ended = ended[np.argsort(lane_seeds[ended])]
+            pick = lambda x: np.asarray(x)[ended]  # noqa: E731
+            _write_shard(config, out, world, engine, num_objects, jax.tree.map(pick, host), jax.tree.map(pick, arrays),
+                         lane_seeds[ended], written, totals)
+            lane_seeds[ended] = -1
+        files.write_npz(inflight, compress=True, meta=np.asarray(json.dumps(meta)), lane_seeds=lane_seeds,
+                        **{f"leaf{i}": x for i, x in enumerate(jax.tree.leaves(host))})
+    if os.path.exists(inflight):
+        os.remove(inflight)
+    return False
+
+
+def _write_shard(config, out, world, engine, num_objects, result, arrays, seeds, written, totals) -> None:
+    """The transitions of the ended trials ``seeds`` (their rows of the lanes' state) as one shard."""
+    shard = _transitions(config, world, result, arrays, len(seeds))
+    shard["seeds"] = np.asarray(seeds, np.int64)
+    shard["meta"] = np.asarray(json.dumps(dict(
+        config=policy_lib.config_to_dict(config), num_objects=num_objects, shapes=list(world.layout.shapes),
+        workspace=list(world.layout.workspace), engine=engine, versions=episode_lib.versions())))
+    path = os.path.join(out, f"n{num_objects:02d}_s{seeds[0]:07d}-{seeds[-1]:07d}.npz")
+    files.write_npz(path, **shard)
+    written.append(path)
+    solved = int(shard["success"].sum())
+    totals["transitions"] += len(shard["t"])
+    totals["episodes"] += len(seeds)
+    totals["solved"] += solved
+    _log(f"n={num_objects} seeds {', '.join(str(s) for s in seeds)}: solved {solved}/{len(seeds)}, "
+         f"{len(shard['t'])} transitions -> {os.path.basename(path)}")
 
 
 def _transitions(config: CollectConfig, world, result, arrays, num_real: int) -> dict:

@@ -87,7 +87,7 @@ class CollectConfig:
       num_obstacles: random obstacles per scene (paper: one).
       trials: trials per cube count in total: scene seeds ``seed_offset .. seed_offset +
         trials - 1``; a rerun runs only the seeds no shard holds yet.
-      batch_trials: trials per vmapped `episode.run_episode` (and per shard).
+      batch_trials: lanes: trials planned at once, vmapped (a lane takes the next seed when its trial ends).
       planner: the MCTS of the data-collecting planner.
       max_steps: step cap of an episode.
       lam: lambda of the reward.
@@ -95,10 +95,10 @@ class CollectConfig:
       solved_only: record only solved episodes' transitions (the paper); False records all.
       seed_offset: first scene seed (see `SEED_OFFSET`).
       scene_workers: processes that sample scenes (0: in this process; -1: one per CPU).
-      segment_actions: actions per jitted segment of a batch (`episode.continue_episode`):
-        after each, the batch's trials in flight are saved (``inflight-<shard>.npz``) and the
-        time budget is checked, so an interrupted batch loses at most one segment and a rerun
-        continues it. The segment length changes no result.
+      segment_actions: actions per jitted segment of the lanes (`episode.continue_episode`):
+        after each, ended trials are written and their lanes refilled, the lanes are saved
+        (``inflight-n<N>.npz``) and the time budget is checked, so an interrupted run loses at
+        most one segment and a rerun continues it. The segment length changes no result.
     """
 
     object_counts: tuple[int, ...] = (16, 20, 24)
