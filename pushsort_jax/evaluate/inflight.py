@@ -55,12 +55,11 @@ def read_inflight(path: str) -> tuple[dict, dict[str, np.ndarray]]:
     return meta, dict(zip(names, leaves))
 
 
-def _load_inflight(path: str, meta: dict, template: episode_lib.EpisodeState, mesh: Mesh):
-    """``(carry, saved meta)`` saved by `_save_inflight` for the same cell and lanes, else None.
-
-    ``meta`` holds the keys that must match (cell, config hash, lanes, devices, processes);
-    ``template`` is the carry's structure (`jax.ShapeDtypeStruct` leaves).
-    """
+def read_lanes(path: str, meta: dict, template) -> tuple[dict, np.ndarray, list[np.ndarray]] | None:
+    """``(saved meta, index, leaves)`` of a file written by `_save_inflight` whose meta agrees with
+    ``meta`` on its keys and whose leaves have ``template``'s layout (`jax.ShapeDtypeStruct` or
+    array leaves; the lanes axis may differ), else None, saying on stderr why it is ignored.
+    The lanes' reader of the eval and of collection (`training.data`)."""
     if not os.path.exists(path):
         return None
     try:
@@ -76,11 +75,24 @@ def _load_inflight(path: str, meta: dict, template: episode_lib.EpisodeState, me
         print(f"ignoring {path}: saved with " + ", ".join(f"{k} {a!r}, not {b!r}" for k, (a, b) in differ.items())
               + "; its trials start again", file=sys.stderr)
         return None
-    leaves, treedef = jax.tree.flatten(template)
-    for x, leaf in zip(data, leaves):
+    for x, leaf in zip(data, jax.tree.leaves(template)):
         if x.shape[1:] != leaf.shape[1:] or x.dtype != leaf.dtype:
             print(f"ignoring {path}: saved with another state layout; its trials start again", file=sys.stderr)
             return None
+    return saved, index, data
+
+
+def _load_inflight(path: str, meta: dict, template: episode_lib.EpisodeState, mesh: Mesh):
+    """``(carry, saved meta)`` saved by `_save_inflight` for the same cell and lanes, else None.
+
+    ``meta`` holds the keys that must match (cell, config hash, lanes, devices, processes);
+    ``template`` is the carry's structure (`jax.ShapeDtypeStruct` leaves).
+    """
+    read = read_lanes(path, meta, template)
+    if read is None:
+        return None
+    saved, index, data = read
+    leaves, treedef = jax.tree.flatten(template)
     sharding = NamedSharding(mesh, PartitionSpec(TRIAL_AXIS))
     batch = leaves[0].shape[0]
     return jax.tree.unflatten(treedef, [_from_local(index, x, batch, sharding) for x in data]), saved

@@ -19,6 +19,7 @@ from pushsort_jax import files
 from pushsort_jax import policy as policy_lib
 from pushsort_jax import scene as scene_lib
 from pushsort_jax import world as world_lib
+from pushsort_jax.evaluate.inflight import _save_inflight, read_lanes
 from pushsort_jax.policy import CheckpointError
 from pushsort_jax.pytree import stack
 from pushsort_jax.training.loop import _log
@@ -50,20 +51,10 @@ def inflight_path(out: str, num_objects: int) -> str:
 
 def _load_inflight(path: str, meta: dict, template: episode_lib.EpisodeState):
     """``(carry, lane_seeds)`` saved at ``path`` for the same data set, cube count and lanes, else None."""
-    if not os.path.exists(path):
+    read = read_lanes(path, meta, template)  # the meta holds batch_trials: the lanes are as many
+    if read is None:
         return None
-    try:
-        with np.load(path) as z:
-            saved = json.loads(str(z["meta"]))
-            lane_seeds = z["lane_seeds"]
-            leaves = [z[f"leaf{i}"] for i in range(len(jax.tree.leaves(template)))]
-    except (OSError, ValueError, KeyError) as err:
-        _log(f"ignoring {path}: unreadable ({err}); its trials start again")
-        return None
-    if saved != meta or any(x.shape != t.shape or x.dtype != t.dtype
-                            for x, t in zip(leaves, jax.tree.leaves(template))):
-        _log(f"ignoring {path}: saved by another data set, batch width or engine; its trials start again")
-        return None
+    _, lane_seeds, leaves = read
     return jax.tree.unflatten(jax.tree.structure(template), [jnp.asarray(x) for x in leaves]), lane_seeds
 
 
@@ -124,6 +115,8 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
         raise ValueError(f"trials and batch_trials: must be at least 1, got {config.trials}, {config.batch_trials}")
     if not config.object_counts:
         raise ValueError("object_counts: need at least one cube count")
+    if config.segment_actions < 1:
+        raise ValueError(f"segment_actions: must be at least 1, got {config.segment_actions}")
     engine, push_fn = engines.resolve_engine(config.engine)
     os.makedirs(out, exist_ok=True)
     identity = _identity(config, _EXTENDABLE)
@@ -142,8 +135,6 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
     # Trap test off: an expert episode runs on until it sorts, and every step of it is data.
     planner = episode_lib.PlannerConfig(planner=config.planner, lam=config.lam, max_steps=config.max_steps,
                                         use_trap_test=False)
-    if config.segment_actions < 1:
-        raise ValueError(f"segment_actions: must be at least 1, got {config.segment_actions}")
     written, totals = [], dict(transitions=0, episodes=0, solved=0)
     clock = _Clock(time_budget, time.perf_counter())
     _log(f"collect: cubes {list(config.object_counts)}, {config.num_obstacles} obstacle(s), {config.trials} trials each, "
@@ -251,8 +242,7 @@ def _collect_cube_count(config: CollectConfig, out: str, num_objects: int, plann
             _write_shard(config, out, world, engine, num_objects, jax.tree.map(pick, host), jax.tree.map(pick, arrays),
                          lane_seeds[ended], written, totals)
             lane_seeds[ended] = -1
-        files.write_npz(inflight, compress=True, meta=np.asarray(json.dumps(meta)), lane_seeds=lane_seeds,
-                        **{f"leaf{i}": x for i, x in enumerate(jax.tree.leaves(host))})
+        _save_inflight(inflight, meta, lane_seeds, host)
     if os.path.exists(inflight):
         os.remove(inflight)
     return False
