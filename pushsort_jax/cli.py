@@ -379,7 +379,8 @@ def main(argv=None) -> int:
     p.add_argument("--segment-actions", type=int, default=8,
                    help="actions between checkpoints of the trials in flight (default 8; results do not depend on it)")
     p.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
-                   help="stop after the first segment past SECONDS, trials in flight saved; the same command "
+                   help="stop before a segment that would end past SECONDS (predicted by the last segment's time; "
+                        "one always runs), trials in flight saved; the same command "
                         "continues (exit status 3 while trials remain, so `until pushsort eval ...; do :; done` runs to the end)")
     p.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                    help='only these tasks, in this order (quote each: --tasks "20 objs, 2 classes")')

@@ -236,7 +236,7 @@ def _rounded(name: str, value, dtype: np.dtype) -> np.ndarray:
     return stored
 
 
-def export_policy(policy, path: str, dtype: str = "float16") -> dict:
+def export_policy(policy, path: str, dtype: str = "float16", source: dict | None = None) -> dict:
     """Write a learned rollout policy's weights to ONE file, the form in which a policy ships (Sec. V-D).
 
     The file (flax msgpack: arrays and plain values, no pickle) holds the encoder f, the
@@ -255,6 +255,8 @@ def export_policy(policy, path: str, dtype: str = "float16") -> dict:
         3 fewer mantissa bits) or ``"float32"`` (lossless). float16 is the default: on the
         paper-sized network its logits moved 10x less than bfloat16's (max 0.018 against
         0.18; argmax 64 of 64 states against 63; studies/policy_export/policy_export.py).
+      source: where the weights came from, for a ``(LearnedRollout, PolicyParams)`` pair (a run
+        or a file records its own), stored in the file and returned by `load_policy`'s readers.
 
     Returns ``dict(path, dtype, bytes, parameters, config, source)``.
     """
@@ -264,8 +266,10 @@ def export_policy(policy, path: str, dtype: str = "float16") -> dict:
         rollout, params = policy
         if not isinstance(rollout, LearnedRollout) or not isinstance(params, PolicyParams):
             raise ValueError("policy: expected load_policy's (LearnedRollout, PolicyParams) pair, a path or a name")
-        config, source = rollout.config, {}
+        config, source = rollout.config, dict(source or {})
     else:
+        if source is not None:
+            raise ValueError("source: only for a (LearnedRollout, PolicyParams) pair; a run or a file records its own")
         config, params, source = _read_policy(policy, None)
     weights = _flat({part: getattr(params, part) for part in POLICY_PARTS})
     if isinstance(policy, tuple):  # the same checks a load makes, so that a file never disagrees with its config

@@ -147,6 +147,9 @@ def _policy(config, args) -> int:
     result = training.train_policy(config, args.data, args.encoder, args.out, time_budget=args.time_budget)
     print(f"wrote {args.out} (epochs {result['epochs_done']}, {result['transitions']} transitions); "
           f"plan with it: policy.load_policy({args.out!r}); ship it: pushsort train export --run {args.out} --out FILE")
+    if result["best"] is not None:
+        print(f"least validation cross-entropy at epoch {result['best_epoch']}: {result['best']}; "
+              f"ship it: pushsort train export --run {result['best']} --out FILE")
     return 0
 
 

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import types
 
 import numpy as np
 import pytest
@@ -240,6 +241,22 @@ def test_lanes_refill_and_a_time_budgeted_run_continues_its_trials_exactly(tmp_p
     assert rows == first + rest and sorted(r["seed"] for r in rows) == [0, 1, 2]
     assert {r["batch_size"] for r in rows} == {2} and all(r["trial_seconds"] > 0 for r in rows)
     _compare(rows, lines(os.path.join(out, "results.jsonl")))
+
+
+def test_the_time_budget_stops_before_a_segment_that_would_end_past_it():
+    """The deadline is predictive: with 100 s left, a segment like the last one of 50 s runs, one
+    of 200 s does not start; a signal stops whatever the clock; between cells only a signal counts."""
+    from pushsort_jax.evaluate import lanes
+
+    def reason(left, requested=False, **kw):
+        run = types.SimpleNamespace(deadline=time.perf_counter() + left, stop=types.SimpleNamespace(requested=requested))
+        return lanes._CellRun.stop_reason(run, **kw)
+
+    assert reason(100.0, next_seconds=50.0) is None
+    assert reason(100.0, next_seconds=200.0) == "deadline"
+    assert reason(-1.0) == "deadline"  # already past it
+    assert reason(100.0, requested=True, next_seconds=0.0) == "signal"
+    assert reason(-1.0, deadline=False, next_seconds=200.0) is None
 
 
 def test_a_signal_stops_the_run_after_its_segment_and_the_same_call_continues_exactly(

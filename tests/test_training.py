@@ -11,6 +11,7 @@ import json
 import os
 import types
 
+import flax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -252,6 +253,20 @@ def test_policy_learns_resumes_and_round_trips(runs):
     assert rollout == Pl.LearnedRollout(TINY.policy.model)
     for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(second["params"])):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # best.msgpack holds the epoch of least validation cross-entropy over both calls (the
+    # resumed call starts from the first call's best), as float32: the last epoch's weights
+    # exactly when that epoch is the best.
+    best_epoch = min(history, key=lambda row: row["val_loss"])["epoch"]
+    assert second["best_epoch"] == best_epoch and second["best"] == os.path.join(runs.policy, "best.msgpack")
+    best_rollout, best_params = Pl.load_policy(second["best"], expect=TINY.policy.model)
+    assert best_rollout == rollout
+    with open(second["best"], "rb") as f:
+        source = flax.serialization.msgpack_restore(f.read())["source"]
+    assert source["epoch"] == best_epoch
+    assert source["val_loss"] == pytest.approx(history[best_epoch - 1]["val_loss"])
+    if best_epoch == 4:
+        for a, b in zip(jax.tree.leaves(best_params), jax.tree.leaves(params)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     # The encoder in the policy checkpoint is the frozen autoencoder's.
     _, encoder = T.load_encoder(runs.ae)
     for a, b in zip(jax.tree.leaves(params.encoder), jax.tree.leaves(encoder)):

@@ -127,8 +127,9 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
 
     ``tasks`` / ``methods`` restrict the run to those cells (see `select`). ``batch_size`` lanes
     run at once, each advancing by segments of ``segment_actions`` actions (see the module
-    docstring). With ``time_budget`` (seconds), the run stops after the first segment that
-    ends past it, trials in flight saved; the same call continues it. A SIGINT or SIGTERM
+    docstring). With ``time_budget`` (seconds), the run stops before a segment that would end
+    past it (predicted by the last segment's time; a call runs at least one), trials in flight
+    saved; the same call continues it. A SIGINT or SIGTERM
     (Ctrl-C, a scheduler's stop) stops it the same way, after the segment in flight (`_StopRequest`).
     Returns the rows this process wrote. Validates everything before compiling anything, raising `errors.InputError`
     (a ValueError) that names the field; then ``log``, if given, gets one line saying what runs
@@ -287,11 +288,13 @@ class _CellRun:
     written: list = dataclasses.field(default_factory=list)
     stop: _StopRequest = dataclasses.field(default_factory=_StopRequest)
 
-    def stop_reason(self, *, deadline: bool = True) -> str | None:
-        """``"signal"`` if any process was signalled, else (``deadline``) ``"deadline"`` if any is
-        past the deadline, else None. Every process asks at the same points, so all of them stop
-        after the same segment."""
-        late = deadline and self.deadline is not None and time.perf_counter() > self.deadline
+    def stop_reason(self, *, deadline: bool = True, next_seconds: float = 0.0) -> str | None:
+        """``"signal"`` if any process was signalled, else (``deadline``) ``"deadline"`` if any
+        would pass the deadline within ``next_seconds`` (the segment just run: the next one is
+        predicted to take as long), else None. Every process asks at the same points, so all of
+        them stop after the same segment."""
+        late = (deadline and self.deadline is not None
+                and time.perf_counter() + next_seconds > self.deadline)
         signalled, late = np.any(_gather(np.asarray([[self.stop.requested, late]])), axis=0)
         return "signal" if signalled else "deadline" if late else None
 
@@ -374,7 +377,9 @@ class _CellRun:
             if not queue and all(s is None for s in lanes):
                 continue  # the cell is done: the loop's top removes the in-flight file, nothing to save
             _save_inflight(path, dict(meta, lanes=lanes, array_seeds=array_seeds, clock=clock.tolist()), index, host)
-            stopped = self.stop_reason()
+            # Predictive: a segment that would end past the budget does not start (a segment of
+            # Algorithm 1 on 2 CPU cores is half an hour; stopping after it overran the budget by that).
+            stopped = self.stop_reason(next_seconds=seconds)
             if stopped:
                 return stopped
 

@@ -120,7 +120,8 @@ def train_policy(config: PolicyTrainConfig, data_dir: str, encoder_dir: str, out
     the validation agreement of the policy's and Q's argmax, and as yardsticks the validation
     cross-entropy of the uniform policy over the valid actions (``baseline_val_loss``), the
     targets' entropy (``floor_val_loss``, the least any policy reaches) and the agreement of a
-    uniformly random valid action (``chance_val_agreement``).
+    uniformly random valid action (``chance_val_agreement``). The epoch of least validation
+    cross-entropy is exported to `best_policy_path` (the result's ``best`` and ``best_epoch``).
     """
     check_positive(config, "batch_size", "epochs", integer=True)
     check_positive(config, "learning_rate")
@@ -183,11 +184,49 @@ def train_policy(config: PolicyTrainConfig, data_dir: str, encoder_dir: str, out
         val, uniform, agree, floor, chance = evaluate(state, val_rows)
         row = dict(train_loss=float(sum(losses) / weights_seen), val_loss=val, val_agreement=agree,
                    baseline_val_loss=uniform, floor_val_loss=floor, chance_val_agreement=chance)
+        if val is not None and val < best["val_loss"]:
+            # Written before the epoch's checkpoint: a run killed between the two redoes the
+            # epoch (its shuffle is seeded by the epoch) and writes the same file again.
+            best.update(epoch=epoch, val_loss=val)
+            params = policy_lib.PolicyParams(encoder=state["encoder"], network=state["network"],
+                                             batch_stats=state["batch_stats"])
+            policy_lib.export_policy((policy_lib.LearnedRollout(config.model), params), best_path, dtype="float32",
+                                     source=dict(run=os.path.abspath(out), epoch=epoch, val_loss=val,
+                                                 selected_by="least val_loss"))
         return state, {k: v for k, v in row.items() if v is not None}
+
+    best_path = best_policy_path(out)
+    best = _best_so_far(out, best_path)
 
     summary = _epoch_loop(store, state, config.epochs, run_epoch, "policy: cross-entropy to Q(A)/sum Q", time_budget,
                           extra=dict(transitions=len(data)))
     final = summary["state"]
     params = policy_lib.PolicyParams(encoder=final["encoder"], network=final["network"], batch_stats=final["batch_stats"])
     return dict(summary, params=params, transitions=len(data), train_transitions=len(train_rows),
-                val_transitions=len(val_rows))
+                val_transitions=len(val_rows), best_epoch=best["epoch"],
+                best=best_path if best["epoch"] is not None else None)
+
+
+def best_policy_path(out: str) -> str:
+    """The exported policy (float32, `policy.export_policy`) of a run's epoch of least validation
+    cross-entropy, rewritten whenever an epoch improves on it: the weights to ship when later
+    epochs overfit (the last checkpoint is what `policy.load_policy(out)` reads)."""
+    return os.path.join(out, BEST_POLICY_FILE)
+
+
+BEST_POLICY_FILE = "best.msgpack"
+
+
+def _best_so_far(out: str, best_path: str) -> dict:
+    """``dict(epoch, val_loss)`` of the best epoch a resumed run's history records (and its
+    file holds), else none yet."""
+    import json
+
+    history_path = os.path.join(out, "history.json")
+    if os.path.exists(history_path) and os.path.exists(best_path):
+        with open(history_path) as f:
+            rows = [r for r in json.load(f) if "val_loss" in r]
+        if rows:
+            row = min(rows, key=lambda r: r["val_loss"])
+            return dict(epoch=row["epoch"], val_loss=row["val_loss"])
+    return dict(epoch=None, val_loss=math.inf)
