@@ -25,7 +25,8 @@ many times, and its maximum and 99th percentile exceed what one answer per scene
 ``--perturb 1e-7`` shows the same on a deterministic engine: every copy but the first starts
 with its objects moved by that much (on Warp's CPU backend some pushes' answers then move by
 10 mm). ``--warp-settings`` gives one warp row per `engines.warp.WarpSettings` (e.g.
-``compact=false compact=true``).
+``compact=false compact=true``); ``--physics`` one group of rows per `world.PhysicsConfig`
+(e.g. ``exact solver_iterations=50``; exact: the defaults), each against the C engine with the same physics.
 
 Prints a table; ``--json PATH`` writes
 ``{"device", "host_cpus", "rows": [{"engine", "objects", "batch", "env_steps_per_s",
@@ -40,6 +41,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import itertools
 import os
 import time
 
@@ -112,7 +114,11 @@ def main():
     p.add_argument("--objects", type=int, nargs="+", default=[20, 30])
     p.add_argument("--batch", type=int, nargs="+", default=[1024, 4096, 16384, 65536])
     p.add_argument("--scenes", type=int, default=256, help="distinct scenes, tiled to each batch")
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--repeats", type=int, default=3,
+                   help="timed calls after the first (0: the first call's time, compilation included: for accuracy runs)")
+    p.add_argument("--physics", nargs="+", default=["exact"], metavar="FIELD=VALUE,...",
+                   help="one group of rows per `world.PhysicsConfig` (exact: the defaults; e.g. exact "
+                        "solver_iterations=50), each against the C engine with the same physics")
     p.add_argument("--c-max-batch", type=int, default=16384, help="largest batch for the C engine")
     p.add_argument("--mjx-max-batch", type=int, default=4096, help="largest batch for MJX's JAX implementation")
     p.add_argument("--warp-settings", nargs="+", default=None, metavar="FIELD=VALUE,...",
@@ -123,9 +129,15 @@ def main():
                         "(e.g. 1e-7): how far rounding-sized changes move each engine's answers (copy_spread_mm)")
     p.add_argument("--json", default=None)
     args = p.parse_args()
-    for name, value in (("--scenes", args.scenes), ("--repeats", args.repeats), *(("--batch", b) for b in args.batch)):
+    for name, value in (("--scenes", args.scenes), *(("--batch", b) for b in args.batch)):
         if value < 1:
             p.error(f"{name} must be at least 1, got {value}")
+    if args.repeats < 0:
+        p.error(f"--repeats must be at least 0, got {args.repeats}")
+    try:
+        physics = {text: P.PhysicsConfig.parse(text) for text in args.physics}
+    except ValueError as err:
+        p.error(f"--physics: {str(err).removeprefix('physics: ')}")
     resolved = {name: engines.resolve_engine(name) for name in args.engines}  # one clear error if unavailable
     if args.warp_settings and "warp" in resolved:
         from pushsort_jax.engines import warp
@@ -147,9 +159,10 @@ def main():
     device = device_name()
     print(f"device: {device}   host CPUs: {os.cpu_count()}   engines: {', '.join(args.engines)}", flush=True)
     rows = []
-    for n in args.objects:
-        specs = S.sample_aimed_scenes(S.SceneDistribution(num_objects=n, num_classes=2), args.scenes)
-        world = P.make_world(specs[0])
+    runs = [(n, S.sample_aimed_scenes(S.SceneDistribution(num_objects=n, num_classes=2), args.scenes))
+            for n in args.objects]
+    for (n, specs), (physics_name, physics_config) in itertools.product(runs, physics.items()):
+        world = P.make_world(specs[0], physics_config)
         _, c_push = engines.resolve_engine("mujoco")
         _, _, (ref_state, _) = run_engine(world, c_push, specs, args.scenes, 0)
         reference = positions(ref_state)  # [scenes, 1 + N, 2]
@@ -167,7 +180,8 @@ def main():
                 if name == "mujoco":
                     c_rate[batch] = rate
                 base = c_rate.get(batch, c_rate[max(c_rate)] if c_rate else None)
-                row = dict(engine=name, objects=n, batch=batch, env_steps_per_s=rate, pushes_per_s=batch / seconds,
+                row = dict(engine=name, objects=n, physics=physics_name, batch=batch, env_steps_per_s=rate,
+                           pushes_per_s=batch / seconds,
                            seconds_per_call=seconds, compile_s=compile_s,
                            max_error_mm_vs_c=float(error.max()), p99_error_mm_vs_c=float(np.percentile(error, 99)),
                            worst_scene=int(np.argmax(error)) % args.scenes,  # the scene of the max, whichever copy
@@ -178,7 +192,7 @@ def main():
                            ratio_vs_c=None if base is None else rate / base)
                 rows.append(row)
                 ratio = "" if base is None else f"  {row['ratio_vs_c']:7.2f}x C"
-                print(f"{name:7s} {n:3d} objs  batch {batch:6d}: {rate / 1e3:9.1f} k env-steps/s "
+                print(f"{name:7s} {n:3d} objs{'' if physics_name == 'exact' else ' ' + physics_name}  batch {batch:6d}: {rate / 1e3:9.1f} k env-steps/s "
                       f"({batch / seconds / 1e3:7.2f} k pushes/s, compile {compile_s:5.1f} s){ratio}  "
                       f"error vs C max {row['max_error_mm_vs_c']:6.2f} mm, p99 {row['p99_error_mm_vs_c']:5.2f} mm "
                       f"(scene {row['worst_scene']})  invalid {row['invalid']}  overflow {row['overflow']}  "
