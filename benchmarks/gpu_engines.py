@@ -10,8 +10,9 @@ each batch size. Every engine runs through our own ``jax.jit(jax.vmap(push))``:
 
 The C engine's results on the distinct scenes are the reference: every row reports the
 largest difference of any final object or pusher position from it (mm), the 99th percentile,
-the scene of the largest, and for warp the pushes whose buffers overflowed (failed pushes) or
-whose solver hit its iteration limit (the C engine does not report that: its 0 is no
+the scene of the largest, the deepest penetration left after a push (max and 99th percentile,
+mm), the invalid pushes by cause (``invalid_causes``: penetration, divergence, ...), and for
+warp the pushes whose buffers overflowed (failed pushes) or whose solver hit its iteration limit (the C engine does not report that: its 0 is no
 measurement). The percentiles are over the batch: with 256 scenes tiled, the 99th is about
 the third-worst scene's error. Each row also gives its ratio to the C engine at the same batch
 (or at the largest batch C ran).
@@ -39,6 +40,7 @@ Prints a table; ``--json PATH`` writes
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import functools
 import itertools
@@ -52,6 +54,7 @@ import numpy as np
 import pushsort_jax as P
 from pushsort_jax import engines
 from pushsort_jax import scene as S
+from pushsort_jax.failures import FailureReason
 from pushsort_jax.pytree import stack
 from pushsort_jax.reports import device_name, write_json  # noqa: F401 - the other benchmarks import them from here
 
@@ -106,6 +109,19 @@ def copy_spread(pos: np.ndarray, scenes: int) -> tuple[float | None, int]:
     per_scene = np.zeros(scenes)
     np.maximum.at(per_scene, np.arange(len(pos)) % scenes, spread)
     return float(per_scene.max() * 1e3), int(np.sum(per_scene > 1e-6))
+
+
+def invalid_causes(world, info) -> dict[str, int]:
+    """How many pushes of a batch are invalid for each cause (`failures.FailureReason.of_invalid_push`:
+    the cause an executed push's failure would name), most frequent first."""
+    invalid = ~np.asarray(info.valid)
+    causes = np.asarray(FailureReason.of_invalid_push(world, info))[invalid]
+    counts = collections.Counter(FailureReason(int(c)).name.lower() for c in causes)
+    return dict(counts.most_common())
+
+
+def causes_text(causes: dict[str, int]) -> str:
+    return f" ({', '.join(f'{name} {count}' for name, count in causes.items())})" if causes else ""
 
 
 def main():
@@ -185,7 +201,9 @@ def main():
                            seconds_per_call=seconds, compile_s=compile_s,
                            max_error_mm_vs_c=float(error.max()), p99_error_mm_vs_c=float(np.percentile(error, 99)),
                            worst_scene=int(np.argmax(error)) % args.scenes,  # the scene of the max, whichever copy
-                           invalid=int(np.sum(~np.asarray(info.valid))),
+                           invalid=int(np.sum(~np.asarray(info.valid))), invalid_causes=invalid_causes(world, info),
+                           penetration_mm_max=float(np.max(info.penetration) * 1e3),
+                           penetration_mm_p99=float(np.percentile(info.penetration, 99) * 1e3),
                            overflow=int(np.sum(np.asarray(info.overflow))),
                            solver_limit=int(np.sum(np.asarray(info.solver_limit))),
                            copy_spread_mm=spread, scenes_copies_differ=spread_scenes,
@@ -195,7 +213,9 @@ def main():
                 print(f"{name:7s} {n:3d} objs{'' if physics_name == 'exact' else ' ' + physics_name}  batch {batch:6d}: {rate / 1e3:9.1f} k env-steps/s "
                       f"({batch / seconds / 1e3:7.2f} k pushes/s, compile {compile_s:5.1f} s){ratio}  "
                       f"error vs C max {row['max_error_mm_vs_c']:6.2f} mm, p99 {row['p99_error_mm_vs_c']:5.2f} mm "
-                      f"(scene {row['worst_scene']})  invalid {row['invalid']}  overflow {row['overflow']}  "
+                      f"(scene {row['worst_scene']})  penetration max {row['penetration_mm_max']:.2f} mm, "
+                      f"p99 {row['penetration_mm_p99']:.2f}  invalid {row['invalid']}{causes_text(row['invalid_causes'])}  "
+                      f"overflow {row['overflow']}  "
                       f"solver limit {row['solver_limit']}"
                       + ("" if spread is None else f"  copies differ up to {spread:.2f} mm ({spread_scenes} scenes)"),
                       flush=True)

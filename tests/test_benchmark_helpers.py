@@ -6,6 +6,7 @@ import dataclasses
 import json
 import os
 import sys
+import types
 
 import numpy as np
 import pytest
@@ -23,6 +24,22 @@ from pushsort_jax.studies.walls import wall_trap  # noqa: E402
 
 from pushsort_jax import episode, mcts  # noqa: E402
 from pushsort_jax import world as world_lib  # noqa: E402
+
+
+def test_gpu_engines_counts_the_invalid_pushes_by_the_cause_an_episode_would_name():
+    """gpu_engines.invalid_causes: valid pushes count for nothing; each invalid one counts once, under the first
+    of blocked path, overflow, divergence, penetration past the tolerance, else the workspace (hand-made flags)."""
+    world = types.SimpleNamespace(physics=types.SimpleNamespace(penetration_tolerance=0.002))
+    f, t = False, True
+    info = world_lib.PushInfo(
+        contact=np.ones(7, bool), valid=np.array([t, f, f, f, f, f, f]),
+        path_blocked=np.array([f, t, f, f, f, f, f]), overflow=np.array([f, f, t, f, f, f, f]),
+        diverged=np.array([f, f, t, t, f, f, f]), penetration=np.array([0.01, 0, 0, 0, 0.003, 0.003, 0.001]),
+        solver_limit=np.zeros(7, bool))
+    assert gpu_engines.invalid_causes(world, info) == {"penetration": 2, "path_blocked": 1, "buffer_overflow": 1,
+                                                       "diverged": 1, "left_workspace": 1}
+    assert list(gpu_engines.invalid_causes(world, info))[0] == "penetration"  # most frequent first
+    assert gpu_engines.causes_text({}) == "" and gpu_engines.causes_text({"diverged": 2}) == " (diverged 2)"
 
 
 def test_gpu_engines_copy_spread_is_how_far_the_copies_of_one_push_disagree():
