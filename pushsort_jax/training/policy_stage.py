@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import math
 import os
 import sys
@@ -220,8 +221,6 @@ BEST_POLICY_FILE = "best.msgpack"
 def _best_so_far(out: str, best_path: str) -> dict:
     """``dict(epoch, val_loss)`` of the best epoch a resumed run's history records (and its
     file holds), else none yet."""
-    import json
-
     history_path = os.path.join(out, "history.json")
     if os.path.exists(history_path) and os.path.exists(best_path):
         with open(history_path) as f:
