@@ -12,10 +12,10 @@ The C engine's results on the distinct scenes are the reference: every row repor
 largest difference of any final object or pusher position from it (mm), the 99th percentile,
 the scene of the largest, the deepest penetration left after a push (max and 99th percentile,
 mm), the invalid pushes by cause (``invalid_causes``: penetration, divergence, ...), and for
-warp the pushes whose buffers overflowed (failed pushes) or whose solver hit its iteration limit (the C engine does not report that: its 0 is no
-measurement). The percentiles are over the batch: with 256 scenes tiled, the 99th is about
-the third-worst scene's error. Each row also gives its ratio to the C engine at the same batch
-(or at the largest batch C ran).
+warp the pushes whose buffers overflowed (failed pushes) or whose solver hit its iteration
+limit (the C engine does not report that: its 0 is no measurement). The percentiles are over
+the batch: with 256 scenes tiled, the 99th is about the third-worst scene's error. Each row
+also gives its ratio to the C engine at the same batch (or at the largest batch C ran).
 
 Where a batch tiles the scenes, a row also says how far apart the answers to the copies of one
 push lie (``copy_spread_mm``, ``scenes_copies_differ``): 0 for a deterministic engine. MuJoCo
@@ -27,7 +27,8 @@ many times, and its maximum and 99th percentile exceed what one answer per scene
 with its objects moved by that much (on Warp's CPU backend some pushes' answers then move by
 10 mm). ``--warp-settings`` gives one warp row per `engines.warp.WarpSettings` (e.g.
 ``compact=false compact=true``); ``--physics`` one group of rows per `world.PhysicsConfig`
-(e.g. ``exact solver_iterations=50``; exact: the defaults), each against the C engine with the same physics.
+(e.g. ``exact solver_iterations=50``; exact: the defaults), each against the C engine with
+the same physics.
 
 Prints a table; ``--json PATH`` writes
 ``{"device", "host_cpus", "rows": [{"engine", "objects", "batch", "env_steps_per_s",
@@ -210,12 +211,13 @@ def main():
                            ratio_vs_c=None if base is None else rate / base)
                 rows.append(row)
                 ratio = "" if base is None else f"  {row['ratio_vs_c']:7.2f}x C"
-                print(f"{name:7s} {n:3d} objs{'' if physics_name == 'exact' else ' ' + physics_name}  batch {batch:6d}: {rate / 1e3:9.1f} k env-steps/s "
+                label = name if physics_name == "exact" else f"{name} {physics_name}"
+                print(f"{label:7s} {n:3d} objs  batch {batch:6d}: {rate / 1e3:9.1f} k env-steps/s "
                       f"({batch / seconds / 1e3:7.2f} k pushes/s, compile {compile_s:5.1f} s){ratio}  "
                       f"error vs C max {row['max_error_mm_vs_c']:6.2f} mm, p99 {row['p99_error_mm_vs_c']:5.2f} mm "
                       f"(scene {row['worst_scene']})  penetration max {row['penetration_mm_max']:.2f} mm, "
-                      f"p99 {row['penetration_mm_p99']:.2f}  invalid {row['invalid']}{causes_text(row['invalid_causes'])}  "
-                      f"overflow {row['overflow']}  "
+                      f"p99 {row['penetration_mm_p99']:.2f}  "
+                      f"invalid {row['invalid']}{causes_text(row['invalid_causes'])}  overflow {row['overflow']}  "
                       f"solver limit {row['solver_limit']}"
                       + ("" if spread is None else f"  copies differ up to {spread:.2f} mm ({spread_scenes} scenes)"),
                       flush=True)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import math
 import os
 import sys
@@ -91,7 +90,7 @@ def _policy_program(config: PolicyTrainConfig):
 
     def eval_step(state, tensors, rows):
         batch = jax.tree.map(lambda x: x[rows], tensors)
-        params = policy_lib.PolicyParams(encoder=state["encoder"], network=state["network"], batch_stats=state["batch_stats"])
+        params = _policy_params(state)
         logits = policy_lib.network_logits(config.model, params, batch["latents"], batch["poses"])
         ce = masked_cross_entropy(logits, batch["targets"], batch["valid"])
         uniform = masked_cross_entropy(jnp.zeros_like(logits), batch["targets"], batch["valid"])
@@ -189,21 +188,18 @@ def train_policy(config: PolicyTrainConfig, data_dir: str, encoder_dir: str, out
             # Written before the epoch's checkpoint: a run killed between the two redoes the
             # epoch (its shuffle is seeded by the epoch) and writes the same file again.
             best.update(epoch=epoch, val_loss=val)
-            params = policy_lib.PolicyParams(encoder=state["encoder"], network=state["network"],
-                                             batch_stats=state["batch_stats"])
-            policy_lib.export_policy((policy_lib.LearnedRollout(config.model), params), best_path, dtype="float32",
+            policy_lib.export_policy((policy_lib.LearnedRollout(config.model), _policy_params(state)), best_path,
+                                     dtype="float32",
                                      source=dict(run=os.path.abspath(out), epoch=epoch, val_loss=val,
                                                  selected_by="least val_loss"))
         return state, {k: v for k, v in row.items() if v is not None}
 
     best_path = best_policy_path(out)
-    best = _best_so_far(out, best_path)
+    best = _best_so_far(best_path, config.model)
 
     summary = _epoch_loop(store, state, config.epochs, run_epoch, "policy: cross-entropy to Q(A)/sum Q", time_budget,
                           extra=dict(transitions=len(data)))
-    final = summary["state"]
-    params = policy_lib.PolicyParams(encoder=final["encoder"], network=final["network"], batch_stats=final["batch_stats"])
-    return dict(summary, params=params, transitions=len(data), train_transitions=len(train_rows),
+    return dict(summary, params=_policy_params(summary["state"]), transitions=len(data), train_transitions=len(train_rows),
                 val_transitions=len(val_rows), best_epoch=best["epoch"],
                 best=best_path if best["epoch"] is not None else None)
 
@@ -218,14 +214,15 @@ def best_policy_path(out: str) -> str:
 BEST_POLICY_FILE = "best.msgpack"
 
 
-def _best_so_far(out: str, best_path: str) -> dict:
-    """``dict(epoch, val_loss)`` of the best epoch a resumed run's history records (and its
-    file holds), else none yet."""
-    history_path = os.path.join(out, "history.json")
-    if os.path.exists(history_path) and os.path.exists(best_path):
-        with open(history_path) as f:
-            rows = [r for r in json.load(f) if "val_loss" in r]
-        if rows:
-            row = min(rows, key=lambda r: r["val_loss"])
-            return dict(epoch=row["epoch"], val_loss=row["val_loss"])
-    return dict(epoch=None, val_loss=math.inf)
+def _best_so_far(best_path: str, model: PolicyConfig) -> dict:
+    """``dict(epoch, val_loss)`` that a resumed run's `best_policy_path` file records of itself
+    (so what the run returns always describes that file), else none yet."""
+    if not os.path.exists(best_path):
+        return dict(epoch=None, val_loss=math.inf)
+    source = policy_lib._read_policy(best_path, model)[2]
+    return dict(epoch=source["epoch"], val_loss=source["val_loss"])
+
+
+def _policy_params(state: dict) -> policy_lib.PolicyParams:
+    """The weights a planner needs of a policy run's state (the optimiser state left out)."""
+    return policy_lib.PolicyParams(**{part: state[part] for part in policy_lib.POLICY_PARTS})
