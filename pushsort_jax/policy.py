@@ -17,8 +17,9 @@ Pipeline of one state x (Fig. 3, Fig. 4)::
   float32 with the same checks. A shipped policy is such a file in the package
   (`SHIPPED_POLICIES`: ``"learned"`` is ``pushsort_jax/policies/learned.msgpack``), so
   ``load_policy("learned")``, ``pushsort solve --policy learned`` and
-  ``Method(..., policy="learned")`` find it in an installed wheel. This version ships none:
-  the paper-scale training run needs a GPU host; `no_shipped_policy_message` says how to make one.
+  ``Method(..., policy="learned")`` find it in an installed wheel. This version ships one,
+  trained on the policy data of results/policy_data (training/README.md says how well it
+  does); where a package holds no file, `no_shipped_policy_message` says how to make one.
 
 The networks are `networks` (`Encoder`, `ResNetPolicy`, `PolicyParams`, ...) and the training
 run's checkpoints `checkpoints` (`Checkpointer`); their names are re-exported here.
@@ -112,8 +113,8 @@ def load_policy(name_or_path: str | os.PathLike,
     ``name_or_path`` is one of (`resolve_policy`):
 
     * a shipped name, ``"learned"``: the package's ``pushsort_jax/policies/learned.msgpack``
-      (`SHIPPED_POLICIES`). Where this version ships no trained policy (today), a
-      `CheckpointError` says so and gives the commands that train and export one;
+      (`SHIPPED_POLICIES`). Where a package holds no such file (a checkout that removed
+      it), a `CheckpointError` says so and gives the commands that train and export one;
     * a file written by `export_policy` (``pushsort train export``), whatever its storage
       dtype: the weights come back as float32, the dtype the networks compute in;
     * a training run directory (``pushsort train policy --out PATH``): its last checkpoint.

@@ -75,6 +75,12 @@ def test_installed_wheel_finds_its_configs_from_another_directory(tmp_path):
     where = run([os.path.join(venv, "bin", "python"), "-c",
                  "import importlib.util; print(importlib.util.find_spec('pushsort_jax').origin)"], cwd=elsewhere)
     assert where.startswith(venv), where
+    # The trained policy ships in the wheel and loads by name from it, at the paper's architecture.
+    assert "pushsort_jax/policies/learned.msgpack" in files
+    shipped = run([os.path.join(venv, "bin", "python"), "-c",
+                   "from pushsort_jax import policy; policy.load_policy('learned', expect=policy.PolicyConfig()); "
+                   "print(policy.resolve_policy('learned')[1])"], cwd=elsewhere)
+    assert shipped.strip().startswith(venv), shipped
     out = elsewhere / "runs" / "table1"
     printed = run([os.path.join(venv, "bin", "pushsort"), "eval", "table1", "--summary-only", "--out", str(out)],
                   cwd=elsewhere)

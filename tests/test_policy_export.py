@@ -5,6 +5,7 @@ rendered states come from one module-level jitted function, compiled once for ev
 """
 
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -258,9 +259,16 @@ def test_damaged_or_foreign_files_are_named(exported, tmp_path):
 # Shipped names
 
 
-def test_learned_without_a_shipped_file_says_how_to_make_one():
-    assert not os.path.exists(os.path.join(Pl.shipped_policy_dir(), "learned.msgpack")), \
-        "a trained policy ships now: this test and README's 'No trained policy ships' need updating"
+@pytest.fixture
+def none_shipped(monkeypatch, tmp_path):
+    """A package whose policies directory holds no file (a checkout before one was trained)."""
+    directory = tmp_path / "no_policies"
+    directory.mkdir()
+    monkeypatch.setattr(Pl, "shipped_policy_dir", lambda: str(directory))
+    return str(directory)
+
+
+def test_learned_without_a_shipped_file_says_how_to_make_one(none_shipped):
     with pytest.raises(Pl.CheckpointError) as error:
         Pl.load_policy("learned")
     message = str(error.value)
@@ -269,7 +277,7 @@ def test_learned_without_a_shipped_file_says_how_to_make_one():
     assert "pushsort train export --run runs/full/policy --out pushsort_jax/policies/learned.msgpack" in message
 
 
-def test_learned_without_a_shipped_file_stops_solve_and_eval_before_planning(tmp_path, capsys):
+def test_learned_without_a_shipped_file_stops_solve_and_eval_before_planning(none_shipped, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         cli.main(["solve", "--objects", "4", "--policy", "learned", "--engine", "mujoco", "--out", str(tmp_path / "s")])
     assert exit_info.value.code == 2
@@ -282,6 +290,22 @@ def test_learned_without_a_shipped_file_stops_solve_and_eval_before_planning(tmp
         num_objects=4, num_classes=2)),), methods=(method,), trials=1)
     with pytest.raises(ValueError, match="method 'Ours-learned': policy: 'learned': no trained policy ships"):
         evaluate.run(exp, str(tmp_path / "e"), engine="mujoco", progress=False)
+
+
+def test_the_package_ships_a_trained_policy_of_the_papers_architecture():
+    """pushsort_jax/policies/learned.msgpack: the paper's network (256 px images, ResNet-18, 10
+    actions) in float16 under 25 MB, trained (it records the training run's best epoch and its
+    validation loss, under the uniform policy's), with finite weights."""
+    kind, path = Pl.resolve_policy("learned")
+    assert kind == "file" and os.path.getsize(path) <= 25e6
+    config, params, source = Pl._read_policy("learned", Pl.PolicyConfig())
+    assert config == Pl.PolicyConfig()
+    with open(path, "rb") as f:
+        stored = flax.serialization.msgpack_restore(f.read())
+    dtypes = {np.asarray(x).dtype for x in flax.traverse_util.flatten_dict(stored["params"]).values()}
+    assert dtypes == {np.dtype("float16")}, dtypes
+    assert source["selected_by"] == "least val_loss" and source["val_loss"] < math.log(config.num_actions)
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(params))
 
 
 @pytest.fixture

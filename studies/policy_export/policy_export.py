@@ -7,8 +7,10 @@ float32 ones on a batch of rendered states: ``state_logits`` (render I(x) -> enc
 vmapped, as the planner runs it. Figures: max and mean |logit difference|, max |probability
 difference| of the softmax, and the argmax agreement.
 
-No trained policy exists yet, so the weights are freshly initialised, with two changes that
-make them exercise what a trained network would (rounding is measured, not learning):
+With ``--policy FILE`` the weights are a trained policy's float32 file (a training run's
+``best.msgpack``), the one whose float16 export ships. Without it they are freshly
+initialised, with two changes that make them exercise what a trained network would
+(rounding is measured, not learning):
 
 * the last batch-norm scale of every residual block, zero at initialisation (every block
   starts as the identity), is set to one, so that the residual branches contribute;
@@ -17,6 +19,7 @@ make them exercise what a trained network would (rounding is measured, not learn
   through the initial mean 0 / variance 1 unchanged, layer after layer.
 
     python studies/policy_export/policy_export.py --json /tmp/policy_export_cpu.json
+    python studies/policy_export/policy_export.py --policy runs/pol/best.msgpack --json /tmp/trained.json
 """
 
 from __future__ import annotations
@@ -78,6 +81,7 @@ def main():
     p.add_argument("--scenes", type=int, default=8, help="random scenes (default 8)")
     p.add_argument("--states", type=int, default=8, help="displaced states per scene (default 8)")
     p.add_argument("--seed", type=int, default=0, help="weight initialisation seed (default 0)")
+    p.add_argument("--policy", default=None, help="a trained policy's float32 file (default: fresh weights)")
     p.add_argument("--json", default=None, help="also write the figures here")
     args = p.parse_args()
     for flag in ("objects", "scenes", "states"):
@@ -88,17 +92,21 @@ def main():
                 f"got {args.scenes * args.states}")
     device = device_name()
     config = Pl.PolicyConfig()
-    key = jax.random.key(args.seed, impl=KEY_IMPL)  # as training initialises (XLA:CPU compiles threefry slowly)
-    network, stats = jax.jit(Pl.init_policy_network, static_argnums=0)(config, key)
-    encoder = jax.jit(Pl.init_autoencoder, static_argnums=0)(config.autoencoder, key)["encoder"]
-    params = Pl.PolicyParams(encoder=encoder, network=network, batch_stats=stats)
-
     layout, arrays, states = rendered_batch(args.objects, args.scenes, args.states)
     batch = args.scenes * args.states
-    images = jax.jit(jax.vmap(lambda a, s: R.render_layout(layout, a, s, config.image_size)))(arrays, states)
-    latents = jax.jit(lambda e, x: Pl.encode(config.autoencoder, e, x))(params.encoder, images)
-    poses = Pl.pose_features(states.pusher_pose, layout.workspace)
-    params = calibrated_params(config, params, latents, poses)
+    if args.policy:
+        _, params = Pl.load_policy(args.policy, expect=config)
+        weights = f"trained: {args.policy}"
+    else:
+        key = jax.random.key(args.seed, impl=KEY_IMPL)  # as training initialises (XLA:CPU compiles threefry slowly)
+        network, stats = jax.jit(Pl.init_policy_network, static_argnums=0)(config, key)
+        encoder = jax.jit(Pl.init_autoencoder, static_argnums=0)(config.autoencoder, key)["encoder"]
+        params = Pl.PolicyParams(encoder=encoder, network=network, batch_stats=stats)
+        images = jax.jit(jax.vmap(lambda a, s: R.render_layout(layout, a, s, config.image_size)))(arrays, states)
+        latents = jax.jit(lambda e, x: Pl.encode(config.autoencoder, e, x))(params.encoder, images)
+        poses = Pl.pose_features(states.pusher_pose, layout.workspace)
+        params = calibrated_params(config, params, latents, poses)
+        weights = "fresh initialisation, residual scales one, batch-norm statistics of the batch"
     # One program for every dtype: the loaded weights are float32 whatever the file stores.
     logits_fn = jax.jit(jax.vmap(lambda prm, a, s: Pl.state_logits(config, prm, layout, a, s), in_axes=(None, 0, 0)))
 
@@ -142,7 +150,7 @@ def main():
             device=device, platform=jax.devices()[0].platform, cpu_cores=os.cpu_count(), jax=jax.__version__,
             config=Pl.config_to_dict(config), parameters=counts, batch=batch, objects=args.objects,
             scenes=args.scenes, states_per_scene=args.states, seed=args.seed,
-            weights="fresh initialisation, residual scales one, batch-norm statistics of the batch",
+            weights=weights,
             reference_logits=dict(std=float(reference.std()), max_abs=float(np.abs(reference).max()),
                                   min_top2_gap=float(np.min(top2[:, 1] - top2[:, 0]))),
             rows=rows))
