@@ -6,7 +6,7 @@ Hand-made trial lines only: nothing is planned or compiled."""
 import dataclasses
 import json
 
-from pushsort_jax import episode as E, evaluate, mcts as M
+from pushsort_jax import baselines as B, episode as E, evaluate, mcts as M
 from pushsort_jax.evaluate import summary, trap
 from pushsort_jax.experiment import Experiment, Method, PaperResult, Task
 from pushsort_jax.scene import SceneDistribution
@@ -50,6 +50,24 @@ def test_departures_name_the_trap_test_and_the_trees():
                                trap_threshold=0.02)
     assert [d.split(" (")[0] for d in trap.departures(Method("x", four))] == ["IsTrapped's nu 0.02",
                                                                              "4 root-parallel trees"]
+
+
+def test_a_method_without_look_ahead_gets_no_trap_test_afterwards(tmp_path):
+    """Greedy-policy's g_hat is g(x) itself: IsTrapped would fire at its first step for any nu > 0,
+    so its trap-off cell is neither marked as a departure nor cut at nu afterwards."""
+    greedy = Method("Greedy-policy", E.PlannerConfig(planner=B.GreedyPolicy(), max_steps=10))
+    assert not trap.trap_test_applies(greedy) and trap.trap_test_applies(EXP.methods[0])
+    assert trap.departures(greedy) == ()
+    exp = dataclasses.replace(EXP, methods=(*EXP.methods, greedy), paper={})
+    lines = [dict(trial(0), config_hash=exp.digest("mujoco")),
+             dict(trial(0, method="Greedy-policy", improvements=(0.0, 0.0, 0.0), success=False),
+                  config_hash=exp.digest("mujoco"))]
+    (tmp_path / "experiment.json").write_text(json.dumps(dict(name=exp.name, config_hash=exp.digest("mujoco"),
+                                                              engine="mujoco")))
+    (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    assert {r["method"] for r in evaluate.trap_study(exp, str(tmp_path))} == {"Ours"}
+    row = next(r for r in evaluate.summarize(exp, str(tmp_path)) if r["method"] == "Greedy-policy")
+    assert row["trials"] == 1 and row["trap_on_success_rate"] is None
 
 
 def write(folder, lines):
