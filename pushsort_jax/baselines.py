@@ -26,6 +26,7 @@ vmapped physics batch per step), so K trades latency for nothing else: with
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -263,6 +264,10 @@ class GreedyPolicy:
     (Sec. VI-B), ties broken at random. It needs a learned policy to mean anything; with the
     uniform one it is a random walk. No look-ahead, so no g_hat: keep the improvement test off.
     """
+
+    has_look_ahead: ClassVar[bool] = False
+    """Its g_hat is g(x) itself, so IsTrapped's test has nothing to compare
+    (`evaluate.trap.trap_test_applies`). A class attribute, not a field: no config hash moves."""
 
     def init_memory(self, state, num_actions: int):
         del state, num_actions

@@ -59,19 +59,16 @@ def test_a_method_without_look_ahead_gets_no_trap_test_afterwards(tmp_path):
     assert not trap.trap_test_applies(greedy) and trap.trap_test_applies(EXP.methods[0])
     assert trap.departures(greedy) == ()
     exp = dataclasses.replace(EXP, methods=(*EXP.methods, greedy), paper={})
-    lines = [dict(trial(0), config_hash=exp.digest("mujoco")),
-             dict(trial(0, method="Greedy-policy", improvements=(0.0, 0.0, 0.0), success=False),
-                  config_hash=exp.digest("mujoco"))]
-    (tmp_path / "experiment.json").write_text(json.dumps(dict(name=exp.name, config_hash=exp.digest("mujoco"),
-                                                              engine="mujoco")))
-    (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    write(tmp_path, [dict(trial(0), config_hash=exp.digest("mujoco")),
+                     dict(trial(0, method="Greedy-policy", improvements=(0.0, 0.0, 0.0), success=False),
+                          config_hash=exp.digest("mujoco"))], exp)
     assert {r["method"] for r in evaluate.trap_study(exp, str(tmp_path))} == {"Ours"}
     row = next(r for r in evaluate.summarize(exp, str(tmp_path)) if r["method"] == "Greedy-policy")
     assert row["trials"] == 1 and row["trap_on_success_rate"] is None
 
 
-def write(folder, lines):
-    (folder / "experiment.json").write_text(json.dumps(dict(name=EXP.name, config_hash=EXP.digest("mujoco"),
+def write(folder, lines, exp=EXP):
+    (folder / "experiment.json").write_text(json.dumps(dict(name=exp.name, config_hash=exp.digest("mujoco"),
                                                             engine="mujoco")))
     (folder / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
 

@@ -11,7 +11,7 @@ import numpy as np
 from pushsort_jax import files
 from pushsort_jax.evaluate.adopt import adopted_sources
 from pushsort_jax.evaluate.results import _cell_stats, _meta_of, _results_of, cell_wall_time, load_cell_runs
-from pushsort_jax.evaluate.trap import PAPER_NU, departures, trap_on_stats, trap_study, trap_test_applies
+from pushsort_jax.evaluate.trap import PAPER_NU, cut_afterwards, departures, trap_on_stats, trap_study
 from pushsort_jax.experiment import Experiment
 
 
@@ -42,7 +42,7 @@ def summarize(exp: Experiment, out_dir: str, rows: list[dict] | None = None) -> 
     for task, method in exp.cells():
         cell = [r for r in rows if r["task"] == task.name and r["method"] == method.name]
         paper = exp.paper.get((task.name, method.name))
-        trap_on = None if method.planner.trap_test or not trap_test_applies(method) else trap_on_stats(cell, PAPER_NU)
+        trap_on = trap_on_stats(cell, PAPER_NU) if cut_afterwards(method) else None
         table.append(dict(
             task=task.name, method=method.name, **_cell_stats(cell),
             paper_success_rate=paper.success_rate if paper else None,

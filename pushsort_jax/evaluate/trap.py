@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pushsort_jax import baselines
 from pushsort_jax import episode as episode_lib
 from pushsort_jax import mcts as mcts_lib
 from pushsort_jax.evaluate.results import _cell_stats, _results_of
@@ -34,9 +33,16 @@ def with_trap_test(row: dict, nu: float) -> dict:
 
 def trap_test_applies(method: Method) -> bool:
     """Whether IsTrapped's improvement test means anything for ``method``: it compares a
-    search's g_hat with g(x), so a method without look-ahead (Greedy-policy, whose g_hat is
-    g(x) itself) would read as trapped at its first step for every nu > 0."""
-    return not isinstance(method.planner.planner, baselines.GreedyPolicy)
+    search's g_hat with g(x), so a search without look-ahead (one whose class says
+    ``has_look_ahead = False``, e.g. `baselines.GreedyPolicy`) would read as trapped at its
+    first step for every nu > 0."""
+    return getattr(method.planner.planner, "has_look_ahead", True)
+
+
+def cut_afterwards(method: Method) -> bool:
+    """Whether ``method``'s cells get IsTrapped's test applied afterwards (`with_trap_test`):
+    it ran with the test off, and the test applies to it."""
+    return not method.planner.trap_test and trap_test_applies(method)
 
 
 def departures(method: Method) -> tuple[str, ...]:
@@ -44,11 +50,9 @@ def departures(method: Method) -> tuple[str, ...]:
     as the paper ran it. Looked at: IsTrapped's test (on, at `PAPER_NU`, for every method
     with look-ahead, Sec. VI-A; `trap_test_applies`) and, for the MCTS methods, the trees (`PAPER_TREES`)."""
     planner, out = method.planner, []
-    if not trap_test_applies(method):
-        pass  # the test has nothing to compare: off is the only way to run it
-    elif not planner.trap_test:
+    if cut_afterwards(method):
         out.append(f"IsTrapped's improvement test off (the paper's is on, nu {PAPER_NU:g})")
-    elif planner.trap_threshold != PAPER_NU:
+    elif planner.trap_test and planner.trap_threshold != PAPER_NU:
         out.append(f"IsTrapped's nu {planner.trap_threshold:g} (the paper's {PAPER_NU:g})")
     search = planner.planner
     if isinstance(search, mcts_lib.MCTSConfig):
@@ -75,14 +79,14 @@ def trap_study(exp: Experiment, out_dir: str, thresholds=TRAP_THRESHOLDS, rows: 
     """`with_trap_test` over every trap-off cell: per cell and nu, success and steps.
 
     Rows: task, method, nu (None = the test off, as run), trials, success_rate, steps_mean,
-    steps_sem, failures. Cells whose method has the test on or has no look-ahead
-    (`trap_test_applies`), or whose lines predate the ``improvements`` field, are left out.
+    steps_sem, failures. Cells not `cut_afterwards`, or whose lines predate the ``improvements``
+    field, are left out.
     ``rows`` as in `summarize`.
     """
     rows = _results_of(out_dir)[1] if rows is None else rows
     out = []
     for task, method in exp.cells():
-        if method.planner.trap_test or not trap_test_applies(method):
+        if not cut_afterwards(method):
             continue
         cell = [r for r in rows if r["task"] == task.name and r["method"] == method.name and "improvements" in r]
         if not cell:
