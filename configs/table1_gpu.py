@@ -5,17 +5,22 @@ The same six tasks and seven columns as configs/table1.py, with two changes that
 
 * "Ours" is configs/algorithm1.py's method itself: 8 root-parallel trees of n_max 500 (the
   paper's 8 threads), K 8, d_max 3, IsTrapped's improvement test on (nu 0.05). Its cells share
-  their config hash with algorithm1's, so `results/eval_algorithm1`'s trials can be adopted.
+  their config hash with algorithm1's, so `results/eval_algorithm1`'s trials can be adopted into
+  a run on their engine (``--engine mujoco``; a cell's key names its engine, `evaluate.cell_key`).
 * "Ours-avg" is the same with the "avg" exploitation term (Eq. 10).
 * Every method, the baselines too, runs inside Algorithm 1's loop with the trap test on, as
   the paper's comparison does; nothing is applied afterwards.
 
-A batch of 256 trials is what one GPU plans fastest (benchmarks/README.md, "Warp on a GPU"); on
-a CPU pass ``--batch-size 8``. Reported on seeds from 100, which no study tuned on:
+A batch of 256 trials is what one GPU plans fastest (benchmarks/README.md, "Warp on a GPU"), but a
+cell's lanes hold only its own trials: give a cell of 100 trials ``--batch-size 100``; on a CPU pass
+``--batch-size 8``. The search runs in MuJoCo Warp and each executed push in MuJoCo C
+(``--engine warp+mujoco``, `engines.resolve_pair`): with Warp alone, 5 of the first 10 trials to end
+did so in Warp's penetration (results/eval_table1_gpu_warp/). Reported on seeds from 100, which no
+study tuned on:
 
     pip install -e ".[cuda]"
-    pushsort eval table1_gpu --engine warp --seed-offset 100 --trials 100 --methods Ours \\
-        --time-budget 3600 --out results/eval_table1_gpu
+    pushsort eval table1_gpu --engine warp+mujoco --seed-offset 100 --trials 100 --batch-size 100 \\
+        --methods Ours --tasks "20 objs, 4 classes" --time-budget 3600 --out results/eval_table1_gpu
 """
 
 import dataclasses

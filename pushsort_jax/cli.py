@@ -155,10 +155,15 @@ def cmd_solve(args, parser) -> int:
 
     from pushsort_jax.world import PhysicsConfig
 
-    engine, _ = _engine(args, parser)
+    from pushsort_jax import engines
+
+    error = engines.flag_error(args.engine, pair=True)  # solve also takes a pair PLAN+EXECUTE
+    if error:
+        parser.error(error)
+    engine = engines.resolve_pair(args.engine)[0]
     text = args.planning_physics
-    if text is None:
-        text = HOST_PLANNING_PHYSICS if engine == "mujoco" else "exact"
+    if text is None:  # the planning engine's default model
+        text = HOST_PLANNING_PHYSICS if engine.split("+")[0] == "mujoco" else "exact"
     try:  # the dataclasses check the values; their field names become the flags
         planning = PhysicsConfig.parse(text)
     except ValueError as err:
@@ -252,7 +257,7 @@ def cmd_eval(args, parser) -> int:
 
     engine = args.engine or exp.engine
     try:
-        engine_name, _ = engines.resolve_engine(engine)
+        engine_name = engines.resolve_pair(engine)[0]
         subset = evaluate.select(exp, args.tasks, args.methods)
         if args.summary_only:
             evaluate.prepare_out_dir(out, exp, exp.digest(engine_name), engine_name)
@@ -336,7 +341,9 @@ def main(argv=None) -> int:
                         "default: PlannerConfig.use_trap_test, off)")
     p.add_argument("--max-steps", type=int, default=_default(P, "max_steps"),
                    help="step cap (default: PlannerConfig.max_steps, %(default)s)")
-    p.add_argument("--engine", default="auto", help=ENGINE_HELP)
+    p.add_argument("--engine", default="auto",
+                   help=ENGINE_HELP + ", or a pair PLAN+EXECUTE that plans with one and executes with the other, "
+                        "e.g. warp+mujoco")
     p.add_argument("--planning-physics", default=None, metavar="FIELD=VALUE,...",
                    help="plan in a cheaper physics model than the one that executes (PlannerConfig.planning_physics), "
                         "given as world.PhysicsConfig fields that differ from the default, e.g. "
@@ -373,7 +380,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None,
                    help="output directory (default runs/CONFIG); one run at a time: a folder another run writes to "
                         "is refused (exit status 4), and the same command continues once that run ends")
-    p.add_argument("--engine", default=None, help="physics engine: mjx, mujoco, warp, box2d or auto (default: the config's)")
+    p.add_argument("--engine", default=None,
+                   help="physics engine: mjx, mujoco, warp, box2d or auto, or a pair PLAN+EXECUTE that plans with "
+                        "one and executes with the other, e.g. warp+mujoco (default: the config's)")
     p.add_argument("--batch-size", type=int, default=None,
                    help="lanes: trials that run at once; a finished trial's lane takes the next one (default: the config's)")
     p.add_argument("--segment-actions", type=int, default=8,

@@ -261,8 +261,10 @@ class Problem:
       eps: epsilon of Eq. (2).
       plan_push: the transition the planner simulates; None (the default) is the engine of
         ``engines.resolve_engine("auto")``, resolved when the problem is made.
-      execute_push: the transition that plays the real world; by default the same. The noise
-        experiment (Table III) executes with perturbed friction via ``execute_arrays``.
+      execute_push: the transition that plays the real world; by default the same. An engine
+        pair (`engines.resolve_pair`, ``"warp+mujoco"``) searches in one engine and executes in
+        this one. The noise experiment (Table III) executes with perturbed friction via
+        ``execute_arrays``.
     """
 
     world: World
@@ -431,20 +433,22 @@ def _solve_programs(problem: Problem, config: PlannerConfig):
 
 def solve(spec, config: PlannerConfig, key: jax.Array, push_fn: PushFn | None = None,
           physics: world_lib.PhysicsConfig = world_lib.PhysicsConfig(), on_step=None,
-          policy_params=None) -> tuple[dict, EpisodeState]:
+          policy_params=None, execute_push: PushFn | None = None) -> tuple[dict, EpisodeState]:
     """Sort one scene with Algorithm 1, stepping the jitted loop body from the host.
 
     Returns a result dict (success, failure_reason, steps, planning_seconds_per_action,
     final_reward, ...) and the final `EpisodeState` (the trajectory for pictures).
-    ``push_fn`` is the engine (default: ``engines.resolve_engine("auto")``'s); ``on_step`` is
-    called with a dict per executed action.
+    ``push_fn`` is the engine (default: ``engines.resolve_engine("auto")``'s) and ``execute_push``
+    the one that executes the chosen push (default: the same, `Problem`); ``on_step`` is called with
+    a dict per executed action.
     """
     import time
 
     import numpy as np
 
     world = world_lib.cached_world(world_lib.Layout.of(spec), physics)
-    problem = Problem(world=world, num_classes=spec.num_classes, eps=spec.eps, plan_push=push_fn)
+    problem = Problem(world=world, num_classes=spec.num_classes, eps=spec.eps, plan_push=push_fn,
+                      execute_push=execute_push)
     arrays = world_lib.scene_arrays(spec)
     state = world_lib.initial_state(spec)
     init_fn, step_fn = _solve_programs(problem, config)

@@ -25,7 +25,8 @@ from pushsort_jax.scene import SceneDistribution, sample_scene
 def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, out: str, *, seed: int = 0,
                    engine: str = "auto", policy: str | None = None, log=print) -> dict:
     """Sort the scene of ``seed`` from ``dist`` with Algorithm 1 (`episode.solve`); write
-    ``OUT/result.json`` and ``OUT/episode.gif``.
+    ``OUT/result.json`` and ``OUT/episode.gif``. ``engine`` is a name or a pair PLAN+EXECUTE
+    (`engines.resolve_pair`).
 
     ``config.planner`` is the search (an `mcts.MCTSConfig` for MCTS); ``policy``, a learned
     rollout policy (Sec. V-D) by what `policy.load_policy` takes (the shipped name
@@ -38,7 +39,7 @@ def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, o
     from pushsort_jax import show
 
     try:
-        engine, push_fn = engines.resolve_engine(engine)
+        engine, push_fn, execute_push = engines.resolve_pair(engine)  # a pair PLAN+EXECUTE too
         policy_params = None
         if policy is not None:
             from pushsort_jax import policy as policy_lib
@@ -76,7 +77,7 @@ def solve_and_save(dist: SceneDistribution, config: episode_lib.PlannerConfig, o
             f"action {row['action']}  contact {int(row['contact'])}  {row['seconds']:6.2f}s")
 
     result, carry = episode_lib.solve(spec, config, jax.random.key(seed), push_fn=push_fn, on_step=line,
-                                      policy_params=policy_params)
+                                      policy_params=policy_params, execute_push=execute_push)
     result.update(engine=engine, config=to_jsonable(config), scene=to_jsonable(dist), seed=seed,
                   versions=episode_lib.versions())
     paths = dict(result=os.path.join(out, "result.json"), gif=os.path.join(out, "episode.gif"))

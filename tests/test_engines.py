@@ -13,6 +13,7 @@ world model's dynamics wherever obstacles are not involved (tested). Layout: 8 c
 import functools
 import inspect
 import math
+import re
 
 import jax
 import jax.numpy as jnp
@@ -253,6 +254,21 @@ def test_resolve_engine(monkeypatch):
         assert resolve_engine("auto") == ("warp", warp_push)
     monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
     assert resolve_engine("auto") == ("mujoco", mujoco_c.push)
+
+
+def test_an_engine_pair_plans_with_the_first_and_executes_with_the_second():
+    assert engines.resolve_pair("mjx+mujoco") == ("mjx+mujoco", mjx.push, mujoco_c.push)
+    assert engines.resolve_pair("mujoco") == engines.resolve_pair("mujoco+mujoco") == ("mujoco", mujoco_c.push, None)
+    assert engines.resolve_pair("auto+mjx")[0] == f"{resolve_engine('auto')[0]}+mjx"  # the label names what ran
+    for bad, message in (("mujoco+", "a pair is PLAN+EXECUTE"), ("mjx+mujoco+mjx", "a pair is PLAN+EXECUTE"),
+                         ("bullet+mujoco", "the engine that plans, 'bullet'"),
+                         ("mujoco+bullet", "the engine that executes, 'bullet'")):
+        with pytest.raises(ValueError, match=re.escape(message)):
+            engines.resolve_pair(bad)
+    # Only the commands that take a pair accept one on the command line.
+    assert engines.flag_error("mjx+mujoco", pair=True) is None
+    assert "got 'mjx+mujoco'" in engines.flag_error("mjx+mujoco")
+    assert "or a pair PLAN+EXECUTE" in engines.flag_error("mjx+bullet", pair=True)
 
 
 def test_an_unavailable_engine_is_refused_in_one_line(monkeypatch):

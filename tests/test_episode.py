@@ -152,6 +152,32 @@ def test_an_episode_cut_into_segments_is_the_whole_episode(problem, spec):
                                    err_msg=name)
 
 
+def test_an_engine_pair_executes_each_chosen_push_with_its_second_engine(spec):
+    """``"mujoco+box2d"`` (`engines.resolve_pair`): the search plans with MuJoCo C, and every
+    executed push is Box2D's answer to the chosen action, exactly; C's answer is another state."""
+    from pushsort_jax.engines import box2d
+
+    label, plan_push, execute_push = engines.resolve_pair("mujoco+box2d")
+    assert (label, plan_push, execute_push) == ("mujoco+box2d", C_PUSH, box2d.push)
+    assert engines.resolve_pair("mujoco+mujoco") == ("mujoco", C_PUSH, None)  # one engine: nothing to pair
+    problem = E.Problem(world=P.make_world(spec), num_classes=spec.num_classes, eps=spec.eps, plan_push=plan_push,
+                        execute_push=execute_push)
+    out = _run(problem, NO_TRAP, spec, seed=0)  # seed 0: 6 actions, the last 4 in contact
+    arrays, steps = P.scene_arrays(spec), int(out.step)
+    gaps = []
+    for t in range(steps):
+        if not bool(out.contacts[t]):
+            continue
+        before = P.WorldState(object_poses=out.object_poses[t], pusher_pose=out.pusher_poses[t])
+        action = out.actions[t]
+        executed, _ = box2d.push(problem.world, arrays, before, action)
+        np.testing.assert_allclose(np.asarray(out.object_poses[t + 1]), np.asarray(executed.object_poses), atol=1e-6)
+        planned, _ = C_PUSH(problem.world, arrays, before, action)
+        gaps.append(float(np.abs(np.asarray(planned.object_poses) - np.asarray(executed.object_poses)).max()))
+    assert gaps, "no executed push touched an object: the test checks nothing"
+    assert max(gaps) > 1e-4  # the engines differ, so the executed states are Box2D's and not C's
+
+
 def test_a_small_scene_gets_sorted_end_to_end():
     """6 cubes, 2 classes, the real physics and planner: sorted within the step cap."""
     spec = S.sample_scene(S.SceneDistribution(num_objects=6, num_classes=2), seed=0)

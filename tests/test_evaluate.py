@@ -91,7 +91,7 @@ def test_the_config_hash_ignores_trials_and_batch_size_but_not_the_setting():
 
     base = SMOKE.digest("mujoco")
     assert dataclasses.replace(SMOKE, trials=50, batch_size=7).digest("mujoco") == base
-    assert SMOKE.digest("mjx") != base
+    assert SMOKE.digest("mjx") != base and SMOKE.digest("mujoco+box2d") != base
     other = dataclasses.replace(SMOKE, methods=SMOKE.methods[:1])
     assert other.digest("mujoco") != base
 
@@ -101,6 +101,7 @@ def test_cli_errors_name_the_flag_before_any_work(capsys):
                           (["eval", "smoke", "--tasks", "99 objs"], "unknown task '99 objs'"),
                           (["eval", "smoke", "--segment-actions", "0"], "--segment-actions: must be a positive int, got 0"),
                           (["eval", "smoke", "--time-budget", "-5"], "--time-budget: must be non-negative seconds, got -5.0"),
+                          (["eval", "smoke", "--engine", "mujoco+bullet"], "the engine that executes, 'bullet'"),
                           (["eval", "smoke", "--adopt", "/nonexistent/x"],
                            "--adopt: /nonexistent/x holds no experiment.json")):
         with pytest.raises(SystemExit) as err:
@@ -557,6 +558,21 @@ def test_run_batch_reproduces_the_evaluation_and_reuses_its_program(resumed):
     _compare(rows, lines(os.path.join(out, "results.jsonl")))
     stats = evaluate.batch_stats(first)
     assert stats["trials"] == 3 and stats["success_rate"] == pytest.approx(np.mean(first.success))
+
+
+def test_an_engine_pair_runs_its_own_trials_under_its_own_label(tmp_path, resumed):
+    """``engine="mujoco+box2d"`` (plan with C, execute with Box2D): its lines say so, its config
+    hash is the pair's, and its trials are not the C engine's, so neither folder passes for the other."""
+    out, _ = resumed
+    kw = dict(trials=1, tasks=["6 objs, 2 classes"], methods=["Greedy-one-step"], batch_size=1, progress=False)
+    (row,) = evaluate.run(SMOKE, str(tmp_path), engine="mujoco+box2d", **kw)
+    assert (row["engine"], row["config_hash"]) == ("mujoco+box2d", SMOKE.digest("mujoco+box2d"))
+    (c_row,) = [r for r in lines(os.path.join(out, "results.jsonl")) if key(r) == key(row)]
+    assert c_row["engine"] == "mujoco"
+    # The same seed and deterministic greedy search: only the executing engine differs.
+    assert row["rewards"][0] == c_row["rewards"][0] and row["rewards"] != c_row["rewards"]
+    with pytest.raises(ValueError, match="config hash|engine"):
+        evaluate.run(SMOKE, str(tmp_path), engine="mujoco", **kw)
 
 
 def test_eval_exits_3_while_a_time_budget_leaves_trials(tmp_path, resumed, capsys):

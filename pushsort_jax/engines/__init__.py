@@ -14,6 +14,14 @@ instance, jit- and vmap-able, on the push schedule of `common` (Sec. V-A):
 ``"auto"`` picks Warp when JAX's default backend is a GPU and Warp is available, and the C
 engine otherwise. Every library default (`episode.solve`, `episode.Problem`, `demo`, the
 CLI) goes through ``resolve_engine("auto")``.
+
+A pair ``"PLAN+EXECUTE"`` (`resolve_pair`), e.g. ``"warp+mujoco"``, plans with one engine and
+executes the chosen push with another: Algorithm 1's search simulates its model of the world
+(`episode.Problem.plan_push`), and the world itself answers the executed action
+(`episode.Problem.execute_push`). On a GPU, MuJoCo Warp searches fast but leaves 0.35 % of its
+pushes jammed past ``physics.penetration_tolerance`` where MuJoCo C leaves none
+(benchmarks/README.md); executing with C keeps such a push from ending a trial, at the cost
+of one C push per trial and action.
 """
 
 from __future__ import annotations
@@ -72,15 +80,48 @@ def resolve_engine(name: str) -> tuple[str, Callable]:
     return name, ENGINES[name]
 
 
-def flag_error(name: str) -> str | None:
-    """The one-line error of a command line's ``--engine NAME``; None when it resolves here."""
-    if name not in names():
-        return f"--engine must be one of {list(names())}, got {name!r}"
+def flag_error(name: str, *, pair: bool = False) -> str | None:
+    """The one-line error of a command line's ``--engine NAME``; None when it resolves here.
+    With ``pair``, a pair ``PLAN+EXECUTE`` of engine names is taken too (`resolve_pair`)."""
+    halves = name.split("+") if pair else [name]
+    if len(halves) > 2 or any(h not in names() for h in halves):
+        either = " or a pair PLAN+EXECUTE of them (e.g. 'warp+mujoco')" if pair else ""
+        return f"--engine must be one of {list(names())}{either}, got {name!r}"
     try:
-        resolve_engine(name)
+        (resolve_pair if pair else resolve_engine)(name)
     except ValueError as err:
         return f"--engine {name}: {err}"
     return None
+
+
+def resolve_pair(name: str) -> tuple[str, Callable, Callable | None]:
+    """``(label, plan_push, execute_push)`` of an engine name or a pair ``"PLAN+EXECUTE"``.
+
+    One engine (or a pair of one engine twice) plans and executes: ``execute_push`` is None
+    and the label is its resolved name, as `resolve_engine` gives it. A pair of two engines
+    is labelled by both resolved names, ``"warp+mujoco"``: the label is what results record
+    and what config hashes cover. Raises ValueError naming the half that does not resolve.
+    """
+    if not isinstance(name, str):
+        raise ValueError(f"engine: expected a name, got {name!r}")
+    halves = name.split("+")
+    if len(halves) == 1:
+        resolved, push = resolve_engine(name)
+        return resolved, push, None
+    if len(halves) != 2 or not all(halves):
+        raise ValueError(f"engine: a pair is PLAN+EXECUTE, two engine names, got {name!r}")
+    (plan, plan_push), (execute, execute_push) = (_resolve_half(h, role, name)
+                                                  for h, role in zip(halves, ("plans", "executes")))
+    if plan == execute:
+        return plan, plan_push, None
+    return f"{plan}+{execute}", plan_push, execute_push
+
+
+def _resolve_half(half: str, role: str, pair: str) -> tuple[str, Callable]:
+    try:
+        return resolve_engine(half)
+    except ValueError as err:
+        raise ValueError(f"engine {pair!r}: the engine that {role}, {half!r}: {err}") from None
 
 
 def default_push() -> Callable:
@@ -88,5 +129,5 @@ def default_push() -> Callable:
     return resolve_engine("auto")[1]
 
 
-__all__ = ["ENGINES", "availability", "default_push", "flag_error", "names", "resolve_engine", "common", "mjx",
+__all__ = ["ENGINES", "availability", "default_push", "flag_error", "names", "resolve_engine", "resolve_pair", "common", "mjx",
            "mujoco_c"]

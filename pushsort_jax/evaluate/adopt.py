@@ -104,7 +104,7 @@ def adopt(exp: Experiment, out_dir: str, sources, *, trials: int | None = None, 
             raise ValueError(f"seed_offset: must be a non-negative int, got {seed_offset!r}")
         if isinstance(sources, str) or not sources:
             raise ValueError(f"adopt: give a list of results folders, got {sources!r}")
-        engine_name, _ = engines_lib.resolve_engine(engine or exp.engine)
+        engine_name = engines_lib.resolve_pair(engine or exp.engine)[0]
         subset = select(exp, tasks, methods)
         wanted = {k: cell for k, cell in experiment_cells(exp, engine_name).items()
                   if cell in {(t.name, m.name) for t, m in subset.cells()}}

@@ -155,7 +155,8 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
             raise ValueError(f"segment_actions: must be a positive int, got {segment_actions!r}")
         if time_budget is not None and not time_budget >= 0:
             raise ValueError(f"time_budget: must be non-negative seconds, got {time_budget!r}")
-        engine_name, push_fn = engines_lib.resolve_engine(engine or exp.engine)
+        # A pair PLAN+EXECUTE plans with one engine and executes with the other (`engines.resolve_pair`).
+        engine_name, push_fn, execute_push = engines_lib.resolve_pair(engine or exp.engine)
         subset = select(exp, tasks, methods)
         for method in subset.methods:
             if method.policy is not None:  # before anything compiles or is written; the weights load per method later
@@ -182,15 +183,15 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
         except ValueError as err:
             raise InputError(str(err)) from None
         return _run_locked(subset, out_dir, existing, digest=digest, engine_name=engine_name, push_fn=push_fn,
-                           trials=trials, seed_offset=seed_offset, batch_size=batch_size, devices=devices,
-                           progress=progress, segment_actions=segment_actions, time_budget=time_budget, log=log)
+                           execute_push=execute_push, trials=trials, seed_offset=seed_offset, batch_size=batch_size,
+                           devices=devices, progress=progress, segment_actions=segment_actions, time_budget=time_budget, log=log)
     finally:
         if own_lock:
             lock.release()
 
 
-def _run_locked(exp: Experiment, out_dir: str, existing: list[dict], *, digest, engine_name, push_fn, trials,
-                seed_offset, batch_size, devices, progress, segment_actions, time_budget, log) -> list[dict]:
+def _run_locked(exp: Experiment, out_dir: str, existing: list[dict], *, digest, engine_name, push_fn, execute_push,
+                trials, seed_offset, batch_size, devices, progress, segment_actions, time_budget, log) -> list[dict]:
     """`run` once its inputs are checked and the folder is its own: the cells' trials."""
     mesh = trial_mesh(devices)
     num_devices = mesh.devices.size
@@ -223,7 +224,7 @@ def _run_locked(exp: Experiment, out_dir: str, existing: list[dict], *, digest, 
         bar=_Progress(sum(len(v) for v in todo.values())) if progress and jax.process_index() == 0 else None)
     _repair_tail(cell_run.results_path)
     with cell_run.stop.installed():
-        _run_cells(exp, todo, cell_run, push_fn, out_dir, time_budget)
+        _run_cells(exp, todo, cell_run, (push_fn, execute_push), out_dir, time_budget)
     if cell_run.bar is not None:
         cell_run.bar.close()
     if jax.process_count() > 1:
@@ -235,8 +236,10 @@ def _run_locked(exp: Experiment, out_dir: str, existing: list[dict], *, digest, 
     return cell_run.written
 
 
-def _run_cells(exp: Experiment, todo, cell_run: _CellRun, push_fn, out_dir: str, time_budget) -> None:
-    """`run`'s loop over the cells with trials left, until done or stopped."""
+def _run_cells(exp: Experiment, todo, cell_run: _CellRun, pushes, out_dir: str, time_budget) -> None:
+    """`run`'s loop over the cells with trials left, until done or stopped. ``pushes``: the planning and the
+    executing transition (None: the planning one), `engines.resolve_pair`'s."""
+    plan_push, execute_push = pushes
     scenes: dict[str, tuple[_TaskScenes, episode_lib.Problem]] = {}
     for task, method in exp.cells():
         remaining = todo[(task.name, method.name)]
@@ -252,7 +255,8 @@ def _run_cells(exp: Experiment, todo, cell_run: _CellRun, push_fn, out_dir: str,
             except ValueError as err:  # a scene the task's distribution cannot draw: the config's fault
                 raise InputError(str(err)) from None
             scenes[task.name] = built, episode_lib.Problem(
-                world=built.world, num_classes=task.scene.num_classes, eps=task.scene.eps, plan_push=push_fn)
+                world=built.world, num_classes=task.scene.num_classes, eps=task.scene.eps, plan_push=plan_push,
+                execute_push=execute_push)
         stopped = cell_run.cell(task, method, *scenes[task.name], remaining)
         if stopped:
             why = "stopped by a signal" if stopped == "signal" else f"time budget of {time_budget:g} s reached"

@@ -94,7 +94,7 @@ def run_batch(specs, config: episode_lib.PlannerConfig, *, seeds=None, engine: s
     if len(set(seeds)) != len(seeds):  # scenes are keyed by seed: a repeat would run one scene twice
         repeated = sorted({s for s in seeds if seeds.count(s) > 1})
         raise ValueError(f"seeds: each scene needs its own seed, got {repeated} more than once")
-    engine_name, push_fn = engines_lib.resolve_engine(engine)
+    _, push_fn, execute_push = engines_lib.resolve_pair(engine)  # a pair PLAN+EXECUTE too
     world = world_lib.cached_world(world_lib.Layout.of(specs[0]), physics)
     for i, spec in enumerate(specs):
         if world_lib.Layout.of(spec) != world.layout:
@@ -103,7 +103,8 @@ def run_batch(specs, config: episode_lib.PlannerConfig, *, seeds=None, engine: s
     mesh = trial_mesh(devices)
     batch = pad_batch(seeds, len(seeds) + -len(seeds) % mesh.devices.size)  # every device the same share
     arrays, states, keys, execute = scenes.batch_arrays(batch, friction_noise)
-    problem = episode_lib.Problem(world=world, num_classes=specs[0].num_classes, eps=specs[0].eps, plan_push=push_fn)
+    problem = episode_lib.Problem(world=world, num_classes=specs[0].num_classes, eps=specs[0].eps, plan_push=push_fn,
+                                   execute_push=execute_push)
     spec = PartitionSpec(TRIAL_AXIS)
     out = _program(problem, config, mesh)(
         _global(arrays, mesh, spec), _global(states, mesh, spec), _global(keys, mesh, spec),
