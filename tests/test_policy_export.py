@@ -259,13 +259,20 @@ def test_damaged_or_foreign_files_are_named(exported, tmp_path):
 # Shipped names
 
 
+def _policies_dir(monkeypatch, directory, learned=None) -> str:
+    """Swap the package's policies directory for ``directory``, holding a copy of ``learned`` as
+    "learned" (None: no file). Returns the directory."""
+    directory.mkdir()
+    if learned is not None:
+        shutil.copy(learned, directory / "learned.msgpack")
+    monkeypatch.setattr(Pl, "shipped_policy_dir", lambda: str(directory))
+    return str(directory)
+
+
 @pytest.fixture
 def none_shipped(monkeypatch, tmp_path):
     """A package whose policies directory holds no file (a checkout before one was trained)."""
-    directory = tmp_path / "no_policies"
-    directory.mkdir()
-    monkeypatch.setattr(Pl, "shipped_policy_dir", lambda: str(directory))
-    return str(directory)
+    return _policies_dir(monkeypatch, tmp_path / "no_policies")
 
 
 def test_learned_without_a_shipped_file_says_how_to_make_one(none_shipped):
@@ -311,11 +318,7 @@ def test_the_package_ships_a_trained_policy_of_the_papers_architecture():
 @pytest.fixture
 def shipped(monkeypatch, tmp_path, exported):
     """The tiny float16 export, shipped as "learned" (the package directory swapped for a temporary one)."""
-    directory = tmp_path / "policies"
-    directory.mkdir()
-    shutil.copy(exported["float16"], directory / "learned.msgpack")
-    monkeypatch.setattr(Pl, "shipped_policy_dir", lambda: str(directory))
-    return str(directory / "learned.msgpack")
+    return os.path.join(_policies_dir(monkeypatch, tmp_path / "policies", exported["float16"]), "learned.msgpack")
 
 
 def test_shipped_name_wins_over_a_directory_of_that_name(shipped, tmp_path, monkeypatch):
