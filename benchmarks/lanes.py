@@ -5,7 +5,9 @@ vmapped `run_episode` per batch of ``--lanes`` trials, which runs until the batc
 trial ends; `evaluate.run` keeps ``--lanes`` lanes busy, advancing them by segments of
 ``--segment-actions`` actions and giving a finished trial's lane to the next seed. Both are
 compiled before the clock starts. Prints trials per hour of each, the ratio, and whether the
-trials' outcomes agree (they must: segmenting changes no result).
+trials' outcomes agree (they must: segmenting changes no result). On the C engine it also
+prints the pushes each simulated: a lane whose trial has ended simulates none
+(`episode.PARKED_PUSHER`), so both count the pushes of the trials' own searches.
 
     python benchmarks/lanes.py --objects 8 --trials 24 --lanes 8 --json out/lanes.json
 """
@@ -21,7 +23,7 @@ import time
 import jax
 import numpy as np
 
-from pushsort_jax import episode, evaluate, mcts
+from pushsort_jax import engines, episode, evaluate, mcts
 from pushsort_jax.experiment import Experiment, Method, Task
 from pushsort_jax.scene import SceneDistribution, sample_scene
 
@@ -65,11 +67,15 @@ def main():
     evaluate.run(exp, scratch, trials=args.lanes, seed_offset=10_000, batch_size=args.lanes,
                  segment_actions=args.segment_actions, time_budget=0, progress=False)
 
+    push = engines.resolve_engine(args.engine)[1]
+    simulated = lambda: getattr(push, "num_simulated", 0)  # noqa: E731  (the C engine counts the pushes it steps)
     specs = [sample_scene(task.scene, seed=s) for s in range(args.trials)]
+    n0 = simulated()
     t0 = time.perf_counter()
     batches = [evaluate.run_batch(specs[i:i + args.lanes], config, seeds=list(range(i, i + args.lanes)),
                                   engine=args.engine) for i in range(0, args.trials, args.lanes)]
     lock_seconds = time.perf_counter() - t0
+    lock_pushes, n0 = simulated() - n0, simulated()
     lock_steps = np.concatenate([b.step for b in batches])
     lock_success = np.concatenate([b.success for b in batches])
     lock_actions = sum(int(b.step.max()) for b in batches)  # loop passes of the lock-stepped batches
@@ -78,6 +84,7 @@ def main():
     t0 = time.perf_counter()
     rows = evaluate.run(exp, out, batch_size=args.lanes, segment_actions=args.segment_actions, progress=False)
     lane_seconds = time.perf_counter() - t0
+    lane_pushes = simulated() - n0
     rows = sorted(rows, key=lambda r: r["seed"])
     same = all(r["steps"] == int(lock_steps[r["seed"]]) and r["success"] == bool(lock_success[r["seed"]]) for r in rows)
 
@@ -89,12 +96,15 @@ def main():
                   lockstep_seconds=lock_seconds, lockstep_trials_per_hour=per_hour(lock_seconds),
                   lockstep_batch_actions=lock_actions, lanes_seconds=lane_seconds,
                   lanes_trials_per_hour=per_hour(lane_seconds), speedup=lock_seconds / lane_seconds,
-                  same_outcomes=bool(same), jax=jax.__version__)
+                  same_outcomes=bool(same), jax=jax.__version__,
+                  lockstep_pushes_simulated=lock_pushes or None, lanes_pushes_simulated=lane_pushes or None)
     print(f"steps per trial: min {result['steps_min']}, mean {result['steps_mean']:.1f}, max {result['steps_max']}")
     print(f"lock-stepped batches (baseline): {lock_seconds:8.1f} s  {result['lockstep_trials_per_hour']:8.1f} trials/h  "
           f"({lock_actions} batch actions for {int(lock_steps.sum())} trial actions)")
     print(f"lanes, refilled:                 {lane_seconds:8.1f} s  {result['lanes_trials_per_hour']:8.1f} trials/h")
     print(f"speed-up: {result['speedup']:.2f}x   same outcomes per trial: {same}")
+    if lock_pushes:
+        print(f"pushes simulated: lock-stepped {lock_pushes:,}, lanes {lane_pushes:,}")
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, "w") as f:

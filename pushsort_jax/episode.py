@@ -310,23 +310,29 @@ def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, e
                  carry: EpisodeState, policy_params=None) -> EpisodeState:
     """One pass of Algorithm 1's loop body: MCTS(x), IsTrapped, Execute(a*), observe.
 
-    Does nothing once ``carry.done``. Pure; jit and vmap it from outside. ``policy_params``
-    are the rollout policy's weights (see `RolloutPolicyFn`).
+    Does nothing once ``carry.done``, and asks its engines for no physics then (`PARKED_PUSHER`).
+    Pure; jit and vmap it from outside. ``policy_params`` are the rollout policy's weights (see
+    `RolloutPolicyFn`).
     """
     world = problem.world
     plan_world = planning_world(world, config)
     model = planner_search_model(world, arrays, problem.plan_push, config, num_classes=problem.num_classes)
     policy = config.rollout_policy(policy_params, plan_world, arrays)
     key, search_key = jax.random.split(carry.key)
-    out, memory = config.planner.plan(model, search_key, carry.state, carry.memory, policy)
+    # Under vmap every lane runs this pass, an ended trial's too (its result is discarded at the
+    # end). Such a lane searches and executes from its state with the pusher parked outside its
+    # region, where every push is blocked, which every engine answers without physics: a lane
+    # whose trial has ended costs no simulation while the other lanes go on.
+    state = jax.tree.map(lambda parked, x: jnp.where(carry.done, parked, x), _parked(carry.state), carry.state)
+    out, memory = config.planner.plan(model, search_key, state, carry.memory, policy)
     g = out.root_reward
     trapped = config.trap_test & (out.improvement < config.trap_threshold)
     no_action = out.no_valid_action
     action = jnp.maximum(out.action, 0)
     if config.check_action and plan_world is not world:  # static: the accurate model vets a*
-        action = checked_action(problem.plan_push, world, arrays, carry.state, action, out.q_values)
+        action = checked_action(problem.plan_push, world, arrays, state, action, out.q_values)
     execute = problem.execute_push or problem.plan_push
-    nxt, info = execute(world, execute_arrays, carry.state, action)
+    nxt, info = execute(world, execute_arrays, state, action)
     go = ~trapped & ~no_action
     no_contact = jnp.where(info.contact, 0, carry.no_contact + 1)
     g_next = config.reward_fn(world, arrays, nxt, num_classes=problem.num_classes, lam=config.lam)
@@ -363,6 +369,15 @@ def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, e
         memory=memory,
     )
     return jax.tree.map(lambda new, old: jnp.where(carry.done, old, new), updated, carry)
+
+
+PARKED_PUSHER = (1.0e3, 1.0e3, 0.0)
+"""Where an ended trial's pusher waits (m, m, rad): far outside every pusher region, so that
+each of its pushes is blocked (`validity.path_blocked`) and simulated by no engine."""
+
+
+def _parked(state: WorldState) -> WorldState:
+    return state.replace(pusher_pose=jnp.asarray(PARKED_PUSHER, state.pusher_pose.dtype))
 
 
 def checked_action(push_fn: PushFn, world: World, arrays: SceneArrays, state: WorldState, action: jax.Array,

@@ -111,17 +111,26 @@ def test_batched_trials_equal_single_runs_and_compile_once(problem):
         return E.run_episode(problem, NO_TRAP, a, s, k)
 
     batched = jax.jit(jax.vmap(counted))
+    simulated = C_PUSH.num_simulated
     out = batched(arrays, states, keys)
+    simulated = C_PUSH.num_simulated - simulated
     # A second batch of new trials of the same shape: no retrace.
     batched(arrays, states, jax.random.split(jax.random.key(1), 3))
     assert len(traces) == 1
     assert int(np.max(out.step)) > 0  # whole episodes are compared, not just their first state
+    assert len(set(np.asarray(out.step).tolist())) > 1  # trials that end while others go on
     single = _runner(problem, NO_TRAP)
+    alone = 0
     for i, s in enumerate(specs):
+        before = C_PUSH.num_simulated
         one = single(P.scene_arrays(s), P.initial_state(s), keys[i])
+        alone += C_PUSH.num_simulated - before
         assert int(one.step) == int(out.step[i])
         np.testing.assert_array_equal(np.asarray(one.actions), np.asarray(out.actions[i]))
         np.testing.assert_allclose(np.asarray(one.object_poses), np.asarray(out.object_poses[i]), atol=1e-6)
+    # A lane whose trial has ended simulates nothing more: the batch simulated what its trials
+    # simulate alone (the C engine counts every push it steps).
+    assert simulated == alone > 0
 
 
 def test_same_seed_same_episode(problem, spec):
