@@ -65,6 +65,15 @@ the CPU and, with ``pip install -e ".[cuda]"``, on a GPU:
 (Warp steps a whole batch at once, so ``skip_contact_free`` saves it nothing, and only MuJoCo C
 sleeps; Warp answers those pushes as the C engine does, so its cheap model is the rollouts' 14
 substeps alone.)
+
+``--policies uniform learned`` plans with each rollout policy pi_roll in the same run, rounds
+interleaved as the models' are (``uniform`` is pi_roll^0, Sec. V-C; any other name is what
+`policy.load_policy` takes: the shipped ``learned``, an exported file, a run directory); each row
+gets its time as a multiple of the uniform policy's (``slowdown_vs_uniform``, paired by round).
+Fig. 6's comparison (the paper: 3.09 s random, 4.37 s learned, 1.41x), 20 cubes and one obstacle:
+
+    python benchmarks/planning_speed.py --engine mujoco --objects 20 --obstacles 1 --trials 1 --leaves 8 \
+        --policies uniform learned --repeats 2 --json out/planning_policies.json
 """
 
 from __future__ import annotations
@@ -95,6 +104,9 @@ def main():
     p.add_argument("--engine", nargs="+", default=["auto"])
     p.add_argument("--objects", type=int, default=20)
     p.add_argument("--classes", type=int, default=2)
+    p.add_argument("--obstacles", type=int, default=0, help="static obstacles per scene (Fig. 5-6 use 1-3)")
+    p.add_argument("--policies", nargs="+", default=["uniform"],
+                   help="rollout policies: uniform (pi_roll^0) or a learned one by policy.load_policy's names")
     p.add_argument("--iterations", type=int, nargs="+", default=[500],
                    help="n_max values (the paper's: 500); several give the sweep that --target-seconds reads")
     p.add_argument("--target-seconds", type=float, default=None,
@@ -150,6 +162,9 @@ def main():
         models = [(text, parse_model(text)) for text in args.models]
     except ValueError as err:
         p.error(f"--models: {err}")
+    rollouts = load_policies(args.policies, p)
+    if len(models) > 1 and len(rollouts) > 1:
+        p.error("--models and --policies: compare several of one of them at a time")
     episode_roots = None
     if args.episode is not None:
         if args.trials != [1]:
@@ -157,11 +172,11 @@ def main():
         specs_all, world, episode_roots = recorded_roots(args.episode, args.at_steps, p)
         args.objects, args.classes = specs_all[0].num_objects, specs_all[0].num_classes
     else:
-        dist = S.SceneDistribution(num_objects=args.objects, num_classes=args.classes)
+        dist = S.SceneDistribution(num_objects=args.objects, num_classes=args.classes, num_obstacles=args.obstacles)
         specs_all = [S.sample_scene(dist, seed=s) for s in range(max(args.trials))]
         world = P.make_world(specs_all[0])
     print(f"device: {device_name()}   host CPUs: {os.cpu_count()}   engines: {', '.join(e for e, _ in resolved)}   "
-          f"{args.objects} objects, {args.classes} classes, n_max {' '.join(map(str, args.iterations))}, d_max {args.depth}", flush=True)
+          f"{args.objects} objects, {args.classes} classes, {args.obstacles} obstacles, n_max {' '.join(map(str, args.iterations))}, d_max {args.depth}", flush=True)
     rows = []
     start = time.perf_counter()
     for trials in args.trials:
@@ -174,13 +189,16 @@ def main():
                 print(f"time budget of {args.time_budget:.0f} s reached: skipping {engine} K {k} n_max {n} x {trees} "
                       f"tree(s), {trials} trial(s)", flush=True)
                 continue
-            for row in measure(world, models, engine, push_fn, roots, keys, k, n, trials, args, trees):
+            for row in measure(world, models, engine, push_fn, roots, keys, k, n, trials, args, trees, rollouts):
                 rows.append(row)
-                model = f" [{row['model']}]" if len(models) > 1 else ""
+                model = f" [{row['model']}]" if len(models) > 1 else f" [{row['policy']}]" if len(rollouts) > 1 else ""
                 forest = f" x {trees} trees" if trees > 1 else ""
                 ratio = (f" | {row['speedup_vs_exact']:5.2f}x the exact model (per round: median "
                          f"{row['paired_ratio_median']:.2f}x, quartiles {row['paired_ratio_quartiles'][0]:.2f}-"
                          f"{row['paired_ratio_quartiles'][1]:.2f}x)") if "speedup_vs_exact" in row else ""
+                if "slowdown_vs_uniform" in row:
+                    ratio = (f" | {row['slowdown_vs_uniform']:5.2f}x the uniform policy's time (per round: median "
+                             f"{row['paired_ratio_median']:.2f}x)")
                 share = row["simulated_share"]
                 simulated = "" if share is None else f"{100 * share:4.1f}% of pushes simulated | "
                 physics = ("" if row["physics_share"] is None else
@@ -217,6 +235,25 @@ def noop_push(world, arrays, state, action):
     poses = jnp.concatenate([end[None], state.object_poses], 0)
     zero = jnp.zeros((), poses.dtype)
     return common.finish_push(world, state, blocked, poses, jnp.zeros((), bool), zero, zero)
+
+
+def load_policies(names: list[str], p: argparse.ArgumentParser) -> list[tuple[str, object, object]]:
+    """``--policies`` as ``(name, rollout, params)``: ``uniform`` is `episode.uniform_rollout`
+    (no weights), any other name a learned policy (`policy.load_policy`), one clear error if it
+    does not load."""
+    out = []
+    for name in names:
+        if name == "uniform":
+            out.append((name, E.uniform_rollout, None))
+            continue
+        from pushsort_jax import policy as policy_lib
+
+        try:
+            rollout, params = policy_lib.load_policy(name)
+        except (ValueError, OSError) as err:
+            p.error(f"--policies: {err}")
+        out.append((name, rollout, params))
+    return out
 
 
 def parse_model(text: str) -> "E.PlannerConfig":
@@ -285,11 +322,15 @@ def timed_callbacks(push_fn, worlds) -> list | None:
     return sims
 
 
-def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, args, trees=1) -> list[dict]:
+def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, args, trees=1,
+            rollouts=(("uniform", E.uniform_rollout, None),)) -> list[dict]:
     """One search per trial (vmapped, timed after compilation) and its pushes alone, per model.
 
     ``roots``: the ``(arrays, states)`` batches (``trials`` each) to plan from; a round times one
     search from each, and seconds per action is the mean over them.
+
+    ``rollouts``: the ``(name, rollout, params)`` policies of `load_policies`; every model plans
+    with each of them.
 
     ``trees > 1``: each trial plans with ``trees`` root-parallel trees of ``iterations``
     (`mcts.RootParallelMCTS`), whose pushes share every engine call (trials x trees x K wide).
@@ -302,25 +343,28 @@ def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, 
     config = M.MCTSConfig(max_iterations=iterations, num_leaves=k, rollout_depth=args.depth)
     forest = M.RootParallelMCTS(config, num_trees=trees) if trees > 1 else None
     runs = []
-    for text, planner in models:
+    for (text, planner), (policy_name, rollout, params) in itertools.product(models, rollouts):
         plan_world, roll_world = E.planning_world(world, planner), E.rollout_world(world, planner)  # for the report
         clocks = timed_callbacks(push_fn, (plan_world, roll_world))  # before the search is traced
 
-        def plan(a, s, key, planner=planner):
+        def plan(a, s, key, params, planner=planner, rollout=rollout):
             model = E.planner_search_model(world, a, push_fn, planner, num_classes=args.classes)
+            policy = rollout(params, plan_world, a)  # as episode.episode_step builds pi_roll
             if forest is None:
-                out = M.search(model, config, key, s)
+                out = M.search(model, config, key, s, policy)
                 return out.action, out.best_reward, out.num_waves
             # The forest's trees run in lock step: one engine call per wave and step of the longest.
-            outs = forest.searches(model, key, s)
+            outs = forest.searches(model, key, s, policy)
             plan = M.merge_roots(outs, config.variant)
             return plan.action, plan.best_reward, jnp.max(outs.num_waves)
 
-        search = jax.jit(jax.vmap(plan))
+        # The weights are an argument, not constants of the program (as in the closed loop).
+        jitted = jax.jit(jax.vmap(plan, in_axes=(0, 0, 0, None)))
+        search = lambda a, s, k, jitted=jitted, params=params: jitted(a, s, k, params)  # noqa: E731
         t0 = time.perf_counter()
         _, _, waves = jax.block_until_ready(search(*roots[0], keys))
-        runs.append(dict(model=text, physics=planner.planning_physics, world=plan_world, roll_world=roll_world,
-                         search=search,
+        runs.append(dict(model=text, policy=policy_name, physics=planner.planning_physics, world=plan_world,
+                         roll_world=roll_world, search=search,
                          compile_s=time.perf_counter() - t0, waves=int(np.max(np.asarray(waves))), times=[],
                          simulated=0, calls=0, clocks=clocks, host_s=0.0))
     counted = hasattr(push_fn, "num_simulated")  # the host engines count the pushes they simulate
@@ -347,7 +391,7 @@ def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, 
         rounds = len(run["times"]) * len(roots)
         physics_s = run["host_s"] / rounds if run["clocks"] else None
         physics_share = physics_s / float(np.mean(run["times"])) if run["clocks"] else None
-        rows.append(dict(engine=engine, model=run["model"], substeps=run["physics"].num_substeps,
+        rows.append(dict(engine=engine, model=run["model"], policy=run["policy"], substeps=run["physics"].num_substeps,
                          rollout_substeps=run["roll_world"].physics.num_substeps,
                          timestep=run["physics"].timestep, leaves=k, iterations=iterations, trees=trees, trials=trials,
                          seconds_per_action=search_s, round_seconds=run["times"],
@@ -356,8 +400,17 @@ def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, 
                          simulated_share=simulated_share,
                          speedup_vs_paper=PAPER_SECONDS_PER_ACTION / search_s,
                          episodes_per_hour=trials * 3600.0 / (search_s * args.steps)))
+    uniform = [row for row in rows if row["policy"] == "uniform"]
     exact = [row for row in rows if row["model"] == "exact"]
-    if exact:
+    if len(rollouts) > 1 and uniform:
+        base = np.asarray(uniform[0]["round_seconds"])
+        for row in rows:
+            row["slowdown_vs_uniform"] = row["seconds_per_action"] / uniform[0]["seconds_per_action"]
+            paired = np.asarray(row["round_seconds"]) / base  # round r timed every policy once, back to back
+            row["paired_ratios"] = paired.tolist()
+            row["paired_ratio_median"] = float(np.median(paired))
+            row["paired_ratio_quartiles"] = [float(np.percentile(paired, 25)), float(np.percentile(paired, 75))]
+    elif exact:
         base = np.asarray(exact[0]["round_seconds"])
         for row in rows:
             row["speedup_vs_exact"] = exact[0]["seconds_per_action"] / row["seconds_per_action"]

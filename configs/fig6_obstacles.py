@@ -5,11 +5,13 @@ The learned rows use the shipped policy, ``policy="learned"`` (pushsort_jax/poli
 file's bytes are part of the config hash, so results of another policy never mix with these.
 The paper gives these results only as a plot, so there are no paper numbers to print; it
 gives the planning time per action at 500-1500-3: 3.09 s random, 4.37 s learned (Sec. VI-E).
-Reported on seeds from 100; on one GPU:
+Reported on seeds from 100; on one GPU, searching in MuJoCo Warp and executing each push in
+MuJoCo C (``warp+mujoco``: with Warp alone, 4 of the first 6 trials ended in Warp's invalid
+states, results/eval_fig6_obstacles/):
 
     pip install -e ".[cuda]"
-    pushsort eval fig6_obstacles --engine warp --seed-offset 100 --trials 100 --batch-size 100 \\
-        --time-budget 3600 --out results/eval_fig6_obstacles
+    pushsort eval fig6_obstacles --engine warp+mujoco --seed-offset 100 --trials 100 --batch-size 100 \\
+        --time-budget 3600 --out results/eval_fig6_obstacles_pair
 """
 
 from pushsort_jax import episode, mcts

@@ -184,6 +184,21 @@ def test_largest_within_keeps_planning_models_apart():
     assert fits[("mujoco[push_steps=12,settle_steps=2]", 1, 8)]["iterations"] == 1000
 
 
+def test_planning_speed_loads_each_rollout_policy_or_names_the_one_that_does_not(tmp_path, capsys):
+    """``--policies``: uniform is pi_roll^0 without weights; a name that does not load stops the
+    run with one line naming the flag, before anything is timed."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="planning_speed.py")
+    assert planning_speed.load_policies(["uniform"], parser) == [("uniform", episode.uniform_rollout, None)]
+    missing = str(tmp_path / "no_such_policy.msgpack")
+    with pytest.raises(SystemExit) as exit_info:
+        planning_speed.load_policies(["uniform", missing], parser)
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err.strip().splitlines()[-1]
+    assert error.startswith("planning_speed.py: error: --policies: ") and "no_such_policy" in error, error
+
+
 def test_edge_gaps_of_straight_and_turned_cubes():
     """A cube of half side h at (x, y, yaw) lies h (|cos| + |sin|) of yaw from its centre along x and y."""
     h = 0.0125
