@@ -310,7 +310,7 @@ def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, e
                  carry: EpisodeState, policy_params=None) -> EpisodeState:
     """One pass of Algorithm 1's loop body: MCTS(x), IsTrapped, Execute(a*), observe.
 
-    Does nothing once ``carry.done``, and asks its engines for no physics then (`PARKED_PUSHER`).
+    Does nothing once ``carry.done``, and then asks its engines for blocked pushes only (`PARKED_PUSHER`).
     Pure; jit and vmap it from outside. ``policy_params`` are the rollout policy's weights (see
     `RolloutPolicyFn`).
     """
@@ -321,8 +321,9 @@ def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, e
     key, search_key = jax.random.split(carry.key)
     # Under vmap every lane runs this pass, an ended trial's too (its result is discarded at the
     # end). Such a lane searches and executes from its state with the pusher parked outside its
-    # region, where every push is blocked, which every engine answers without physics: a lane
-    # whose trial has ended costs no simulation while the other lanes go on.
+    # region, where every push is blocked. MuJoCo C, Box2D and Warp's compaction simulate no
+    # blocked push, so there a lane whose trial has ended costs no physics while the other lanes
+    # go on (MJX steps every world of its batch whatever it holds).
     state = jax.tree.map(lambda parked, x: jnp.where(carry.done, parked, x), _parked(carry.state), carry.state)
     out, memory = config.planner.plan(model, search_key, state, carry.memory, policy)
     g = out.root_reward
@@ -373,7 +374,8 @@ def episode_step(problem: Problem, config: PlannerConfig, arrays: SceneArrays, e
 
 PARKED_PUSHER = (1.0e3, 1.0e3, 0.0)
 """Where an ended trial's pusher waits (m, m, rad): far outside every pusher region, so that
-each of its pushes is blocked (`validity.path_blocked`) and simulated by no engine."""
+each of its pushes is blocked (`validity.path_blocked`), which MuJoCo C, Box2D and Warp's
+compaction do not simulate."""
 
 
 def _parked(state: WorldState) -> WorldState:

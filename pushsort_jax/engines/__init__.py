@@ -129,5 +129,5 @@ def default_push() -> Callable:
     return resolve_engine("auto")[1]
 
 
-__all__ = ["ENGINES", "availability", "default_push", "flag_error", "names", "resolve_engine", "resolve_pair", "common", "mjx",
-           "mujoco_c"]
+__all__ = ["ENGINES", "availability", "default_push", "flag_error", "names", "resolve_engine", "resolve_pair",
+           "common", "mjx", "mujoco_c"]

@@ -12,9 +12,10 @@ like the whole episode); after each segment the finished trials are written and 
 refilled with the next seeds, so a batch never waits for its slowest trial (a lock-stepped batch
 of 16 trials with one at the 300-step cap would run 300 actions for all 16). Cutting episodes
 into segments changes no result: `run_batch` (whole episodes) gives the same trials. A lane
-whose trial has ended (and none is left to take it) asks its engine for no physics
-(`episode.PARKED_PUSHER`): a cell's last trials, and the slowest trials of `run_batch`, pay the
-physics of the lanes still busy only (the idle lanes' search bookkeeping runs on).
+whose trial has ended (and none is left to take it) asks its engine for blocked pushes only
+(`episode.PARKED_PUSHER`), which MuJoCo C, Box2D and Warp's compaction do not simulate: there
+a cell's last trials, and the slowest trials of `run_batch`, pay the physics of the lanes still
+busy only (the idle lanes' search bookkeeping runs on).
 
 Results are one JSON line per finished trial in ``OUT/results.jsonl`` (``results.p<k>.jsonl``
 for process k of several), appended and fsynced as trials finish. After every segment the
