@@ -403,24 +403,25 @@ def measure(world, models, engine, push_fn, roots, keys, k, iterations, trials, 
     uniform = [row for row in rows if row["policy"] == "uniform"]
     exact = [row for row in rows if row["model"] == "exact"]
     if len(rollouts) > 1 and uniform:
-        base = np.asarray(uniform[0]["round_seconds"])
         for row in rows:
             row["slowdown_vs_uniform"] = row["seconds_per_action"] / uniform[0]["seconds_per_action"]
-            paired = np.asarray(row["round_seconds"]) / base  # round r timed every policy once, back to back
-            row["paired_ratios"] = paired.tolist()
-            row["paired_ratio_median"] = float(np.median(paired))
-            row["paired_ratio_quartiles"] = [float(np.percentile(paired, 25)), float(np.percentile(paired, 75))]
+            _paired_ratios(row, np.asarray(row["round_seconds"]) / np.asarray(uniform[0]["round_seconds"]))
     elif exact:
         base = np.asarray(exact[0]["round_seconds"])
         for row in rows:
             row["speedup_vs_exact"] = exact[0]["seconds_per_action"] / row["seconds_per_action"]
             # Round r timed every model once, back to back: its ratio shares that round's load on a
             # shared host, so the ratios' median and quartiles say how far the median ratio can be trusted.
-            paired = base / np.asarray(row["round_seconds"])
-            row["paired_ratios"] = paired.tolist()
-            row["paired_ratio_median"] = float(np.median(paired))
-            row["paired_ratio_quartiles"] = [float(np.percentile(paired, 25)), float(np.percentile(paired, 75))]
+            _paired_ratios(row, base / np.asarray(row["round_seconds"]))
     return rows
+
+
+def _paired_ratios(row: dict, paired: np.ndarray) -> None:
+    """A row's per-round ratios to its baseline (round r timed every configuration once, back to
+    back), with their median and quartiles."""
+    row["paired_ratios"] = paired.tolist()
+    row["paired_ratio_median"] = float(np.median(paired))
+    row["paired_ratio_quartiles"] = [float(np.percentile(paired, 25)), float(np.percentile(paired, 75))]
 
 
 if __name__ == "__main__":

@@ -77,14 +77,15 @@ def _distribution(args, parser):
                                      "num_obstacles": "--obstacles", "u_share": "--u-share"})
 
 
-def _engine(args, parser):
-    """``(name, push_fn)`` of ``--engine``, or a one-line error naming the flag."""
+def _engine(args, parser, *, pair: bool = False):
+    """``(name, push_fn)`` of ``--engine`` (with ``pair``, `engines.resolve_pair`'s ``(label,
+    plan_push, execute_push)``, a pair PLAN+EXECUTE taken too), or a one-line error naming the flag."""
     from pushsort_jax import engines
 
-    error = engines.flag_error(args.engine)
+    error = engines.flag_error(args.engine, pair=pair)
     if error:
         parser.error(error)
-    return engines.resolve_engine(args.engine)
+    return (engines.resolve_pair if pair else engines.resolve_engine)(args.engine)
 
 
 def cmd_show(args, parser) -> int:
@@ -155,12 +156,7 @@ def cmd_solve(args, parser) -> int:
 
     from pushsort_jax.world import PhysicsConfig
 
-    from pushsort_jax import engines
-
-    error = engines.flag_error(args.engine, pair=True)  # solve also takes a pair PLAN+EXECUTE
-    if error:
-        parser.error(error)
-    engine = engines.resolve_pair(args.engine)[0]
+    engine = _engine(args, parser, pair=True)[0]  # solve also takes a pair PLAN+EXECUTE
     text = args.planning_physics
     if text is None:  # the planning engine's default model
         text = HOST_PLANNING_PHYSICS if engine.split("+")[0] == "mujoco" else "exact"
