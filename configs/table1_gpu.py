@@ -11,16 +11,18 @@ The same six tasks and seven columns as configs/table1.py, with two changes that
 * Every method, the baselines too, runs inside Algorithm 1's loop with the trap test on, as
   the paper's comparison does; nothing is applied afterwards.
 
-A batch of 256 trials is what one GPU plans fastest (benchmarks/README.md, "Warp on a GPU"), but a
-cell's lanes hold only its own trials: give a cell of 100 trials ``--batch-size 100``; on a CPU pass
+A batch of 256 trials is what one GPU plans fastest (benchmarks/README.md, "Warp on a GPU"). A
+cell has 100 trials, so ``--mix-tasks`` lets the three 20-cube tasks (2, 3 and 4 classes: one scene
+layout) share one batch of 300 lanes, and the three 30-cube tasks another; on a CPU pass
 ``--batch-size 8``. The search runs in MuJoCo Warp and each executed push in MuJoCo C
 (``--engine warp+mujoco``, `engines.resolve_pair`): with Warp alone, 5 of the first 10 trials to end
 did so in Warp's penetration (results/eval_table1_gpu_warp/). Reported on seeds from 100, which no
 study tuned on:
 
     pip install -e ".[cuda]"
-    pushsort eval table1_gpu --engine warp+mujoco --seed-offset 100 --trials 100 --batch-size 100 \\
-        --methods Ours --tasks "20 objs, 4 classes" --time-budget 3600 --out results/eval_table1_gpu
+    pushsort eval table1_gpu --engine warp+mujoco --seed-offset 100 --trials 100 --mix-tasks --batch-size 300 \\
+        --methods Ours --tasks "20 objs, 2 classes" "20 objs, 3 classes" "20 objs, 4 classes" \\
+        --time-budget 3600 --out results/eval_table1_gpu
 """
 
 import dataclasses

@@ -275,7 +275,8 @@ def cmd_eval(args, parser) -> int:
                 if not args.summary_only:
                     evaluate.run(exp, out, trials=args.trials, seed_offset=args.seed_offset, engine=engine,
                                  batch_size=args.batch_size, tasks=args.tasks, methods=args.methods,
-                                 segment_actions=args.segment_actions, time_budget=args.time_budget, lock=lock,
+                                 segment_actions=args.segment_actions, time_budget=args.time_budget,
+                                 mix_tasks=args.mix_tasks, lock=lock,
                                  log=lambda line: print(line, flush=True))  # once the values are checked
             except OutDirLocked as err:  # not a usage error: no usage line, a status of its own
                 if args.debug:
@@ -389,6 +390,10 @@ def main(argv=None) -> int:
                         "continues (exit status 3 while trials remain, so `until pushsort eval ...; do :; done` runs to the end)")
     p.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                    help='only these tasks, in this order (quote each: --tasks "20 objs, 2 classes")')
+    p.add_argument("--mix-tasks", action="store_true",
+                   help="a method's tasks of one scene layout (object shapes, obstacle count, physics, eps; e.g. 20 "
+                        "cubes of 2, 3 and 4 classes) share one batch's lanes, so that --batch-size 300 runs three "
+                        "such cells of 100 trials at once: a GPU plans more trials per second in a larger batch")
     p.add_argument("--methods", nargs="+", default=None, metavar="METHOD", help="only these methods, in this order")
     p.add_argument("--adopt", nargs="+", default=None, metavar="DIR",
                    help="first copy from these results folders the trials of cells equal to this config's (the same "

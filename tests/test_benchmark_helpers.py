@@ -118,7 +118,7 @@ def test_parse_probe():
     assert failures.parse_probe("2000x6") == (2000, 6)
 
 
-def _checkpoint(tmp_path, lanes, array_seeds, done, task="20 objs, 3 classes", method="Ours"):
+def _checkpoint(tmp_path, lanes, array_seeds, done, task="20 objs, 3 classes", method="Ours", **more):
     """An in-flight checkpoint as `pushsort eval` writes it (evaluate.inflight), of two lanes whose every
     field holds its own numbers; returns (path, the experiment, the state)."""
     from pushsort_jax import experiment
@@ -139,7 +139,7 @@ def _checkpoint(tmp_path, lanes, array_seeds, done, task="20 objs, 3 classes", m
         improvements=arr((searches,)), actions=arr((searches,), np.int32), contacts=arr((searches,), bool),
         iterations=arr((searches,), np.int32), q_values=arr((searches, 10)))
     meta = dict(task=task, method=method, config_hash=exp.digest("mujoco"), batch_size=2, num_devices=1, processes=1,
-                lanes=lanes, array_seeds=array_seeds, clock=[[10.0, 10.0], [20.0, 20.0]])
+                lanes=lanes, array_seeds=array_seeds, clock=[[10.0, 10.0], [20.0, 20.0]], **more)
     path = str(tmp_path / "inflight-x.npz")
     inflight._save_inflight(path, meta, np.arange(2), host)
     return path, exp, host
@@ -164,6 +164,18 @@ def test_kept_from_checkpoint_names_what_is_wrong(tmp_path):
         failures.kept_from_checkpoint(path, exp, "mjx", "20 objs, 3 classes", "Ours", [107])
     with pytest.raises(SystemExit, match="not an in-flight checkpoint"):
         failures.kept_from_checkpoint(str(tmp_path / "missing.npz"), exp, "mujoco", "20 objs, 3 classes", "Ours", [107])
+
+
+def test_kept_from_checkpoint_of_a_mixed_batch_reads_the_lanes_of_its_task(tmp_path):
+    # `pushsort eval --mix-tasks`: the lanes of two tasks, both on seed 107.
+    path, exp, host = _checkpoint(tmp_path, lanes=[107, 107], array_seeds=[107, 107], done=[False, False],
+                                  task="20 objs, 2 classes + 20 objs, 3 classes",
+                                  lane_tasks=["20 objs, 2 classes", "20 objs, 3 classes"])
+    for lane, task in enumerate(("20 objs, 2 classes", "20 objs, 3 classes")):
+        kept = failures.kept_from_checkpoint(path, exp, "mujoco", task, "Ours", [107])
+        np.testing.assert_array_equal(kept["rewards"], host.rewards[[lane]])
+    with pytest.raises(SystemExit, match="not '20 objs, 4 classes'"):
+        failures.kept_from_checkpoint(path, exp, "mujoco", "20 objs, 4 classes", "Ours", [107])
 
 
 def test_largest_within_picks_the_largest_fitting_n_max_per_engine_trials_and_k():

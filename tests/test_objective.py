@@ -452,6 +452,25 @@ def test_is_sorted_matches_shapely_on_random_scenes():
     assert 0.25 < np.mean(outcomes) < 0.75
 
 
+def test_classes_without_objects_change_neither_g_nor_sorted():
+    """A batch of tasks with 2-4 classes plans every lane with 4 (`pushsort eval --mix-tasks`): the
+    empty classes' terms are left out of Eqs. (3)-(6) and their hulls are at +inf in Eq. (2)."""
+    rng = np.random.default_rng(8)
+    for num_classes in (2, 3):
+        for lam in (5.0, 80.0):
+            centroids, classes, obstacles = _random_reward_state(rng, num_classes, 2)
+            own = float(_reward(centroids, classes, obstacles, num_classes=num_classes, lam=lam))
+            np.testing.assert_allclose(float(_reward(centroids, classes, obstacles, num_classes=4, lam=lam)), own,
+                                       rtol=1e-6)
+    padded = jax.jit(jax.vmap(lambda f, k, o: is_sorted(f, k, o, num_classes=5, eps=EPS)))
+    scenes = [random_scene(rng) for _ in range(SCENE_BATCH)]
+    footprints, obstacles = (np.asarray(np.stack(x), np.float32) for x in zip(*scenes))
+    classes = np.broadcast_to(SCENE_CLASSES, (SCENE_BATCH, 12)).astype(np.int32)
+    got = np.asarray(padded(footprints, classes, obstacles))
+    np.testing.assert_array_equal(got, _sorted_batch(footprints, obstacles))
+    assert 0 < got.sum() < SCENE_BATCH  # both outcomes occur
+
+
 def test_is_sorted_at_the_threshold():
     rng = np.random.default_rng(6)
     kinds = [

@@ -17,10 +17,18 @@ whose trial has ended (and none is left to take it) asks its engine for blocked 
 a cell's last trials, and the slowest trials of `run_batch`, pay the physics of the lanes still
 busy only (the idle lanes' search bookkeeping runs on).
 
+Cells that share lanes: with ``run(..., mix_tasks=True)`` (``pushsort eval --mix-tasks``) a method's
+tasks of one scene layout, physics and eps (Table I's 20 cubes of 2, 3 and 4 classes) run in one
+batch, their seeds taking turns in its queue, instead of a batch each: ``--batch-size 300`` holds
+three cells of 100 trials at once, where a GPU plans more trials a second than in batches of 100.
+The batch plans with the largest class count; g(x) and Sorted(x) leave a class without objects
+out, so a 2-class trial is the trial it is alone, to float rounding (tests/test_mixed_tasks.py).
+Its lines name the batch's tasks (``batch_tasks``), and its checkpoint is the batch's, not a cell's.
+
 Results are one JSON line per finished trial in ``OUT/results.jsonl`` (``results.p<k>.jsonl``
 for process k of several), appended and fsynced as trials finish. After every segment the
 trials in flight are saved to ``OUT/inflight-<cell>.npz`` (``inflight-<cell>.p<k>.npz``; one file
-per (task, method) cell, so a run of other cells leaves them be), atomically. A killed
+per (task, method) cell or batch of cells, so a run of other cells leaves them be), atomically. A killed
 or time-budgeted run resumes: trials on file are skipped, trials in flight continue from
 their last segment, a torn last line is cut off, and nothing is written twice. One run writes
 to a folder at a time: it holds ``OUT/eval.lock`` (`lock.OutDirLock`, a flock that goes with

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import itertools
 import dataclasses
 import os
 import signal
@@ -23,7 +24,7 @@ from pushsort_jax.evaluate.lock import OutDirLock
 from pushsort_jax.evaluate.programs import TRIAL_AXIS, _compiled, _gather, _global, _local_lanes, _refill, trial_mesh
 from pushsort_jax.evaluate.progress import _Progress
 from pushsort_jax.evaluate.results import _repair_tail, append_lines, prepare_out_dir
-from pushsort_jax.evaluate.trials import _TaskScenes, method_config
+from pushsort_jax.evaluate.trials import _TaskScenes, lane_arrays, method_config
 from pushsort_jax.experiment import Experiment, Method, Task
 
 
@@ -122,7 +123,7 @@ class _StopRequest:
 def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset: int = 0,
         engine: str | None = None, batch_size: int | None = None, devices=None, progress: bool = True,
         tasks=None, methods=None, segment_actions: int = 8, time_budget: float | None = None,
-        log=None, lock: OutDirLock | None = None) -> list[dict]:
+        mix_tasks: bool = False, log=None, lock: OutDirLock | None = None) -> list[dict]:
     """Run every cell's missing trials (seeds ``seed_offset .. seed_offset + trials - 1``).
 
     ``tasks`` / ``methods`` restrict the run to those cells (see `select`). ``batch_size`` lanes
@@ -131,7 +132,9 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     past it (predicted by the last segment's time; a call runs at least one), trials in flight
     saved; the same call continues it. A SIGINT or SIGTERM
     (Ctrl-C, a scheduler's stop) stops it the same way, after the segment in flight (`_StopRequest`).
-    Returns the rows this process wrote. Validates everything before compiling anything, raising `errors.InputError`
+    With ``mix_tasks``, a method's tasks of one scene layout (object shapes, obstacle count, physics and
+    eps) share one batch's lanes instead of a batch each (`_batches`): more trials at once for a GPU, and
+    no cell waits for another's longest trial. Returns the rows this process wrote. Validates everything before compiling anything, raising `errors.InputError`
     (a ValueError) that names the field; then ``log``, if given, gets one line saying what runs
     where.
 
@@ -153,6 +156,8 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
             raise ValueError(f"batch_size: must be a positive int, got {batch_size!r}")
         if not isinstance(segment_actions, int) or segment_actions < 1:
             raise ValueError(f"segment_actions: must be a positive int, got {segment_actions!r}")
+        if not isinstance(mix_tasks, bool):
+            raise ValueError(f"mix_tasks: must be True or False, got {mix_tasks!r}")
         if time_budget is not None and not time_budget >= 0:
             raise ValueError(f"time_budget: must be non-negative seconds, got {time_budget!r}")
         # A pair PLAN+EXECUTE plans with one engine and executes with the other (`engines.resolve_pair`).
@@ -184,14 +189,16 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
             raise InputError(str(err)) from None
         return _run_locked(subset, out_dir, existing, digest=digest, engine_name=engine_name, push_fn=push_fn,
                            execute_push=execute_push, trials=trials, seed_offset=seed_offset, batch_size=batch_size,
-                           devices=devices, progress=progress, segment_actions=segment_actions, time_budget=time_budget, log=log)
+                           devices=devices, progress=progress, segment_actions=segment_actions, time_budget=time_budget,
+                           mix_tasks=mix_tasks, log=log)
     finally:
         if own_lock:
             lock.release()
 
 
 def _run_locked(exp: Experiment, out_dir: str, existing: list[dict], *, digest, engine_name, push_fn, execute_push,
-                trials, seed_offset, batch_size, devices, progress, segment_actions, time_budget, log) -> list[dict]:
+                trials, seed_offset, batch_size, devices, progress, segment_actions, time_budget, mix_tasks,
+                log) -> list[dict]:
     """`run` once its inputs are checked and the folder is its own: the cells' trials."""
     mesh = trial_mesh(devices)
     num_devices = mesh.devices.size
@@ -224,7 +231,7 @@ def _run_locked(exp: Experiment, out_dir: str, existing: list[dict], *, digest, 
         bar=_Progress(sum(len(v) for v in todo.values())) if progress and jax.process_index() == 0 else None)
     _repair_tail(cell_run.results_path)
     with cell_run.stop.installed():
-        _run_cells(exp, todo, cell_run, (push_fn, execute_push), out_dir, time_budget)
+        _run_cells(exp, todo, cell_run, (push_fn, execute_push), out_dir, time_budget, mix_tasks)
     if cell_run.bar is not None:
         cell_run.bar.close()
     if jax.process_count() > 1:
@@ -236,33 +243,70 @@ def _run_locked(exp: Experiment, out_dir: str, existing: list[dict], *, digest, 
     return cell_run.written
 
 
-def _run_cells(exp: Experiment, todo, cell_run: _CellRun, pushes, out_dir: str, time_budget) -> None:
-    """`run`'s loop over the cells with trials left, until done or stopped. ``pushes``: the planning and the
-    executing transition (None: the planning one), `engines.resolve_pair`'s."""
-    plan_push, execute_push = pushes
-    scenes: dict[str, tuple[_TaskScenes, episode_lib.Problem]] = {}
+def _batches(exp: Experiment, todo, task_scenes, mix_tasks: bool):
+    """``(method, tasks)`` of each batch to run, in table order: every cell with trials left on its own, or
+    (``mix_tasks``) with the later cells of its method whose scenes have its layout and physics (one
+    `world.World`) and its eps. ``task_scenes(task)`` builds a task's scenes (once, when first asked)."""
+    placed = set()
     for task, method in exp.cells():
-        remaining = todo[(task.name, method.name)]
-        if not remaining:
+        if (task.name, method.name) in placed or not todo[(task.name, method.name)]:
             continue
-        if cell_run.stop_reason(deadline=False):  # signalled while the last cell ended: start no other
-            print("stopped by a signal before the next cell; the same command continues", file=sys.stderr, flush=True)
-            return
+        tasks = [task]
+        if mix_tasks:
+            world = task_scenes(task).world
+            for other in exp.tasks:
+                if (other.name != task.name and todo[(other.name, method.name)]
+                        and (other.name, method.name) not in placed and other.scene.eps == task.scene.eps):
+                    there = task_scenes(other).world
+                    if (there.layout, there.physics) == (world.layout, world.physics):
+                        tasks.append(other)
+        placed.update((t.name, method.name) for t in tasks)
+        yield method, tuple(tasks)
+
+
+def _run_cells(exp: Experiment, todo, cell_run: _CellRun, pushes, out_dir: str, time_budget, mix_tasks=False) -> None:
+    """`run`'s loop over the batches of cells with trials left (`_batches`), until done or stopped. ``pushes``:
+    the planning and the executing transition (None: the planning one), `engines.resolve_pair`'s."""
+    plan_push, execute_push = pushes
+    scenes: dict[str, _TaskScenes] = {}
+
+    def task_scenes(task: Task) -> _TaskScenes:
         if task.name not in scenes:  # once per task, for the seeds any of its methods still needs
             needed = sorted({s for m in exp.methods for s in todo[(task.name, m.name)]})
             try:
-                built = _TaskScenes.build(task, needed, exp.task_physics(task))
+                scenes[task.name] = _TaskScenes.build(task, needed, exp.task_physics(task))
             except ValueError as err:  # a scene the task's distribution cannot draw: the config's fault
                 raise InputError(str(err)) from None
-            scenes[task.name] = built, episode_lib.Problem(
-                world=built.world, num_classes=task.scene.num_classes, eps=task.scene.eps, plan_push=plan_push,
-                execute_push=execute_push)
-        stopped = cell_run.cell(task, method, *scenes[task.name], remaining)
+        return scenes[task.name]
+
+    for method, tasks in _batches(exp, todo, task_scenes, mix_tasks):
+        if cell_run.stop_reason(deadline=False):  # signalled while the last batch ended: start no other
+            print("stopped by a signal before the next cell; the same command continues", file=sys.stderr, flush=True)
+            return
+        built = [task_scenes(t) for t in tasks]
+        # A batch of tasks with 2-4 classes plans with 4: g(x) (Eqs. 3-7) and Sorted(x) (Eq. 2) leave a class
+        # without objects out, so a 2-class scene's reward and test are its own (objective.reward_terms).
+        problem = episode_lib.Problem(
+            world=built[0].world, num_classes=max(t.scene.num_classes for t in tasks), eps=tasks[0].scene.eps,
+            plan_push=plan_push, execute_push=execute_push)
+        stopped = cell_run.cell(tasks, method, built, problem, {t.name: todo[(t.name, method.name)] for t in tasks})
         if stopped:
             why = "stopped by a signal" if stopped == "signal" else f"time budget of {time_budget:g} s reached"
-            print(f"{why}: trials in flight saved to {inflight_path(out_dir, task.name, method.name)}; "
+            print(f"{why}: trials in flight saved to {inflight_path(out_dir, _batch_name(tasks), method.name)}; "
                   f"the same command continues", file=sys.stderr, flush=True)
             return
+
+
+def _batch_name(tasks) -> str:
+    """The task field of a batch's checkpoint: its task's name, or its tasks' names joined by " + "."""
+    return " + ".join(t.name for t in tasks)
+
+
+def _interleaved(remaining: dict[str, list[int]]) -> list[tuple[str, int]]:
+    """``(task, seed)`` of every trial left, the tasks taking turns: a batch of several tasks that stops
+    early has run each cell's first seeds, not one cell's."""
+    queues = [[(name, s) for s in seeds] for name, seeds in remaining.items()]
+    return [item for round_ in itertools.zip_longest(*queues) for item in round_ if item is not None]
 
 
 def _run_id() -> str:
@@ -302,56 +346,64 @@ class _CellRun:
         signalled, late = np.any(_gather(np.asarray([[self.stop.requested, late]])), axis=0)
         return "signal" if signalled else "deadline" if late else None
 
-    def cell(self, task: Task, method: Method, scenes: _TaskScenes, problem: episode_lib.Problem,
-             remaining: list[int]) -> str | None:
-        """Run the cell's ``remaining`` seeds; None once they are done, else why it stopped
-        (`stop_reason`)."""
-        started, finished_here = time.perf_counter(), 0
+    def cell(self, tasks: tuple[Task, ...], method: Method, scenes: list[_TaskScenes], problem: episode_lib.Problem,
+             remaining: dict[str, list[int]]) -> str | None:
+        """Run the ``remaining`` seeds of the cells ``(task, method)`` of ``tasks`` in one batch's lanes (one
+        task but for `run`'s ``mix_tasks``); None once they are done, else why it stopped (`stop_reason`)."""
+        started = time.perf_counter()
+        finished_here = {t.name: 0 for t in tasks}
         config, params = method_config(method)
         mesh, batch = self.mesh, self.batch_size
         spec = PartitionSpec(TRIAL_AXIS)
-        lanes: list[int | None] = [None] * batch  # the seed each lane runs (None: idle)
-        array_seeds = [remaining[0]] * batch  # whose scene arrays each lane holds
-        clock = np.zeros((batch, 2))  # per lane: wall seconds lived, sum of per-action seconds x actions
+        by_name = {t.name: (t, built) for t, built in zip(tasks, scenes)}
+        queue = _interleaved(remaining)
+        lanes: list[tuple[str, int] | None] = [None] * batch  # the (task, seed) each lane runs (None: idle)
+        held = [queue[0]] * batch  # whose scene arrays each lane holds
 
         def host_inputs():
-            arrays, states, keys, execute = scenes.batch_arrays(array_seeds, task.friction_noise)
-            return tuple(_global(x, mesh, spec) for x in (arrays, states, keys, execute))
+            items = [(by_name[name][1].specs[seed], seed, by_name[name][0].friction_noise) for name, seed in held]
+            return tuple(_global(x, mesh, spec) for x in lane_arrays(items))
 
         arrays, states, keys, execute = host_inputs()
         params_g = _global(params, mesh, PartitionSpec())
         init, segment, carry_shape, compile_seconds = _compiled(problem, config, mesh, self.segment_actions,
                                                                 arrays, states, keys, execute, params_g)
-        meta = dict(task=task.name, method=method.name, config_hash=self.common["config_hash"], batch_size=batch,
+        name = _batch_name(tasks)
+        meta = dict(task=name, method=method.name, config_hash=self.common["config_hash"], batch_size=batch,
                     num_devices=mesh.devices.size, processes=jax.process_count())
-        path = inflight_path(self.out_dir, task.name, method.name)
+        path = inflight_path(self.out_dir, name, method.name)
         carry, stale = None, False  # stale: lanes changed since the carry was last refilled
         restored = _load_inflight(path, meta, carry_shape, mesh)
         if bool(np.all(_gather(np.asarray([restored is not None])))):
             carry, saved = restored
+            # A checkpoint of one task holds seeds; of several, their tasks too (`lane_tasks`).
+            saved_tasks = saved.get("lane_tasks") or [tasks[0].name] * batch
             # Trials written (or outside this run's seeds) since the save: their lanes go idle.
-            lanes = [s if s in remaining else None for s in saved["lanes"]]
-            array_seeds = [s if s in scenes.specs else remaining[0] for s in saved["array_seeds"]]
+            lanes = [(n, s) if s in remaining.get(n, ()) else None for n, s in zip(saved_tasks, saved["lanes"])]
+            held = [(n, s) if n in by_name and s in by_name[n][1].specs else queue[0]
+                    for n, s in zip(saved_tasks, saved["array_seeds"])]
             clock = np.asarray(saved["clock"], float)
             arrays, states, keys, execute = host_inputs()
             stale = True
-        queue = [s for s in remaining if s not in lanes]
-        label = f"{task.name} | {method.name}"
+        else:
+            clock = np.zeros((batch, 2))  # per lane: wall seconds lived, sum of per-action seconds x actions
+        queue = [item for item in queue if item not in lanes]
+        label = f"{name} | {method.name}"
         step = None if carry is None else _gather(carry.step)
         while True:
             take = np.full(batch, carry is None)
             for i in range(batch):
                 if lanes[i] is None and queue:
-                    lanes[i] = array_seeds[i] = queue.pop(0)
+                    lanes[i] = held[i] = queue.pop(0)
                     take[i], clock[i] = True, 0.0
-            if all(s is None for s in lanes):
+            if all(item is None for item in lanes):
                 if os.path.exists(path):
                     os.remove(path)
                 return None
             if take.any() or stale:
                 arrays, states, keys, execute = host_inputs()
                 fresh = init(arrays, states, keys) if take.any() else carry
-                idle = np.asarray([s is None for s in lanes])
+                idle = np.asarray([item is None for item in lanes])
                 carry = _refill(mesh)(fresh, fresh if carry is None else carry, _global(take, mesh, spec),
                                       _global(idle, mesh, spec))
                 step, stale = np.where(take, 0, 0 if step is None else step), False
@@ -359,48 +411,58 @@ class _CellRun:
             carry = jax.block_until_ready(segment(arrays, execute, carry, params_g))
             seconds = time.perf_counter() - t0
             before, step, ended = step, _gather(carry.step), _gather(carry.done)
-            active = np.asarray([s is not None for s in lanes])
+            active = np.asarray([item is not None for item in lanes])
             actions = np.where(active, step - before, 0)
             clock[active, 0] += seconds
             clock[:, 1] += seconds / max(1, int(actions.max())) * actions
             finished = {i: lanes[i] for i in range(batch) if lanes[i] is not None and ended[i]}
             index, host = _local_lanes(carry)  # one copy to the host for the lines and the checkpoint
-            lines = self._write(task, method, index, host, finished, clock, compile_seconds)
-            finished_here += len(lines)
-            # Cumulative, after every segment: a killed run loses at most one segment's record.
+            lines = self._write(by_name, method, index, host, finished, clock, compile_seconds)
+            for line in lines:
+                finished_here[line["task"]] += 1
+            # Cumulative, after every segment: a killed run loses at most one segment's record. One line per
+            # cell; the cells of one batch share its wall time (`results.total_wall_time` counts it once).
+            shared = dict(batch_tasks=[t.name for t in tasks]) if len(tasks) > 1 else {}
+            wall = time.perf_counter() - started
             append_lines(self.cells_path, [dict(
-                task=task.name, method=method.name, config_hash=self.common["config_hash"], run=self.run_id,
-                process=jax.process_index(), wall_seconds=time.perf_counter() - started,
-                trials_finished=finished_here, batch_size=batch, engine=self.common["engine"],
-                device=self.common["device"], num_devices=mesh.devices.size,
-                time=time.strftime("%Y-%m-%dT%H:%M:%S%z"))])
+                task=t.name, method=method.name, config_hash=self.common["config_hash"], run=self.run_id,
+                process=jax.process_index(), wall_seconds=wall,
+                trials_finished=finished_here[t.name], batch_size=batch, engine=self.common["engine"],
+                device=self.common["device"], num_devices=mesh.devices.size, **shared,
+                time=time.strftime("%Y-%m-%dT%H:%M:%S%z")) for t in tasks])
             for i in finished:
                 lanes[i] = None
             if self.bar is not None and finished:
                 self.bar.update(label, len(finished), len(lines), sum(r["success"] for r in lines))
-            if not queue and all(s is None for s in lanes):
-                continue  # the cell is done: the loop's top removes the in-flight file, nothing to save
-            _save_inflight(path, dict(meta, lanes=lanes, array_seeds=array_seeds, clock=clock.tolist()), index, host)
+            if not queue and all(item is None for item in lanes):
+                continue  # the batch is done: the loop's top removes the in-flight file, nothing to save
+            saved = dict(meta, lanes=[None if item is None else item[1] for item in lanes],
+                         array_seeds=[seed for _, seed in held], clock=clock.tolist())
+            if len(tasks) > 1:
+                saved["lane_tasks"] = [task for task, _ in held]  # a lane runs the task of the scene it holds
+            _save_inflight(path, saved, index, host)
             # Predictive: a segment that would end past the budget does not start (a segment of
             # Algorithm 1 on 2 CPU cores is half an hour; stopping after it overran the budget by that).
             stopped = self.stop_reason(next_seconds=seconds)
             if stopped:
                 return stopped
 
-    def _write(self, task, method, index, host: episode_lib.EpisodeState, finished: dict[int, int], clock,
-               compile_seconds) -> list[dict]:
-        """Append the finished lanes this process holds (``host`` at lanes ``index``), one fsynced
-        JSON line each; returns them."""
+    def _write(self, by_name, method, index, host: episode_lib.EpisodeState, finished: dict[int, tuple[str, int]],
+               clock, compile_seconds) -> list[dict]:
+        """Append the finished lanes this process holds (``host`` at lanes ``index``; ``finished``: lane ->
+        (task, seed)), one fsynced JSON line each; returns them."""
         lines = []
+        shared = dict(batch_tasks=list(by_name)) if len(by_name) > 1 else {}
         for j, lane in enumerate(index):
             if lane not in finished:
                 continue
+            task, seed = by_name[finished[lane][0]][0], finished[lane][1]
             steps = int(host.step[j])
             failure = episode_lib.FailureReason(int(host.failure[j]))
             plans = failure.searches(steps)
             rewards, iterations = host.rewards[j], host.iterations[j]
             lines.append(dict(
-                task=task.name, method=method.name, seed=finished[lane], success=bool(host.success[j]),
+                task=task.name, method=method.name, seed=seed, success=bool(host.success[j]),
                 failure_reason=failure.label, steps=steps,
                 planning_seconds_per_action=clock[lane, 1] / steps if steps else clock[lane, 0],
                 trial_seconds=clock[lane, 0],
@@ -408,7 +470,7 @@ class _CellRun:
                 initial_reward=float(rewards[0]), final_reward=float(rewards[steps]),
                 mean_iterations=float(np.mean(iterations[:steps])) if steps else 0.0,
                 rewards=[float(x) for x in rewards[:steps + 1]],
-                improvements=[float(x) for x in host.improvements[j][:plans]],
+                improvements=[float(x) for x in host.improvements[j][:plans]], **shared,
                 **self.common, time=time.strftime("%Y-%m-%dT%H:%M:%S%z")))
         append_lines(self.results_path, lines)
         self.written.extend(lines)

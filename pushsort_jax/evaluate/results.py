@@ -17,9 +17,10 @@ from pushsort_jax.experiment import Experiment, to_jsonable
 
 RESULTS_GLOB = "results*.jsonl"
 CELL_RUNS_GLOB = "cells*.jsonl"
-"""After every segment, one line per process: the wall seconds its cell has taken in this
-`evaluate.run` call so far (compilation included) and the trials it finished, cumulative;
-so a summary gives each cell's wall time and a table's trials per hour across resumed runs."""
+"""After every segment, one line per process and cell: the wall seconds its batch has taken in this
+`evaluate.run` call so far (compilation included) and the trials of the cell it finished, cumulative;
+so a summary gives each cell's wall time and a table's trials per hour across resumed runs. The cells
+of one batch (``mix_tasks``) name each other in ``batch_tasks``: their wall time is one."""
 
 
 def _read_lines(path: str) -> list[dict]:
@@ -98,6 +99,24 @@ def cell_wall_time(runs: list[dict], task: str, method: str) -> tuple[float, int
     wall: dict[str, float] = {}
     for (run, _), r in last.items():
         wall[run] = max(wall.get(run, 0.0), r["wall_seconds"])
+    return sum(wall.values()), sum(r["trials_finished"] for r in last.values())
+
+
+def total_wall_time(runs: list[dict], cells) -> tuple[float, int] | None:
+    """``(wall seconds, trials finished)`` of the ``cells`` ((task, method) pairs) together, None if no
+    run recorded any: `cell_wall_time` summed, but a batch whose lanes several cells shared (`evaluate.run`'s
+    ``mix_tasks``; its lines name them in ``batch_tasks``) counted once, not once per cell."""
+    cells = set(cells)
+    last: dict[tuple, dict] = {}
+    for r in runs:
+        if (r["task"], r["method"]) in cells:
+            last[(r["run"], r["process"], r["task"], r["method"])] = r
+    if not last:
+        return None
+    wall: dict[tuple, float] = {}
+    for (run, _, task, method), r in last.items():
+        batch = (run, method, tuple(r.get("batch_tasks") or (task,)))
+        wall[batch] = max(wall.get(batch, 0.0), r["wall_seconds"])
     return sum(wall.values()), sum(r["trials_finished"] for r in last.values())
 
 

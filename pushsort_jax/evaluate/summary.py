@@ -10,7 +10,8 @@ import numpy as np
 
 from pushsort_jax import files
 from pushsort_jax.evaluate.adopt import adopted_sources
-from pushsort_jax.evaluate.results import _cell_stats, _meta_of, _results_of, cell_wall_time, load_cell_runs
+from pushsort_jax.evaluate.results import (_cell_stats, _meta_of, _results_of, cell_wall_time, load_cell_runs,
+                                          total_wall_time)
 from pushsort_jax.evaluate.trap import PAPER_NU, cut_afterwards, departures, trap_on_stats, trap_study
 from pushsort_jax.experiment import Experiment
 
@@ -107,6 +108,7 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
 
     meta, rows, duplicates, other = _results_of(out_dir)
     table = summarize(exp, out_dir, rows) if table is None else table
+    runs = load_cell_runs(out_dir, meta.get("config_hash"))
     paths = {k: os.path.join(out_dir, f"summary.{k}") for k in ("md", "csv", "png")}
     with files.atomic_open(paths["csv"], "w", newline="") as f:
         w = csv.writer(f)
@@ -157,12 +159,15 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
         lines += ["", "Planning time (the lanes plan and execute each action in lock step):", *timing]
     walls = [r for r in table if r["wall_seconds"] is not None]
     if walls:
-        seconds, finished = sum(r["wall_seconds"] for r in walls), sum(r["wall_trials"] for r in walls)
+        cells = {(r["task"], r["method"]) for r in walls}
+        seconds, finished = total_wall_time(runs, cells)
+        shared = any(r.get("batch_tasks") for r in runs if (r["task"], r["method"]) in cells)
         lines += ["", "Wall time per cell, summed over the runs that recorded it (compilation included):",
                   *[f"- {r['task']} | {r['method']}: {r['wall_seconds'] / 60:.1f} min for {r['wall_trials']} trials"
                     for r in walls],
                   f"- all of them: {seconds / 60:.1f} min for {finished} trials, "
-                  f"{3600 * finished / seconds:.0f} trials per hour"]
+                  f"{3600 * finished / seconds:.0f} trials per hour"
+                  + (" (a batch that several cells' trials shared counted once)" if shared else "")]
     study = trap_study(exp, out_dir, rows=rows)
     if study:
         lines += ["", "IsTrapped's improvement test applied afterwards to the trap-off cells (`evaluate.with_trap_test`; "

@@ -54,14 +54,18 @@ class _TaskScenes:
         return cls(world=world, specs=specs)
 
     def batch_arrays(self, seeds: list[int], friction_noise: float = 0.0):
-        """Host arrays of a batch: (arrays, states, key data, execute arrays)."""
-        specs = [self.specs[s] for s in seeds]
-        arrays = [world_lib.scene_arrays(s) for s in specs]
-        execute = [world_lib.scene_arrays(s, friction_scale(seed, s.num_objects, friction_noise))
-                   for s, seed in zip(specs, seeds)]
-        states = [world_lib.initial_state(s) for s in specs]
-        keys = np.stack([np.asarray(jax.random.key_data(jax.random.key(seed))) for seed in seeds])
-        return stack(arrays, np), stack(states, np), keys, stack(execute, np)
+        """Host arrays of a batch of this task's ``seeds``: (arrays, states, key data, execute arrays)."""
+        return lane_arrays([(self.specs[s], s, friction_noise) for s in seeds])
+
+
+def lane_arrays(lanes: list[tuple]) -> tuple:
+    """Host arrays of a batch, one ``(scene spec, seed, friction noise)`` per lane (the lanes of one
+    layout, of one task or several): (arrays, states, key data, execute arrays)."""
+    arrays = [world_lib.scene_arrays(spec) for spec, _, _ in lanes]
+    execute = [world_lib.scene_arrays(spec, friction_scale(seed, spec.num_objects, noise)) for spec, seed, noise in lanes]
+    states = [world_lib.initial_state(spec) for spec, _, _ in lanes]
+    keys = np.stack([np.asarray(jax.random.key_data(jax.random.key(seed))) for _, seed, _ in lanes])
+    return stack(arrays, np), stack(states, np), keys, stack(execute, np)
 
 
 def method_config(method: Method) -> tuple:

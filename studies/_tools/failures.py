@@ -139,17 +139,22 @@ def kept_from_checkpoint(path: str, exp, engine: str, task: str, method: str, se
         saved, arrays = inflight.read_inflight(path)
     except (OSError, ValueError, KeyError) as err:
         raise SystemExit(f"--checkpoint: {path} is not an in-flight checkpoint of pushsort eval ({err})")
-    for key, want in (("task", task), ("method", method), ("config_hash", exp.digest(engine))):
-        if saved.get(key) != want:
+    # A batch of several tasks (`pushsort eval --mix-tasks`) names them all, and each lane's in lane_tasks.
+    lane_tasks = saved.get("lane_tasks") or [saved.get("task")] * len(saved["array_seeds"])
+    for key, want, there in (("task", task, set(lane_tasks)), ("method", method, {saved.get("method")}),
+                             ("config_hash", exp.digest(engine), {saved.get("config_hash")})):
+        if want not in there:
             raise SystemExit(f"--checkpoint: {path} holds {key} {saved.get(key)!r}, not {want!r} "
                              f"(config {exp.name}, engine {engine})")
     lanes, held = saved["lanes"], saved["array_seeds"]
+    ours = [lane_tasks[b] == task for b in range(len(held))]
     picked = []
     for seed in seeds:
         # A finished lane's scene stays in array_seeds (and its trajectory in the arrays) until refilled.
-        found = [b for b, s in enumerate(held) if s == seed and (lanes[b] == seed or bool(arrays["done"][b]))]
+        found = [b for b, s in enumerate(held)
+                 if ours[b] and s == seed and (lanes[b] == seed or bool(arrays["done"][b]))]
         if not found:
-            there = sorted({s for b, s in enumerate(held) if lanes[b] == s or bool(arrays["done"][b])})
+            there = sorted({s for b, s in enumerate(held) if ours[b] and (lanes[b] == s or bool(arrays["done"][b]))})
             raise SystemExit(f"--seeds: {seed} is in no lane of {path}; it holds seeds {there}")
         picked.append(found[0])
     kept = {k: arrays[k][picked] for k in KEPT}

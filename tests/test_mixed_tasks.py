@@ -1,0 +1,133 @@
+"""`pushsort eval --mix-tasks`: the cells of one scene layout share a batch's lanes.
+
+The oracle is the same evaluation without mixing, at the same batch size: a 3-class task's trials
+run the same program either way, and a 2-class task's, planned with 3 classes (the empty one left
+out of g(x) and Sorted(x)), are the same trials to float rounding. A mixed batch stopped by its
+time budget continues from its checkpoint to the uninterrupted run's trials.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import textwrap
+
+import numpy as np
+import pytest
+
+from pushsort_jax import cli, evaluate, experiment
+from pushsort_jax.evaluate import lanes, results
+from pushsort_jax.evaluate.trials import _TaskScenes
+
+CONFIG = textwrap.dedent('''
+    from pushsort_jax import baselines, episode, mcts
+    from pushsort_jax.experiment import Experiment, Method, Task
+    from pushsort_jax.scene import SceneDistribution
+
+    EXPERIMENT = Experiment(
+        name="mixed",
+        description="two tasks of one layout (6 cubes, 2 and 3 classes) and one of another (8 cubes)",
+        tasks=(Task("6 objs, 2 classes", SceneDistribution(num_objects=6, num_classes=2)),
+               Task("6 objs, 3 classes", SceneDistribution(num_objects=6, num_classes=3)),
+               Task("8 objs, 2 classes", SceneDistribution(num_objects=8, num_classes=2))),
+        methods=(Method("Ours", episode.PlannerConfig(
+                     planner=mcts.MCTSConfig(max_iterations=16, num_leaves=8, rollout_depth=2), max_steps=4,
+                     use_trap_test=False)),
+                 Method("Greedy-one-step", episode.PlannerConfig(planner=baselines.GreedyOneStep(), max_steps=4,
+                                                                 use_trap_test=False))),
+        trials=2,
+        batch_size=4,
+    )
+''')
+SIX = ["6 objs, 2 classes", "6 objs, 3 classes"]
+KW = dict(engine="mujoco", batch_size=4, segment_actions=2, tasks=SIX, methods=["Ours"], progress=False)
+
+
+def lines(path):
+    with open(path) as f:
+        return [json.loads(line) for line in f]
+
+
+@pytest.fixture(scope="module")
+def config(tmp_path_factory):
+    path = tmp_path_factory.mktemp("config") / "mixed.py"
+    path.write_text(CONFIG)
+    return str(path), experiment.load_experiment(str(path))
+
+
+def test_a_methods_tasks_of_one_layout_form_one_batch(config):
+    _, exp = config
+    todo = {(t.name, m.name): [0, 1] for t, m in exp.cells()}
+    built = {}
+
+    def scenes(task):
+        return built.setdefault(task.name, _TaskScenes.build(task, [0, 1], exp.task_physics(task)))
+
+    names = lambda batches: [(m.name, [t.name for t in tasks]) for m, tasks in batches]  # noqa: E731
+    assert names(lanes._batches(exp, todo, scenes, mix_tasks=True)) == [
+        ("Ours", SIX), ("Greedy-one-step", SIX), ("Ours", ["8 objs, 2 classes"]),
+        ("Greedy-one-step", ["8 objs, 2 classes"])]
+    assert names(lanes._batches(exp, todo, scenes, mix_tasks=False)) == [
+        (m.name, [t.name]) for t, m in exp.cells()]
+    # A cell without trials left joins no batch; the cells that have some still mix.
+    todo[("6 objs, 2 classes", "Ours")] = []
+    assert names(lanes._batches(exp, todo, scenes, mix_tasks=True))[:2] == [
+        ("Greedy-one-step", SIX), ("Ours", ["6 objs, 3 classes"])]
+
+
+def test_the_tasks_take_turns_in_a_mixed_queue():
+    assert lanes._interleaved({"a": [0, 1, 2], "b": [5]}) == [("a", 0), ("b", 5), ("a", 1), ("a", 2)]
+
+
+@pytest.fixture(scope="module")
+def mixed(config, tmp_path_factory):
+    """The CLI's mixed run, and the same cells without mixing (same batch size)."""
+    path, exp = config
+    out = str(tmp_path_factory.mktemp("mixed"))
+    assert cli.main(["eval", path, "--engine", "mujoco", "--batch-size", "4", "--segment-actions", "2", "--tasks",
+                     *SIX, "--methods", "Ours", "--mix-tasks", "--out", out]) == 0
+    apart = str(tmp_path_factory.mktemp("apart"))
+    evaluate.run(exp, apart, **KW)
+    return exp, out, lines(os.path.join(out, "results.jsonl")), lines(os.path.join(apart, "results.jsonl"))
+
+
+def test_mixed_trials_are_the_trials_of_each_cell_run_alone(mixed):
+    _, _, together, alone = mixed
+    by_key = {(r["task"], r["seed"]): r for r in alone}
+    assert sorted(by_key) == sorted((r["task"], r["seed"]) for r in together) == [(t, s) for t in SIX for s in (0, 1)]
+    for r in together:
+        a = by_key[(r["task"], r["seed"])]
+        assert r["batch_tasks"] == SIX and "batch_tasks" not in a
+        assert (r["steps"], r["success"], r["failure_reason"]) == (a["steps"], a["success"], a["failure_reason"])
+        np.testing.assert_allclose(r["rewards"], a["rewards"], rtol=1e-5)
+        if r["task"] == "6 objs, 3 classes":  # the same program, lane for lane
+            assert r["rewards"] == a["rewards"]
+    # The two tasks' scenes differ (classes), so a lane that ran the wrong task's scene shows.
+    assert {r["rewards"][0] for r in together if r["seed"] == 0} == {
+        by_key[(t, 0)]["rewards"][0] for t in SIX} and len({by_key[(t, 0)]["rewards"][0] for t in SIX}) == 2
+
+
+def test_a_shared_batch_counts_its_wall_time_once(mixed):
+    exp, out, _, _ = mixed
+    runs = results.load_cell_runs(out, exp.digest("mujoco"))
+    one = [results.cell_wall_time(runs, task, "Ours") for task in SIX]
+    total = results.total_wall_time(runs, [(task, "Ours") for task in SIX])
+    assert one[0][0] == one[1][0] == total[0]  # one batch, one run: the same seconds, not twice
+    assert total[1] == one[0][1] + one[1][1] == 4
+    md = open(os.path.join(out, "summary.md")).read()
+    assert "for 4 trials" in md and "counted once" in md
+
+
+def test_a_stopped_mixed_batch_continues_to_the_same_trials(mixed, tmp_path):
+    exp, _, together, _ = mixed
+    first = evaluate.run(exp, str(tmp_path), time_budget=0, mix_tasks=True, **KW)
+    saved = evaluate.inflight_path(str(tmp_path), " + ".join(SIX), "Ours")
+    assert os.path.exists(saved) and first == []  # 2 of 4 actions: no trial has ended
+    meta, _ = evaluate.inflight.read_inflight(saved)
+    assert meta["lane_tasks"] == [SIX[0], SIX[1], SIX[0], SIX[1]] and meta["lanes"] == [0, 0, 1, 1]
+    rest = evaluate.run(exp, str(tmp_path), mix_tasks=True, **KW)
+    assert not os.path.exists(saved)
+    drop = ("time", "planning_seconds_per_action", "trial_seconds", "compile_seconds")
+    strip = lambda rows: sorted((tuple(sorted((k, json.dumps(v)) for k, v in r.items() if k not in drop))  # noqa: E731
+                                 for r in rows))
+    assert strip(rest) == strip(together)
