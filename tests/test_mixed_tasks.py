@@ -131,3 +131,29 @@ def test_a_stopped_mixed_batch_continues_to_the_same_trials(mixed, tmp_path):
     strip = lambda rows: sorted((tuple(sorted((k, json.dumps(v)) for k, v in r.items() if k not in drop))  # noqa: E731
                                  for r in rows))
     assert strip(rest) == strip(together)
+
+
+def test_a_cells_own_trials_in_flight_continue_in_a_mixed_batch(mixed, tmp_path, capsys):
+    """A run without --mix-tasks stopped with 6 x 2's trials in flight; the mixed run takes them over
+    from that cell's checkpoint (a reward marked in the file shows up in the line), not from scratch."""
+    exp, _, together, alone = mixed
+    kw = dict(KW, tasks=SIX[:1])
+    assert evaluate.run(exp, str(tmp_path), time_budget=0, **kw) == []
+    cell = evaluate.inflight_path(str(tmp_path), SIX[0], "Ours")
+    meta, named = evaluate.inflight.read_inflight(cell)
+    assert meta["lanes"] == [0, 1, None, None]
+    with np.load(cell) as z:
+        files = dict(z)
+    leaf = f"leaf{list(named).index('rewards')}"
+    files[leaf] = files[leaf].copy()
+    files[leaf][0, 0] = 123.0  # seed 0's g(x_0), as the checkpoint holds it
+    np.savez_compressed(cell, **files)
+    rows = evaluate.run(exp, str(tmp_path), mix_tasks=True, **KW)
+    assert "its trials in flight continue in the batch of 6 objs, 2 classes + 6 objs, 3 classes" in capsys.readouterr().err
+    assert not os.path.exists(cell) and len(rows) == 4
+    by_key = {(r["task"], r["seed"]): r for r in rows}
+    assert by_key[(SIX[0], 0)]["rewards"][0] == 123.0
+    reference = {(r["task"], r["seed"]): r for r in alone}
+    for key, r in by_key.items():
+        assert r["steps"] == reference[key]["steps"]
+        np.testing.assert_allclose(r["rewards"][1:], reference[key]["rewards"][1:], rtol=1e-5)

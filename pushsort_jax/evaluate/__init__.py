@@ -23,7 +23,8 @@ batch, their seeds taking turns in its queue, instead of a batch each: ``--batch
 three cells of 100 trials at once, where a GPU plans more trials a second than in batches of 100.
 The batch plans with the largest class count; g(x) and Sorted(x) leave a class without objects
 out, so a 2-class trial is the trial it is alone, to float rounding (tests/test_mixed_tasks.py).
-Its lines name the batch's tasks (``batch_tasks``), and its checkpoint is the batch's, not a cell's.
+Its lines name the batch's tasks (``batch_tasks``), and its checkpoint is the batch's, not a cell's;
+the trials in flight of a cell's own checkpoint (a run without mixing) continue in the batch.
 
 Results are one JSON line per finished trial in ``OUT/results.jsonl`` (``results.p<k>.jsonl``
 for process k of several), appended and fsynced as trials finish. After every segment the

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import contextlib
-import itertools
 import dataclasses
+import itertools
 import os
 import signal
 import sys
@@ -13,15 +13,16 @@ import time
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, PartitionSpec
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from pushsort_jax import engines as engines_lib
 from pushsort_jax import episode as episode_lib
 from pushsort_jax import files
 from pushsort_jax.errors import InputError
-from pushsort_jax.evaluate.inflight import _load_inflight, _save_inflight, inflight_path
+from pushsort_jax.evaluate.inflight import _load_inflight, _save_inflight, inflight_path, read_lanes
 from pushsort_jax.evaluate.lock import OutDirLock
-from pushsort_jax.evaluate.programs import TRIAL_AXIS, _compiled, _gather, _global, _local_lanes, _refill, trial_mesh
+from pushsort_jax.evaluate.programs import (TRIAL_AXIS, _compiled, _from_local, _gather, _global, _local_lanes, _refill,
+                                            trial_mesh)
 from pushsort_jax.evaluate.progress import _Progress
 from pushsort_jax.evaluate.results import _repair_tail, append_lines, prepare_out_dir
 from pushsort_jax.evaluate.trials import _TaskScenes, lane_arrays, method_config
@@ -360,11 +361,11 @@ class _CellRun:
         lanes: list[tuple[str, int] | None] = [None] * batch  # the (task, seed) each lane runs (None: idle)
         held = [queue[0]] * batch  # whose scene arrays each lane holds
 
-        def host_inputs():
+        def host_inputs(held):
             items = [(by_name[name][1].specs[seed], seed, by_name[name][0].friction_noise) for name, seed in held]
             return tuple(_global(x, mesh, spec) for x in lane_arrays(items))
 
-        arrays, states, keys, execute = host_inputs()
+        arrays, states, keys, execute = host_inputs(held)
         params_g = _global(params, mesh, PartitionSpec())
         init, segment, carry_shape, compile_seconds = _compiled(problem, config, mesh, self.segment_actions,
                                                                 arrays, states, keys, execute, params_g)
@@ -374,6 +375,10 @@ class _CellRun:
         path = inflight_path(self.out_dir, name, method.name)
         carry, stale = None, False  # stale: lanes changed since the carry was last refilled
         restored = _load_inflight(path, meta, carry_shape, mesh)
+        adopted = []  # the cells' own checkpoints whose trials this batch took over
+        if restored is None and len(tasks) > 1 and jax.process_count() == 1:
+            restored, adopted = self._cells_in_flight(tasks, method, remaining, queue[0], carry_shape, init,
+                                                      host_inputs)
         if bool(np.all(_gather(np.asarray([restored is not None])))):
             carry, saved = restored
             # A checkpoint of one task holds seeds; of several, their tasks too (`lane_tasks`).
@@ -383,7 +388,7 @@ class _CellRun:
             held = [(n, s) if n in by_name and s in by_name[n][1].specs else queue[0]
                     for n, s in zip(saved_tasks, saved["array_seeds"])]
             clock = np.asarray(saved["clock"], float)
-            arrays, states, keys, execute = host_inputs()
+            arrays, states, keys, execute = host_inputs(held)
             stale = True
         else:
             clock = np.zeros((batch, 2))  # per lane: wall seconds lived, sum of per-action seconds x actions
@@ -401,7 +406,7 @@ class _CellRun:
                     os.remove(path)
                 return None
             if take.any() or stale:
-                arrays, states, keys, execute = host_inputs()
+                arrays, states, keys, execute = host_inputs(held)
                 fresh = init(arrays, states, keys) if take.any() else carry
                 idle = np.asarray([item is None for item in lanes])
                 carry = _refill(mesh)(fresh, fresh if carry is None else carry, _global(take, mesh, spec),
@@ -441,11 +446,54 @@ class _CellRun:
             if len(tasks) > 1:
                 saved["lane_tasks"] = [task for task, _ in held]  # a lane runs the task of the scene it holds
             _save_inflight(path, saved, index, host)
+            for cell_path in adopted:  # their trials are in this batch's checkpoint now
+                os.remove(cell_path)
+            adopted = []
             # Predictive: a segment that would end past the budget does not start (a segment of
             # Algorithm 1 on 2 CPU cores is half an hour; stopping after it overran the budget by that).
             stopped = self.stop_reason(next_seconds=seconds)
             if stopped:
                 return stopped
+
+    def _cells_in_flight(self, tasks, method, remaining, spare, carry_shape, init, host_inputs):
+        """``((carry, saved meta), paths)``: the trials in flight of the cells' own checkpoints (runs
+        without ``mix_tasks`` wrote them; `_save_inflight`), moved into the lanes of this batch of their
+        tasks, the rest of its lanes free; ``(None, [])`` if no cell has one. The batch's first
+        checkpoint replaces the files at ``paths``. Trials beyond the batch's lanes start again. ``spare``:
+        the (task, seed) whose scene the free lanes hold until they take a trial. One process."""
+        batch, mesh = self.batch_size, self.mesh
+        lanes, rows, paths = [None] * batch, {}, []
+        clock = np.zeros((batch, 2))
+        for task in tasks:
+            path = inflight_path(self.out_dir, task.name, method.name)
+            read = read_lanes(path, dict(task=task.name, method=method.name, config_hash=self.common["config_hash"],
+                                         num_devices=mesh.devices.size, processes=1), carry_shape)
+            if read is None:
+                continue
+            saved, index, data = read
+            position = {int(lane): j for j, lane in enumerate(index)}
+            for lane, seed in enumerate(saved["lanes"]):
+                free = next((i for i in range(batch) if lanes[i] is None), None)
+                if seed is None or seed not in remaining[task.name] or free is None:
+                    continue
+                lanes[free], clock[free] = (task.name, seed), saved["clock"][lane]
+                rows[free] = [x[position[lane]] for x in data]
+            paths.append(path)
+            print(f"{path}: its trials in flight continue in the batch of {_batch_name(tasks)}", file=sys.stderr)
+        if not rows:
+            return None, []
+        held = [item or spare for item in lanes]
+        index, fresh = _local_lanes(init(*host_inputs(held)[:3]))
+        leaves, treedef = jax.tree.flatten(fresh)
+        position = {int(lane): j for j, lane in enumerate(index)}
+        for lane, row in rows.items():
+            for leaf, x in zip(leaves, row):
+                leaf[position[lane]] = x
+        sharding = NamedSharding(mesh, PartitionSpec(TRIAL_AXIS))
+        carry = jax.tree.unflatten(treedef, [_from_local(index, x, batch, sharding) for x in leaves])
+        saved = dict(lanes=[None if item is None else item[1] for item in lanes], array_seeds=[s for _, s in held],
+                     lane_tasks=[t for t, _ in held], clock=clock.tolist())
+        return (carry, saved), paths
 
     def _write(self, by_name, method, index, host: episode_lib.EpisodeState, finished: dict[int, tuple[str, int]],
                clock, compile_seconds) -> list[dict]:
