@@ -135,9 +135,9 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     (Ctrl-C, a scheduler's stop) stops it the same way, after the segment in flight (`_StopRequest`).
     With ``mix_tasks``, a method's tasks of one scene layout (object shapes, obstacle count, physics and
     eps) share one batch's lanes instead of a batch each (`_batches`): more trials at once for a GPU, and
-    no cell waits for another's longest trial. Returns the rows this process wrote. Validates everything before compiling anything, raising `errors.InputError`
-    (a ValueError) that names the field; then ``log``, if given, gets one line saying what runs
-    where.
+    the lanes a cell's last trials leave idle take the other cells' trials. Returns the rows this process
+    wrote. Validates everything before compiling anything, raising `errors.InputError` (a ValueError)
+    that names the field; then ``log``, if given, gets one line saying what runs where.
 
     One run per folder: once the inputs are checked, and before anything is written to
     ``out_dir``, the run takes the folder's lock (`lock.OutDirLock`), or raises
