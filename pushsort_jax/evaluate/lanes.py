@@ -361,8 +361,8 @@ class _CellRun:
         lanes: list[tuple[str, int] | None] = [None] * batch  # the (task, seed) each lane runs (None: idle)
         held = [queue[0]] * batch  # whose scene arrays each lane holds
 
-        def host_inputs(held):
-            items = [(by_name[name][1].specs[seed], seed, by_name[name][0].friction_noise) for name, seed in held]
+        def host_inputs(lanes_held):
+            items = [(by_name[name][1].specs[seed], seed, by_name[name][0].friction_noise) for name, seed in lanes_held]
             return tuple(_global(x, mesh, spec) for x in lane_arrays(items))
 
         arrays, states, keys, execute = host_inputs(held)
@@ -402,8 +402,9 @@ class _CellRun:
                     lanes[i] = held[i] = queue.pop(0)
                     take[i], clock[i] = True, 0.0
             if all(item is None for item in lanes):
-                if os.path.exists(path):
-                    os.remove(path)
+                for done_path in [path, *adopted]:
+                    if os.path.exists(done_path):
+                        os.remove(done_path)
                 return None
             if take.any() or stale:
                 arrays, states, keys, execute = host_inputs(held)
