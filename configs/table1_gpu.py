@@ -8,8 +8,12 @@ The same six tasks and seven columns as configs/table1.py, with two changes that
   their config hash with algorithm1's, so `results/eval_algorithm1`'s trials can be adopted into
   a run on their engine (``--engine mujoco``; a cell's key names its engine, `evaluate.cell_key`).
 * "Ours-avg" is the same with the "avg" exploitation term (Eq. 10).
-* Every method, the baselines too, runs inside Algorithm 1's loop with the trap test on, as
-  the paper's comparison does; nothing is applied afterwards.
+* Every method but Greedy-one-step runs inside Algorithm 1's loop with the trap test on, as the
+  paper's comparison does; nothing is applied afterwards. Greedy-one-step's g_hat is its best
+  one-step reward, and from the start no 5 cm push touches a cube, so the test ended all 600 of its
+  trials at steps 0-12, where the paper reports 27 % sorted in 154 steps at 20 x 2
+  (results/eval_table1_gpu_cpu_v0/; `baselines.GreedyOneStep` says to keep it off). It runs with
+  the test off: the no-contact rule and the step cap end it.
 
 A batch of 256 trials is what one GPU plans fastest (benchmarks/README.md, "Warp on a GPU"). A
 cell has 100 trials, so ``--mix-tasks`` lets the three 20-cube tasks (2, 3 and 4 classes: one scene
@@ -34,8 +38,8 @@ from pushsort_jax.experiment import Experiment, Method
 from pushsort_jax.mcts import RootParallelMCTS
 
 (_OURS,) = (m for m in ALGORITHM1.methods if m.name == "Ours")
-_BASELINES = methods(("Greedy-one-step", "Greedy-rollout", "MCTS-no-rollout", "ILS-3", "ILS-6", "Ours-avg"),
-                     use_trap_test=True)
+_BASELINES = (methods(("Greedy-one-step",), use_trap_test=False)
+              + methods(("Greedy-rollout", "MCTS-no-rollout", "ILS-3", "ILS-6", "Ours-avg"), use_trap_test=True))
 
 
 def _eight_trees(method: Method) -> Method:
@@ -46,7 +50,8 @@ def _eight_trees(method: Method) -> Method:
 EXPERIMENT = Experiment(
     name="table1_gpu",
     description="Table I with Algorithm 1 as written: every method inside Algorithm 1's loop with IsTrapped's "
-                "improvement test on (nu 0.05); Ours and Ours-avg as 8 root-parallel trees of n_max 500 (the "
+                "improvement test on (nu 0.05), but Greedy-one-step (its one-step g_hat would end every trial at "
+                "once); Ours and Ours-avg as 8 root-parallel trees of n_max 500 (the "
                 "paper's 8 threads), K 8, d_max 3; 20 and 30 cubes, 2-4 classes; report on seeds from 100",
     tasks=table1.EXPERIMENT.tasks,
     methods=tuple(_eight_trees(m) if m.name == "Ours-avg" else m for m in _BASELINES) + (_OURS,),

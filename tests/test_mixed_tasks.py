@@ -133,13 +133,10 @@ def test_a_stopped_mixed_batch_continues_to_the_same_trials(mixed, tmp_path):
     assert strip(rest) == strip(together)
 
 
-def test_a_cells_own_trials_in_flight_continue_in_a_mixed_batch(mixed, tmp_path, capsys):
-    """A run without --mix-tasks stopped with 6 x 2's trials in flight; the mixed run takes them over
-    from that cell's checkpoint (a reward marked in the file shows up in the line), not from scratch."""
-    exp, _, together, alone = mixed
-    kw = dict(KW, tasks=SIX[:1])
-    assert evaluate.run(exp, str(tmp_path), time_budget=0, **kw) == []
-    cell = evaluate.inflight_path(str(tmp_path), SIX[0], "Ours")
+def _stopped_with_a_marked_checkpoint(exp, out, kw):
+    """Run ``kw``'s cell (6 x 2, Ours) for one segment; mark seed 0's g(x_0) in its checkpoint as 123."""
+    assert evaluate.run(exp, out, time_budget=0, **kw) == []
+    cell = evaluate.inflight_path(out, SIX[0], "Ours")
     meta, named = evaluate.inflight.read_inflight(cell)
     assert meta["lanes"] == [0, 1, None, None]
     with np.load(cell) as z:
@@ -148,6 +145,15 @@ def test_a_cells_own_trials_in_flight_continue_in_a_mixed_batch(mixed, tmp_path,
     files[leaf] = files[leaf].copy()
     files[leaf][0, 0] = 123.0  # seed 0's g(x_0), as the checkpoint holds it
     np.savez_compressed(cell, **files)
+    return cell
+
+
+def test_a_cells_own_trials_in_flight_continue_in_a_mixed_batch(mixed, tmp_path, capsys):
+    """A run without --mix-tasks stopped with 6 x 2's trials in flight; the mixed run takes them over
+    from that cell's checkpoint (a reward marked in the file shows up in the line), not from scratch."""
+    exp, _, together, alone = mixed
+    kw = dict(KW, tasks=SIX[:1])
+    cell = _stopped_with_a_marked_checkpoint(exp, str(tmp_path), kw)
     rows = evaluate.run(exp, str(tmp_path), mix_tasks=True, **KW)
     assert "its trials in flight continue in the batch of 6 objs, 2 classes + 6 objs, 3 classes" in capsys.readouterr().err
     assert not os.path.exists(cell) and len(rows) == 4
@@ -157,3 +163,36 @@ def test_a_cells_own_trials_in_flight_continue_in_a_mixed_batch(mixed, tmp_path,
     for key, r in by_key.items():
         assert r["steps"] == reference[key]["steps"]
         np.testing.assert_allclose(r["rewards"][1:], reference[key]["rewards"][1:], rtol=1e-5)
+
+
+def test_adopted_cells_bring_their_trials_in_flight(mixed, tmp_path):
+    """`evaluate.adopt` into a folder of another config (the same cell renamed, a method added) copies the
+    cell's checkpoint under the new names and hash: the run there continues the trials, it does not restart."""
+    import dataclasses
+
+    from pushsort_jax.experiment import Method
+
+    exp, _, _, alone = mixed
+    source = str(tmp_path / "source")
+    _stopped_with_a_marked_checkpoint(exp, source, dict(KW, tasks=SIX[:1]))
+    ours = next(m for m in exp.methods if m.name == "Ours")
+    sweep = dataclasses.replace(exp, name="sweep", methods=(Method("Ours, renamed", ours.planner),
+                                                            next(m for m in exp.methods if m.name != "Ours")))
+    here = str(tmp_path / "here")
+    assert evaluate.adopt(sweep, here, [source], engine="mujoco") == []  # no trial had ended
+    meta, _ = evaluate.inflight.read_inflight(evaluate.inflight_path(here, SIX[0], "Ours, renamed"))
+    assert (meta["task"], meta["method"], meta["config_hash"]) == (SIX[0], "Ours, renamed", sweep.digest("mujoco"))
+    # The source's wall-time record of the cell comes along, once however often the cell is adopted.
+    before = results.cell_wall_time(results.load_cell_runs(source, exp.digest("mujoco")), SIX[0], "Ours")
+    assert evaluate.adopt(sweep, here, [source], engine="mujoco") == []
+    runs = results.load_cell_runs(here, sweep.digest("mujoco"))
+    assert results.cell_wall_time(runs, SIX[0], "Ours, renamed") == before and before[0] > 0
+    assert all(r["adopted_from"]["out"] == source for r in runs)
+    rows = evaluate.run(sweep, here, **dict(KW, tasks=SIX[:1], methods=["Ours, renamed"]))
+    runs = results.load_cell_runs(here, sweep.digest("mujoco"))
+    assert results.cell_wall_time(runs, SIX[0], "Ours, renamed")[0] > before[0]  # this run's time added
+    assert [r["rewards"][0] for r in rows if r["seed"] == 0] == [123.0]
+    reference = {r["seed"]: r for r in alone if r["task"] == SIX[0]}
+    assert sorted(r["seed"] for r in rows) == [0, 1]
+    for r in rows:
+        assert r["steps"] == reference[r["seed"]]["steps"] and r["rewards"][1:] == reference[r["seed"]]["rewards"][1:]

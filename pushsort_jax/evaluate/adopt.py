@@ -10,6 +10,10 @@ this experiment's task and method and config hash, each marked with where it cam
 (``adopted_from``), so the summary, the trap study and `studies/_tools/paired.py` read one
 folder for the whole sweep.
 
+A cell's wall-time record comes along, and its trials in flight: its in-flight checkpoint (`inflight`, of a run of one process
+and of that cell alone) is copied under this folder's name for the cell, with this experiment's names
+and hash, so the same command here continues them where the source stopped (`_adopt_inflight`).
+
 A source folder is matched by the config it recorded (``OUT/experiment.json``), not by today's
 config file of that name (which may have gained methods since): the recorded config must give
 the recorded hash with today's code and policy files, or the folder is refused.
@@ -24,7 +28,7 @@ import types
 from pushsort_jax.errors import InputError
 from pushsort_jax.evaluate.lanes import select
 from pushsort_jax.evaluate.lock import OutDirLock
-from pushsort_jax.evaluate.results import _results_of, append_lines, prepare_out_dir
+from pushsort_jax.evaluate.results import _results_of, append_lines, load_cell_runs, prepare_out_dir
 from pushsort_jax.experiment import Experiment, _policy_file_hashes, recorded_digest, short_hash, to_jsonable
 
 
@@ -142,10 +146,64 @@ def adopt(exp: Experiment, out_dir: str, sources, *, trials: int | None = None, 
                         out=source, config=meta.get("name"), config_hash=meta.get("config_hash"),
                         task=src_task, method=src_method)))
         append_lines(os.path.join(out_dir, "results.jsonl"), lines)
+        _adopt_cell_runs(found, wanted, out_dir, digest)
+        for key, (task, method) in wanted.items():
+            for source, meta, keys in found:
+                if key in keys and _adopt_inflight(source, *keys[key], out_dir, task, method, digest):
+                    break
         return lines
     finally:
         if own_lock:
             lock.release()
+
+
+def _adopt_cell_runs(found, wanted: dict[str, tuple[str, str]], out_dir: str, digest: str) -> None:
+    """Copy the wall-time record (`results.CELL_RUNS_GLOB`) of the adopted cells, renamed, under ``digest``,
+    each line marked ``adopted_from``; a line already here (the same run, process, cell and time) is not copied
+    twice. So the summary's wall time counts the time the adopted trials took where they ran."""
+    have = {(r["run"], r["process"], r["task"], r["method"], r["wall_seconds"])
+            for r in load_cell_runs(out_dir, digest)}
+    lines = []
+    for source, meta, keys in found:
+        runs = load_cell_runs(source, meta.get("config_hash"))
+        for key, (task, method) in wanted.items():
+            if key not in keys:
+                continue
+            src_task, src_method = keys[key]
+            names = {keys[k][0]: t for k, (t, m) in wanted.items() if k in keys and m == method}  # batch_tasks
+            for r in runs:
+                if (r["task"], r["method"]) != (src_task, src_method):
+                    continue
+                line = dict(r, task=task, method=method, config_hash=digest, adopted_from=dict(
+                    out=source, config=meta.get("name"), config_hash=meta.get("config_hash")))
+                if "batch_tasks" in r:
+                    line["batch_tasks"] = [names.get(t, t) for t in r["batch_tasks"]]
+                mark = (r["run"], r["process"], task, method, r["wall_seconds"])
+                if mark not in have:
+                    have.add(mark)
+                    lines.append(line)
+    append_lines(os.path.join(out_dir, "cells.jsonl"), lines)
+
+
+def _adopt_inflight(source: str, src_task: str, src_method: str, out_dir: str, task: str, method: str,
+                    digest: str) -> bool:
+    """Copy the in-flight checkpoint of cell (``src_task``, ``src_method``) of ``source`` to cell (``task``,
+    ``method``) of ``out_dir``, renamed and under ``digest``, if the source has one and ``out_dir`` none;
+    whether it did. Lanes whose trials are on file here go idle when the run resumes (`lanes`)."""
+    import numpy as np
+
+    from pushsort_jax import files
+    from pushsort_jax.evaluate.inflight import inflight_path
+
+    src, dst = inflight_path(source, src_task, src_method), inflight_path(out_dir, task, method)
+    if not os.path.exists(src) or os.path.exists(dst):
+        return False
+    with np.load(src) as z:
+        arrays = {k: z[k] for k in z.files}
+    meta = json.loads(str(arrays["meta"]))
+    arrays["meta"] = np.asarray(json.dumps(dict(meta, task=task, method=method, config_hash=digest)))
+    files.write_npz(dst, compress=True, **arrays)
+    return True
 
 
 def adopted_sources(rows: list[dict]) -> dict[tuple[str, str], dict[tuple[str, str, str, int | None], int]]:
