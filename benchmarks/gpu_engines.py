@@ -28,7 +28,8 @@ with its objects moved by that much (on Warp's CPU backend some pushes' answers 
 10 mm). ``--warp-settings`` gives one warp row per `engines.warp.WarpSettings` (e.g.
 ``compact=false compact=true``); ``--physics`` one group of rows per `world.PhysicsConfig`
 (e.g. ``exact solver_iterations=50``; exact: the defaults), each against the C engine with
-the same physics.
+the same physics, or with ``--reference exact`` against the C engine with the defaults (the model
+that executes, when a cheaper one plans: `episode.PlannerConfig.planning_physics`).
 
 Prints a table; ``--json PATH`` writes
 ``{"device", "host_cpus", "rows": [{"engine", "objects", "batch", "env_steps_per_s",
@@ -144,6 +145,9 @@ def main():
     p.add_argument("--perturb", type=float, default=0.0, metavar="METRES",
                    help="move the objects of every tiled copy but the first by a normal offset of this deviation "
                         "(e.g. 1e-7): how far rounding-sized changes move each engine's answers (copy_spread_mm)")
+    p.add_argument("--reference", choices=("same", "exact"), default="same",
+                   help="the C engine's physics that every row's error is against: the row's own (same, default) or "
+                        "the defaults (exact: how far a cheaper model is from the one that executes)")
     p.add_argument("--json", default=None)
     args = p.parse_args()
     for name, value in (("--scenes", args.scenes), *(("--batch", b) for b in args.batch)):
@@ -181,7 +185,8 @@ def main():
     for (n, specs), (physics_name, physics_config) in itertools.product(runs, physics.items()):
         world = P.make_world(specs[0], physics_config)
         _, c_push = engines.resolve_engine("mujoco")
-        _, _, (ref_state, _) = run_engine(world, c_push, specs, args.scenes, 0)
+        ref_world = world if args.reference == "same" else P.make_world(specs[0], P.PhysicsConfig())
+        _, _, (ref_state, _) = run_engine(ref_world, c_push, specs, args.scenes, 0)
         reference = positions(ref_state)  # [scenes, 1 + N, 2]
         c_rate = {}
         for name, (kind, push_fn) in resolved.items():
@@ -197,7 +202,8 @@ def main():
                 if name == "mujoco":
                     c_rate[batch] = rate
                 base = c_rate.get(batch, c_rate[max(c_rate)] if c_rate else None)
-                row = dict(engine=name, objects=n, physics=physics_name, batch=batch, env_steps_per_s=rate,
+                row = dict(engine=name, objects=n, physics=physics_name, reference=args.reference, batch=batch,
+                           env_steps_per_s=rate,
                            pushes_per_s=batch / seconds,
                            seconds_per_call=seconds, compile_s=compile_s,
                            max_error_mm_vs_c=float(error.max()), p99_error_mm_vs_c=float(np.percentile(error, 99)),
