@@ -3,4 +3,4 @@ skipped, resting objects asleep, rollouts in a model of their own), judged by th
 the answer."""
 
 CONFIGS = ("planning_model", "planning_skip", "planning_checked", "planning_margin", "planning_sleep",
-           "planning_sleep_substeps", "planning_rollouts")
+           "planning_sleep_substeps", "planning_rollouts", "planning_warp_solver")
