@@ -10,8 +10,8 @@ The same six tasks and seven columns as configs/table1.py, with two changes that
 * "Ours-avg" is the same with the "avg" exploitation term (Eq. 10).
 * Every method but Greedy-one-step runs inside Algorithm 1's loop with the trap test on, as the
   paper's comparison does; nothing is applied afterwards. Greedy-one-step's g_hat is its best
-  one-step reward, and from the start no 5 cm push touches a cube, so the test ended all 600 of its
-  trials at steps 0-12, where the paper reports 27 % sorted in 154 steps at 20 x 2
+  one-step reward, rarely 5 % above g(x), so the test ended all 600 of its trials at steps 0-12
+  (median 0), where the paper reports 27 % sorted in 154 steps at 20 x 2
   (results/eval_table1_gpu_cpu_v0/; `baselines.GreedyOneStep` says to keep it off). It runs with
   the test off: the no-contact rule and the step cap end it.
 
