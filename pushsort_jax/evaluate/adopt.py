@@ -10,9 +10,10 @@ this experiment's task and method and config hash, each marked with where it cam
 (``adopted_from``), so the summary, the trap study and `studies/_tools/paired.py` read one
 folder for the whole sweep.
 
-A cell's wall-time record comes along, and its trials in flight: its in-flight checkpoint (`inflight`, of a run of one process
-and of that cell alone) is copied under this folder's name for the cell, with this experiment's names
-and hash, so the same command here continues them where the source stopped (`_adopt_inflight`).
+A cell's wall-time record comes along (`_adopt_cell_runs`), and its trials in flight: its in-flight
+checkpoint (`inflight`, of a run of one process and of that cell alone) is copied under this folder's
+name for the cell, with this experiment's names and hash, so the same command here continues them
+where the source stopped (`_adopt_inflight`).
 
 A source folder is matched by the config it recorded (``OUT/experiment.json``), not by today's
 config file of that name (which may have gained methods since): the recorded config must give

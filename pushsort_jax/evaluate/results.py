@@ -90,22 +90,14 @@ def cell_wall_time(runs: list[dict], task: str, method: str) -> tuple[float, int
 
     Lines are cumulative per (run, process): the last one counts. Processes of one run work in
     lock step: a run's wall time is its slowest process's, its trials the sum over processes."""
-    last: dict[tuple[str, int], dict] = {}
-    for r in runs:
-        if r["task"] == task and r["method"] == method:
-            last[(r["run"], r["process"])] = r
-    if not last:
-        return None
-    wall: dict[str, float] = {}
-    for (run, _), r in last.items():
-        wall[run] = max(wall.get(run, 0.0), r["wall_seconds"])
-    return sum(wall.values()), sum(r["trials_finished"] for r in last.values())
+    return total_wall_time(runs, [(task, method)])
 
 
 def total_wall_time(runs: list[dict], cells) -> tuple[float, int] | None:
     """``(wall seconds, trials finished)`` of the ``cells`` ((task, method) pairs) together, None if no
-    run recorded any: `cell_wall_time` summed, but a batch whose lanes several cells shared (`evaluate.run`'s
-    ``mix_tasks``; its lines name them in ``batch_tasks``) counted once, not once per cell."""
+    run recorded any. Lines are cumulative per (run, process, cell): the last one counts. A batch's wall
+    time in a run is its slowest process's, counted once however many cells shared its lanes
+    (`evaluate.run`'s ``mix_tasks``; their lines name them in ``batch_tasks``); trials add up."""
     cells = set(cells)
     last: dict[tuple, dict] = {}
     for r in runs:
