@@ -217,6 +217,22 @@ def validate_scene(spec: SceneSpec) -> None:
 # Random scenes reproducing the paper's experiments (Sec. VI).
 
 
+def scene_to_jsonable(spec: SceneSpec) -> dict:
+    """``spec`` as plain JSON types; `scene_from_jsonable` gives it back exactly (floats round-trip)."""
+    return dataclasses.asdict(spec)
+
+
+def scene_from_jsonable(data: dict) -> SceneSpec:
+    """The `SceneSpec` that `scene_to_jsonable` wrote (validated again, as every spec is)."""
+    pusher = data["pusher"]
+    return SceneSpec(
+        objects=tuple(ObjectSpec(o["shape"], int(o["class_id"]), tuple(o["pose"])) for o in data["objects"]),
+        pusher=PusherSpec(tuple(pusher["pose"]), tuple(pusher["half_extents"]), pusher["margin"]),
+        num_classes=int(data["num_classes"]),
+        obstacles=tuple(ObstacleSpec(tuple(o["center"]), tuple(o["half_extents"]), o["yaw"]) for o in data["obstacles"]),
+        workspace=tuple(data["workspace"]), eps=data["eps"])
+
+
 @dataclasses.dataclass(frozen=True)
 class SceneDistribution:
     """A distribution over random, densely packed, valid, unsorted scenes.

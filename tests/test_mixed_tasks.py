@@ -196,3 +196,24 @@ def test_adopted_cells_bring_their_trials_in_flight(mixed, tmp_path):
     assert sorted(r["seed"] for r in rows) == [0, 1]
     for r in rows:
         assert r["steps"] == reference[r["seed"]]["steps"] and r["rewards"][1:] == reference[r["seed"]]["rewards"][1:]
+
+
+def test_a_results_folder_draws_each_scene_once(config, tmp_path, monkeypatch, capsys):
+    """`_TaskScenes.build` with a cache folder: the scenes drawn are kept (exactly), a later build reads
+    them and draws only the seeds it lacks; an unreadable file is said and drawn again."""
+    from pushsort_jax.evaluate import trials
+
+    _, exp = config
+    task = exp.tasks[1]
+    first = _TaskScenes.build(task, [0, 1], exp.task_physics(task), cache_dir=str(tmp_path))
+    path = trials.scene_cache_path(str(tmp_path), task.scene)
+    drawn = []
+    real = trials.sample_scene
+    monkeypatch.setattr(trials, "sample_scene", lambda dist, seed: drawn.append(seed) or real(dist, seed=seed))
+    again = _TaskScenes.build(task, [0, 1, 2], exp.task_physics(task), cache_dir=str(tmp_path))
+    assert drawn == [2] and again.specs[0] == first.specs[0] and again.specs[1] == first.specs[1]
+    assert sorted(json.load(open(path))["scenes"]) == ["0", "1", "2"]
+    assert again.specs[2] == real(task.scene, seed=2)
+    open(path, "w").write("{not json")
+    assert _TaskScenes.build(task, [0], exp.task_physics(task), cache_dir=str(tmp_path)).specs[0] == first.specs[0]
+    assert "its scenes are drawn again" in capsys.readouterr().err and drawn == [2, 0]

@@ -275,7 +275,7 @@ def _run_cells(exp: Experiment, todo, cell_run: _CellRun, pushes, out_dir: str, 
         if task.name not in scenes:  # once per task, for the seeds any of its methods still needs
             needed = sorted({s for m in exp.methods for s in todo[(task.name, m.name)]})
             try:
-                scenes[task.name] = _TaskScenes.build(task, needed, exp.task_physics(task))
+                scenes[task.name] = _TaskScenes.build(task, needed, exp.task_physics(task), cache_dir=out_dir)
             except ValueError as err:  # a scene the task's distribution cannot draw: the config's fault
                 raise InputError(str(err)) from None
         return scenes[task.name]

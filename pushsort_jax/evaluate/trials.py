@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import os
+import sys
 
 import jax
 import numpy as np
@@ -11,11 +14,12 @@ from jax.sharding import PartitionSpec
 
 from pushsort_jax import engines as engines_lib
 from pushsort_jax import episode as episode_lib
+from pushsort_jax import files
 from pushsort_jax import world as world_lib
 from pushsort_jax.evaluate.programs import TRIAL_AXIS, _global, _program, trial_mesh
-from pushsort_jax.experiment import Method, Task
+from pushsort_jax.experiment import Method, Task, short_hash, to_jsonable
 from pushsort_jax.pytree import pad_batch, stack
-from pushsort_jax.scene import sample_scene
+from pushsort_jax.scene import sample_scene, scene_from_jsonable, scene_to_jsonable
 
 
 def friction_scale(seed: int, num_objects: int, noise: float) -> np.ndarray:
@@ -38,13 +42,26 @@ class _TaskScenes:
     specs: dict[int, object]
 
     @classmethod
-    def build(cls, task: Task, seeds, physics) -> "_TaskScenes":
+    def build(cls, task: Task, seeds, physics, cache_dir: str | None = None) -> "_TaskScenes":
+        """The scenes of ``seeds``, drawn by `sample_scene`, or read from ``cache_dir``'s file of the task's
+        distribution (`scene_cache_path`), which gets the newly drawn ones: a run that stops and starts
+        again, here or on another machine, draws each of its folder's scenes once (a 30-cube scene takes
+        0.6 s of one core). Process 0 writes the file."""
+        cached = {} if cache_dir is None else _read_scene_cache(scene_cache_path(cache_dir, task.scene))
         specs = {}
         for seed in seeds:
+            if seed in cached:
+                specs[seed] = cached[seed]
+                continue
             try:
                 specs[seed] = sample_scene(task.scene, seed=seed)
             except ValueError as err:
                 raise ValueError(f"task {task.name!r}, seed {seed}: {err}") from None
+        if cache_dir is not None and set(specs) - set(cached) and jax.process_index() == 0:
+            data = dict(distribution=to_jsonable(task.scene),
+                        scenes={str(s): scene_to_jsonable(spec) for s, spec in sorted({**cached, **specs}.items())})
+            with files.atomic_open(scene_cache_path(cache_dir, task.scene)) as f:
+                json.dump(data, f, separators=(",", ":"))
         first = next(iter(specs.values()))
         world = world_lib.cached_world(world_lib.Layout.of(first), physics)
         for seed, spec in specs.items():
@@ -56,6 +73,24 @@ class _TaskScenes:
     def batch_arrays(self, seeds: list[int], friction_noise: float = 0.0):
         """Host arrays of a batch of this task's ``seeds``: (arrays, states, key data, execute arrays)."""
         return lane_arrays([(self.specs[s], s, friction_noise) for s in seeds])
+
+
+def scene_cache_path(out_dir: str, distribution) -> str:
+    """Where a results folder keeps the scenes it drew from ``distribution`` (a `SceneDistribution`)."""
+    return os.path.join(out_dir, f"scenes-{short_hash(to_jsonable(distribution))}.json")
+
+
+def _read_scene_cache(path: str) -> dict[int, object]:
+    """``{seed: SceneSpec}`` of a scene file (`_TaskScenes.build`); empty if there is none or it is unreadable."""
+    if not os.path.exists(path):
+        return {}
+    try:
+        with open(path) as f:
+            data = json.load(f)
+        return {int(s): scene_from_jsonable(spec) for s, spec in data["scenes"].items()}
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        print(f"ignoring {path}: unreadable ({err}); its scenes are drawn again", file=sys.stderr)
+        return {}
 
 
 def lane_arrays(lanes: list[tuple]) -> tuple:
