@@ -34,6 +34,8 @@ or time-budgeted run resumes: trials on file are skipped, trials in flight conti
 their last segment, a torn last line is cut off, and nothing is written twice. One run writes
 to a folder at a time: it holds ``OUT/eval.lock`` (`lock.OutDirLock`, a flock that goes with
 the process), and a second run there is refused (`errors.OutDirLocked`) before it writes anything.
+The scenes a run draws (`scene.sample_scene`, 0.3-0.6 s of one core each) are kept in
+``OUT/scenes-<distribution hash>.json`` and read by every later run on the folder.
 ``OUT/experiment.json`` pins the config hash; a directory holding another config's results
 is refused before any work starts. `summarize` merges every process's lines. A cell equal to a
 cell of another folder (`adopt.cell_key`: the same task, method, physics, engine and policy file)
