@@ -60,8 +60,9 @@ def test_a_methods_tasks_of_one_layout_form_one_batch(config):
     todo = {(t.name, m.name): [0, 1] for t, m in exp.cells()}
     built = {}
 
-    def scenes(task):
-        return built.setdefault(task.name, _TaskScenes.build(task, [0, 1], exp.task_physics(task)))
+    def scenes(task):  # as `lanes._run_cells` asks, from the task's scenes
+        world = built.setdefault(task.name, _TaskScenes.build(task, [0, 1], exp.task_physics(task))).world
+        return world.layout, world.physics
 
     names = lambda batches: [(m.name, [t.name for t in tasks]) for m, tasks in batches]  # noqa: E731
     assert names(lanes._batches(exp, todo, scenes, mix_tasks=True)) == [

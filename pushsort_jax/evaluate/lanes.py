@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import itertools
 import os
 import signal
@@ -18,6 +19,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from pushsort_jax import engines as engines_lib
 from pushsort_jax import episode as episode_lib
 from pushsort_jax import files
+from pushsort_jax import world as world_lib
 from pushsort_jax.errors import InputError
 from pushsort_jax.evaluate.inflight import _load_inflight, _save_inflight, inflight_path, read_lanes
 from pushsort_jax.evaluate.lock import OutDirLock
@@ -27,6 +29,7 @@ from pushsort_jax.evaluate.progress import _Progress
 from pushsort_jax.evaluate.results import _repair_tail, append_lines, prepare_out_dir
 from pushsort_jax.evaluate.trials import _TaskScenes, lane_arrays, method_config
 from pushsort_jax.experiment import Experiment, Method, Task
+from pushsort_jax.scene import sample_scene
 
 
 def select(exp: Experiment, tasks=None, methods=None) -> Experiment:
@@ -61,8 +64,6 @@ def check_memory(exp: Experiment, lanes: int, device=None) -> None:
     of ``device`` (`mcts.MCTSConfig.check_memory`; root-parallel: every tree); a ValueError naming ``batch_size`` and the
     cell otherwise, before anything is allocated or compiled."""
     from pushsort_jax import mcts as mcts_lib
-    from pushsort_jax import world as world_lib
-    from pushsort_jax.scene import sample_scene
 
     for task in exp.tasks:
         state = None
@@ -244,23 +245,22 @@ def _run_locked(exp: Experiment, out_dir: str, existing: list[dict], *, digest, 
     return cell_run.written
 
 
-def _batches(exp: Experiment, todo, task_scenes, mix_tasks: bool):
+def _batches(exp: Experiment, todo, world_of, mix_tasks: bool):
     """``(method, tasks)`` of each batch to run, in table order: every cell with trials left on its own, or
-    (``mix_tasks``) with the later cells of its method whose scenes have its layout and physics (one
-    `world.World`) and its eps. ``task_scenes(task)`` builds a task's scenes (once, when first asked)."""
+    (``mix_tasks``) with the later cells of its method whose scenes have its layout and physics and its eps.
+    ``world_of(task)``: ``(layout, physics)`` of the task's scenes (`world.World`'s)."""
     placed = set()
     for task, method in exp.cells():
         if (task.name, method.name) in placed or not todo[(task.name, method.name)]:
             continue
         tasks = [task]
         if mix_tasks:
-            world = task_scenes(task).world
+            world = world_of(task)
             for other in exp.tasks:
                 if (other.name != task.name and todo[(other.name, method.name)]
-                        and (other.name, method.name) not in placed and other.scene.eps == task.scene.eps):
-                    there = task_scenes(other).world
-                    if (there.layout, there.physics) == (world.layout, world.physics):
-                        tasks.append(other)
+                        and (other.name, method.name) not in placed and other.scene.eps == task.scene.eps
+                        and world_of(other) == world):
+                    tasks.append(other)
         placed.update((t.name, method.name) for t in tasks)
         yield method, tuple(tasks)
 
@@ -280,7 +280,15 @@ def _run_cells(exp: Experiment, todo, cell_run: _CellRun, pushes, out_dir: str, 
                 raise InputError(str(err)) from None
         return scenes[task.name]
 
-    for method, tasks in _batches(exp, todo, task_scenes, mix_tasks):
+    @functools.cache
+    def world_of(task: Task):  # one scene of the task, not all of them: the batches are formed before any runs
+        seed = min(s for m in exp.methods for s in todo[(task.name, m.name)])
+        try:
+            return world_lib.Layout.of(sample_scene(task.scene, seed=seed)), exp.task_physics(task)
+        except ValueError as err:
+            raise InputError(f"task {task.name!r}, seed {seed}: {err}") from None
+
+    for method, tasks in _batches(exp, todo, world_of, mix_tasks):
         if cell_run.stop_reason(deadline=False):  # signalled while the last batch ended: start no other
             print("stopped by a signal before the next cell; the same command continues", file=sys.stderr, flush=True)
             return
