@@ -20,24 +20,22 @@ from pushsort_jax.evaluate import lanes, results
 from pushsort_jax.evaluate.trials import _TaskScenes
 
 CONFIG = textwrap.dedent('''
-    from pushsort_jax import baselines, episode, mcts
-    from pushsort_jax.experiment import Experiment, Method, Task
+    import dataclasses
+
+    from pushsort_jax.configs.smoke import EXPERIMENT as SMOKE
+    from pushsort_jax.experiment import Method, Task
     from pushsort_jax.scene import SceneDistribution
 
-    EXPERIMENT = Experiment(
-        name="mixed",
+    # The smoke config's two planners, 4 actions, trap test off (no trial ends before its step cap by it).
+    EXPERIMENT = dataclasses.replace(
+        SMOKE, name="mixed",
         description="two tasks of one layout (6 cubes, 2 and 3 classes) and one of another (8 cubes)",
         tasks=(Task("6 objs, 2 classes", SceneDistribution(num_objects=6, num_classes=2)),
                Task("6 objs, 3 classes", SceneDistribution(num_objects=6, num_classes=3)),
                Task("8 objs, 2 classes", SceneDistribution(num_objects=8, num_classes=2))),
-        methods=(Method("Ours", episode.PlannerConfig(
-                     planner=mcts.MCTSConfig(max_iterations=16, num_leaves=8, rollout_depth=2), max_steps=4,
-                     use_trap_test=False)),
-                 Method("Greedy-one-step", episode.PlannerConfig(planner=baselines.GreedyOneStep(), max_steps=4,
-                                                                 use_trap_test=False))),
-        trials=2,
-        batch_size=4,
-    )
+        methods=tuple(Method(m.name, dataclasses.replace(m.planner, max_steps=4, use_trap_test=False))
+                      for m in SMOKE.methods),
+        trials=2, batch_size=4)
 ''')
 SIX = ["6 objs, 2 classes", "6 objs, 3 classes"]
 KW = dict(engine="mujoco", batch_size=4, segment_actions=2, tasks=SIX, methods=["Ours"], progress=False)

@@ -271,22 +271,24 @@ def _run_cells(exp: Experiment, todo, cell_run: _CellRun, pushes, out_dir: str, 
     plan_push, execute_push = pushes
     scenes: dict[str, _TaskScenes] = {}
 
+    def needed(task: Task) -> list[int]:  # the seeds any of the task's methods still needs
+        return sorted({s for m in exp.methods for s in todo[(task.name, m.name)]})
+
+    def build(task: Task, seeds) -> _TaskScenes:  # kept in the folder's scene file (`_TaskScenes.build`)
+        try:
+            return _TaskScenes.build(task, seeds, exp.task_physics(task), cache_dir=out_dir)
+        except ValueError as err:  # a scene the task's distribution cannot draw: the config's fault
+            raise InputError(str(err)) from None
+
     def task_scenes(task: Task) -> _TaskScenes:
-        if task.name not in scenes:  # once per task, for the seeds any of its methods still needs
-            needed = sorted({s for m in exp.methods for s in todo[(task.name, m.name)]})
-            try:
-                scenes[task.name] = _TaskScenes.build(task, needed, exp.task_physics(task), cache_dir=out_dir)
-            except ValueError as err:  # a scene the task's distribution cannot draw: the config's fault
-                raise InputError(str(err)) from None
+        if task.name not in scenes:  # once per task
+            scenes[task.name] = build(task, needed(task))
         return scenes[task.name]
 
     @functools.cache
     def world_of(task: Task):  # one scene of the task, not all of them: the batches are formed before any runs
-        seed = min(s for m in exp.methods for s in todo[(task.name, m.name)])
-        try:
-            return world_lib.Layout.of(sample_scene(task.scene, seed=seed)), exp.task_physics(task)
-        except ValueError as err:
-            raise InputError(f"task {task.name!r}, seed {seed}: {err}") from None
+        world = build(task, needed(task)[:1]).world
+        return world.layout, world.physics
 
     for method, tasks in _batches(exp, todo, world_of, mix_tasks):
         if cell_run.stop_reason(deadline=False):  # signalled while the last batch ended: start no other
@@ -309,6 +311,17 @@ def _run_cells(exp: Experiment, todo, cell_run: _CellRun, pushes, out_dir: str, 
 def _batch_name(tasks) -> str:
     """The task field of a batch's checkpoint: its task's name, or its tasks' names joined by " + "."""
     return " + ".join(t.name for t in tasks)
+
+
+def _lane_fields(lanes, held, clock, *, several: bool) -> dict:
+    """A batch's lanes as its checkpoint keeps them: the seed each lane runs (``lanes``, None: idle), the
+    seed whose scene it holds (``array_seeds``), its ``clock``, and with ``several`` tasks the task of
+    each lane's scene (``lane_tasks``; a lane runs the task of the scene it holds)."""
+    fields = dict(lanes=[None if item is None else item[1] for item in lanes], array_seeds=[s for _, s in held],
+                  clock=np.asarray(clock).tolist())
+    if several:
+        fields["lane_tasks"] = [t for t, _ in held]
+    return fields
 
 
 def _interleaved(remaining: dict[str, list[int]]) -> list[tuple[str, int]]:
@@ -450,11 +463,7 @@ class _CellRun:
                 self.bar.update(label, len(finished), len(lines), sum(r["success"] for r in lines))
             if not queue and all(item is None for item in lanes):
                 continue  # the batch is done: the loop's top removes the in-flight file, nothing to save
-            saved = dict(meta, lanes=[None if item is None else item[1] for item in lanes],
-                         array_seeds=[seed for _, seed in held], clock=clock.tolist())
-            if len(tasks) > 1:
-                saved["lane_tasks"] = [task for task, _ in held]  # a lane runs the task of the scene it holds
-            _save_inflight(path, saved, index, host)
+            _save_inflight(path, dict(meta, **_lane_fields(lanes, held, clock, several=len(tasks) > 1)), index, host)
             for cell_path in adopted:  # their trials are in this batch's checkpoint now
                 os.remove(cell_path)
             adopted = []
@@ -500,9 +509,7 @@ class _CellRun:
                 leaf[position[lane]] = x
         sharding = NamedSharding(mesh, PartitionSpec(TRIAL_AXIS))
         carry = jax.tree.unflatten(treedef, [_from_local(index, x, batch, sharding) for x in leaves])
-        saved = dict(lanes=[None if item is None else item[1] for item in lanes], array_seeds=[s for _, s in held],
-                     lane_tasks=[t for t, _ in held], clock=clock.tolist())
-        return (carry, saved), paths
+        return (carry, _lane_fields(lanes, held, clock, several=True)), paths
 
     def _write(self, by_name, method, index, host: episode_lib.EpisodeState, finished: dict[int, tuple[str, int]],
                clock, compile_seconds) -> list[dict]:
