@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 from typing import Sequence
 
 import numpy as np
@@ -352,6 +353,47 @@ def sample_scene(dist: SceneDistribution, seed: int, max_tries: int = 50) -> Sce
         f"packing: could not place {dist.num_objects} objects and {dist.num_obstacles} obstacles "
         f"at packing {dist.packing} in {max_tries} tries; lower packing or num_obstacles"
     )
+
+
+def sample_scenes(dist: SceneDistribution, seeds: Sequence[int], workers: int | None = None) -> list[SceneSpec]:
+    """`sample_scene` for each of ``seeds``, in that order, drawn in ``workers`` processes.
+
+    ``workers``: 0 draws them here, -1 in one process per CPU, ``None`` (default) in one per CPU
+    where there are more than 2 CPUs and 16 seeds or more, else here. A 20-cube scene takes
+    0.3 s of one core and a 30-cube scene 0.6 s, so on a 16-core GPU host a batch of 300 scenes
+    is drawn in seconds rather than minutes. The scenes are the same either way. A seed that
+    cannot be drawn raises ValueError naming it.
+    """
+    seeds = [int(s) for s in seeds]
+    cpus = os.cpu_count() or 1
+    if workers is None:
+        workers = -1 if cpus > 2 and len(seeds) >= 16 else 0
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < -1:
+        raise ValueError(f"workers: must be -1, 0 or a number of processes, got {workers!r}")
+    workers = cpus if workers == -1 else workers
+    if workers == 0 or len(seeds) < 2:
+        return [_sample_one((dist, s)) for s in seeds]
+    import concurrent.futures
+    import multiprocessing
+
+    # spawn, not fork: the caller may hold JAX's threads or a GPU; the workers stay on the CPU.
+    with concurrent.futures.ProcessPoolExecutor(min(workers, len(seeds)), mp_context=multiprocessing.get_context("spawn"),
+                                                initializer=_cpu_only) as pool:
+        return list(pool.map(_sample_one, [(dist, s) for s in seeds]))
+
+
+def _sample_one(args) -> SceneSpec:
+    dist, seed = args
+    try:
+        return sample_scene(dist, seed=seed)
+    except ValueError as err:
+        raise ValueError(f"seed {seed}: {err}") from None
+
+
+def _cpu_only():
+    import jax
+
+    jax.config.update("jax_platforms", "cpu")
 
 
 @functools.lru_cache(maxsize=None)

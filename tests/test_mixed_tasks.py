@@ -18,6 +18,7 @@ import pytest
 from pushsort_jax import cli, evaluate, experiment
 from pushsort_jax.evaluate import lanes, results
 from pushsort_jax.evaluate.trials import _TaskScenes
+from pushsort_jax.scene import sample_scene
 
 CONFIG = textwrap.dedent('''
     import dataclasses
@@ -207,12 +208,12 @@ def test_a_results_folder_draws_each_scene_once(config, tmp_path, monkeypatch, c
     first = _TaskScenes.build(task, [0, 1], exp.task_physics(task), cache_dir=str(tmp_path))
     path = trials.scene_cache_path(str(tmp_path), task.scene)
     drawn = []
-    real = trials.sample_scene
-    monkeypatch.setattr(trials, "sample_scene", lambda dist, seed: drawn.append(seed) or real(dist, seed=seed))
+    real = trials.sample_scenes
+    monkeypatch.setattr(trials, "sample_scenes", lambda dist, seeds: drawn.extend(seeds) or real(dist, seeds))
     again = _TaskScenes.build(task, [0, 1, 2], exp.task_physics(task), cache_dir=str(tmp_path))
     assert drawn == [2] and again.specs[0] == first.specs[0] and again.specs[1] == first.specs[1]
     assert sorted(json.load(open(path))["scenes"]) == ["0", "1", "2"]
-    assert again.specs[2] == real(task.scene, seed=2)
+    assert again.specs[2] == sample_scene(task.scene, seed=2)
     open(path, "w").write("{not json")
     assert _TaskScenes.build(task, [0], exp.task_physics(task), cache_dir=str(tmp_path)).specs[0] == first.specs[0]
     assert "its scenes are drawn again" in capsys.readouterr().err and drawn == [2, 0]

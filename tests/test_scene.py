@@ -116,3 +116,18 @@ def test_a_density_that_cannot_be_placed_fails_clearly():
     dist = S.SceneDistribution(num_objects=40, num_classes=2, u_share=1.0, packing=0.6, workspace=(0.25, 0.25))
     with pytest.raises(ValueError, match="^packing"):
         S.sample_scene(dist, seed=0)
+
+
+def test_scenes_drawn_in_processes_are_the_ones_drawn_here():
+    """`sample_scenes` in 2 spawned processes gives `sample_scene`'s scenes, in the seeds' order; a seed
+    that cannot be drawn is named; a bad worker count is named."""
+    dist = S.SceneDistribution(num_objects=8, num_classes=3, num_obstacles=1)
+    seeds = [5, 3, 9]
+    here = [S.sample_scene(dist, seed=s) for s in seeds]
+    assert S.sample_scenes(dist, seeds, workers=2) == here
+    assert S.sample_scenes(dist, seeds, workers=0) == here
+    crowded = S.SceneDistribution(num_objects=40, num_classes=2, u_share=1.0, packing=0.6, workspace=(0.25, 0.25))
+    with pytest.raises(ValueError, match="^seed 4: packing"):
+        S.sample_scenes(crowded, [4, 6], workers=0)
+    with pytest.raises(ValueError, match="^workers"):
+        S.sample_scenes(dist, seeds, workers=-2)

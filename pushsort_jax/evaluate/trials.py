@@ -19,7 +19,7 @@ from pushsort_jax import world as world_lib
 from pushsort_jax.evaluate.programs import TRIAL_AXIS, _global, _program, trial_mesh
 from pushsort_jax.experiment import Method, Task, short_hash, to_jsonable
 from pushsort_jax.pytree import pad_batch, stack
-from pushsort_jax.scene import sample_scene, scene_from_jsonable, scene_to_jsonable
+from pushsort_jax.scene import sample_scenes, scene_from_jsonable, scene_to_jsonable
 
 
 def friction_scale(seed: int, num_objects: int, noise: float) -> np.ndarray:
@@ -46,17 +46,14 @@ class _TaskScenes:
         """The scenes of ``seeds``, drawn by `sample_scene`, or read from ``cache_dir``'s file of the task's
         distribution (`scene_cache_path`), which gets the newly drawn ones: a run that stops and starts
         again, here or on another machine, draws each of its folder's scenes once (a 30-cube scene takes
-        0.6 s of one core). Process 0 writes the file."""
+        0.6 s of one core; `sample_scenes` draws many in one process per core). Process 0 writes the file."""
         cached = {} if cache_dir is None else _read_scene_cache(scene_cache_path(cache_dir, task.scene))
-        specs = {}
-        for seed in seeds:
-            if seed in cached:
-                specs[seed] = cached[seed]
-                continue
-            try:
-                specs[seed] = sample_scene(task.scene, seed=seed)
-            except ValueError as err:
-                raise ValueError(f"task {task.name!r}, seed {seed}: {err}") from None
+        missing = [seed for seed in seeds if seed not in cached]
+        try:  # in processes on a host of many cores (`sample_scenes`): 300 scenes in seconds
+            drawn = dict(zip(missing, sample_scenes(task.scene, missing)))
+        except ValueError as err:
+            raise ValueError(f"task {task.name!r}, {err}") from None
+        specs = {seed: cached[seed] if seed in cached else drawn[seed] for seed in seeds}
         if cache_dir is not None and set(specs) - set(cached) and jax.process_index() == 0:
             data = dict(distribution=to_jsonable(task.scene),
                         scenes={str(s): scene_to_jsonable(spec) for s, spec in sorted({**cached, **specs}.items())})

@@ -68,27 +68,6 @@ def _scene_distribution(config: CollectConfig, num_objects: int) -> scene_lib.Sc
                                        num_obstacles=config.num_obstacles)
 
 
-def _cpu_only():
-    jax.config.update("jax_platforms", "cpu")
-
-
-def _sample(args):
-    dist, seed = args
-    return scene_lib.sample_scene(dist, seed=seed)
-
-
-def _sample_scenes(dist: scene_lib.SceneDistribution, seeds: Sequence[int], workers: int) -> list:
-    if workers == 0 or len(seeds) < 2:
-        return [scene_lib.sample_scene(dist, seed=s) for s in seeds]
-    import concurrent.futures
-    import multiprocessing
-
-    workers = os.cpu_count() if workers < 0 else workers
-    with concurrent.futures.ProcessPoolExecutor(min(workers, len(seeds)), mp_context=multiprocessing.get_context("spawn"),
-                                                initializer=_cpu_only) as pool:
-        return list(pool.map(_sample, [(dist, s) for s in seeds]))
-
-
 def shard_seeds(directory: str, num_objects: int) -> set[int]:
     """Scene seeds that the shards of ``directory`` hold for ``num_objects`` cubes."""
     seeds: set[int] = set()
@@ -206,7 +185,7 @@ def _collect_cube_count(config: CollectConfig, out: str, num_objects: int, plann
         # A lane whose trial a shard already holds (a run killed between the two writes) is idle.
         lane_seeds = np.where(np.isin(saved_seeds, list(done)) | ~np.isin(saved_seeds, queue), -1, saved_seeds)
         busy = np.nonzero(lane_seeds >= 0)[0]
-        for lane, spec in zip(busy, _sample_scenes(dist, lane_seeds[busy].tolist(), config.scene_workers)):
+        for lane, spec in zip(busy, scene_lib.sample_scenes(dist, lane_seeds[busy].tolist(), config.scene_workers)):
             lane_specs[lane] = spec
         arrays = lane_inputs(lane_specs, np.maximum(lane_seeds, 0))[0]
         queue = [s for s in queue if s not in set(lane_seeds.tolist())]
@@ -216,7 +195,7 @@ def _collect_cube_count(config: CollectConfig, out: str, num_objects: int, plann
         idle = np.nonzero(lane_seeds < 0)[0][:len(queue)]
         if len(idle):
             seeds, queue = queue[:len(idle)], queue[len(idle):]
-            for lane, spec in zip(idle, _sample_scenes(dist, seeds, config.scene_workers)):
+            for lane, spec in zip(idle, scene_lib.sample_scenes(dist, seeds, config.scene_workers)):
                 lane_specs[lane] = spec
             lane_seeds[idle] = seeds
             fresh = lane_inputs(lane_specs, np.maximum(lane_seeds, 0))
