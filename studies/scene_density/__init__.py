@@ -1,3 +1,3 @@
-"""How dense Table I's scenes are, and what the density does to the baselines; README.md gives the answer."""
+"""Why Table I's Greedy-one-step sorts few scenes: their density, and the no-contact rule; README.md gives the answer."""
 
-CONFIGS = ("study_density",)
+CONFIGS = ("study_density", "study_no_contact")
