@@ -42,6 +42,16 @@ class FailureReason(enum.IntEnum):
             return f"invalid_state: {self.name.lower()}"
         return self.name.lower()
 
+    @classmethod
+    def from_label(cls, label: str) -> "FailureReason":
+        """The reason a results line's ``failure_reason`` names (`label`'s inverse)."""
+        name = label.removeprefix("invalid_state: ")
+        try:
+            return cls[name.upper()]
+        except KeyError:
+            raise ValueError(f"failure_reason: unknown {label!r}; known: "
+                             f"{', '.join(r.label for r in cls)}") from None
+
     @property
     def invalid_state(self) -> bool:
         """Whether the episode ended on an invalid executed push (any cause but divergence)."""

@@ -381,7 +381,8 @@ def test_substep_cost_labels_each_model_per_thread_count():
 
 def test_paired_cells_trap_hazard_counts_searches_up_to_the_trap():
     """Hand-counted: a sorted trial of 3 searches, a trial the test stops at its 2nd search (cut
-    from a trap-off line of 4), and a no-contact failure of 5: 1 stop in 3 + 2 + 5 searches."""
+    from a trap-off line of 4), a no-contact failure of 5 and an invalid executed push after 2 (its
+    cause in the label): 1 stop in 3 + 2 + 5 + 2 searches."""
     from pushsort_jax.evaluate.trap import with_trap_test
 
     def line(seed, success, reason, improvements):
@@ -390,11 +391,11 @@ def test_paired_cells_trap_hazard_counts_searches_up_to_the_trap():
                     rewards=[-10.0 + k for k in range(n + 1)], final_reward=-10.0 + n)
 
     lines = [line(0, True, "none", [0.3, 0.2, 0.1]), line(1, True, "none", [0.3, 0.01, 0.4, 0.2]),
-             line(2, False, "no_contact", [0.2] * 5)]
+             line(2, False, "no_contact", [0.2] * 5), line(3, False, "invalid_state: left_workspace", [0.3, 0.2])]
     cell = {r["seed"]: with_trap_test(r, 0.05) for r in lines}
     assert cell[1]["failure_reason"] == "no_improvement" and cell[1]["steps"] == 1
     hazard = paired_cells.trap_hazard(cell, 0.05)
-    assert hazard == dict(trapped=1, searches=10, per_search=0.1)
+    assert hazard == dict(trapped=1, searches=12, per_search=1 / 12)
     assert paired_cells.trap_hazard(cell, None) is None  # no nu: no hazard
     assert paired_cells.trap_hazard({0: {k: v for k, v in lines[0].items() if k != "improvements"}}, 0.05) is None
 

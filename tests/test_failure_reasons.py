@@ -58,6 +58,9 @@ def test_labels_name_the_cause_and_keep_the_old_ones():
     invalid = {r for r in R if r.invalid_state}
     assert invalid == {R.INVALID_STATE, R.PENETRATION, R.LEFT_WORKSPACE, R.BUFFER_OVERFLOW, R.PATH_BLOCKED}
     assert len({r.label for r in R}) == len(R)
+    assert all(R.from_label(r.label) is r for r in R)  # what a results line says reads back
+    with pytest.raises(ValueError, match="^failure_reason: unknown 'invalid_state: gone'"):
+        R.from_label("invalid_state: gone")
 
 
 @pytest.fixture(scope="module")

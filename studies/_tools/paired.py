@@ -82,7 +82,7 @@ def trap_hazard(cell: dict[int, dict], nu: float | None) -> dict | None:
     ``nu`` or where a line has no ``improvements``. Cells must already be cut at ``nu`` (`load_cell`)."""
     if nu is None or not cell or any("improvements" not in r for r in cell.values()):
         return None
-    reasons = [FailureReason[r["failure_reason"].upper()] for r in cell.values()]
+    reasons = [FailureReason.from_label(r["failure_reason"]) for r in cell.values()]
     trapped = sum(reason == FailureReason.NO_IMPROVEMENT for reason in reasons)
     searches = sum(reason.searches(r["steps"]) for reason, r in zip(reasons, cell.values()))
     return dict(trapped=trapped, searches=searches, per_search=trapped / searches if searches else None)
