@@ -217,3 +217,42 @@ def test_a_results_folder_draws_each_scene_once(config, tmp_path, monkeypatch, c
     open(path, "w").write("{not json")
     assert _TaskScenes.build(task, [0], exp.task_physics(task), cache_dir=str(tmp_path)).specs[0] == first.specs[0]
     assert "its scenes are drawn again" in capsys.readouterr().err and drawn == [2, 0]
+
+
+def test_a_trial_replays_from_its_line(mixed, config, tmp_path, capsys):
+    """studies/_tools/replay.py: a mixed batch's trials replayed from their lines' actions on the C engine
+    give the lines' g(x) after every action and their end states (the exact check passes), a picture and
+    `failures.py`'s trajectories.npz; a line whose action was changed parts from its replay, and says
+    where; a line without actions is refused by name."""
+    from pushsort_jax.studies._tools import failures, replay
+
+    path, _ = config
+    _, out, together, _ = mixed
+    task = SIX[1]
+    args = [out, "--config", path, "--task", task, "--method", "Ours", "--seeds", "0", "1"]
+    assert replay.main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert "replay = the eval trial" in capsys.readouterr().out
+    data, meta, _, kept_task, _ = failures.load_kept(str(tmp_path / "a"))
+    assert kept_task.name == task and meta["seeds"] == [0, 1] and os.path.exists(tmp_path / "a" / "final_seed1.png")
+    line = next(r for r in together if r["task"] == task and r["seed"] == 1)
+    assert int(data["step"][1]) == line["steps"] == len(line["actions"])
+    np.testing.assert_allclose(data["rewards"][1][:line["steps"] + 1], line["rewards"], rtol=1e-5)
+    np.testing.assert_allclose(data["object_poses"][1][line["steps"]], line["final_object_poses"], atol=2e-6)
+
+    changed = tmp_path / "changed"
+    changed.mkdir()
+    for name in os.listdir(out):
+        if name.endswith(".json"):
+            (changed / name).write_text(open(os.path.join(out, name)).read())
+    edited = [dict(r, actions=[(a + 5) % 10 for a in r["actions"]]) if r["task"] == task and r["seed"] == 1 else r
+              for r in together]
+    (changed / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in edited))
+    args[0] = str(changed)
+    assert replay.main(args + ["--out", str(tmp_path / "b")]) == 1
+    assert "parts from the eval trial" in capsys.readouterr().out
+
+    (changed / "results.jsonl").write_text("".join(
+        json.dumps({k: v for k, v in r.items() if k != "actions"}) + "\n" for r in together))
+    with pytest.raises(SystemExit):
+        replay.main(args + ["--out", str(tmp_path / "c")])
+    assert "predate the recorded actions" in capsys.readouterr().err

@@ -27,7 +27,10 @@ Its lines name the batch's tasks (``batch_tasks``), and its checkpoint is the ba
 the trials in flight of a cell's own checkpoint (a run without mixing) continue in the batch.
 
 Results are one JSON line per finished trial in ``OUT/results.jsonl`` (``results.p<k>.jsonl``
-for process k of several), appended and fsynced as trials finish. After every segment the
+for process k of several), appended and fsynced as trials finish. A line holds the trial's outcome,
+g(x) after every action (``rewards``), each search's improvement, the executed ``actions`` and the end
+state (``final_object_poses``, ``final_pusher_pose``): enough to replay the trial on the executing
+engine and draw it (studies/_tools/replay.py), wherever it ran. After every segment the
 trials in flight are saved to ``OUT/inflight-<cell>.npz`` (``inflight-<cell>.p<k>.npz``; one file
 per (task, method) cell or batch of cells, so a run of other cells leaves them be), atomically. A killed
 or time-budgeted run resumes: trials on file are skipped, trials in flight continue from

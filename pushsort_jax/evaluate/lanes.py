@@ -534,7 +534,12 @@ class _CellRun:
                 initial_reward=float(rewards[0]), final_reward=float(rewards[steps]),
                 mean_iterations=float(np.mean(iterations[:steps])) if steps else 0.0,
                 rewards=[float(x) for x in rewards[:steps + 1]],
-                improvements=[float(x) for x in host.improvements[j][:plans]], **shared,
+                improvements=[float(x) for x in host.improvements[j][:plans]],
+                # What a replay needs (studies/_tools/replay.py): the executed actions, and the end
+                # state to draw and to check the replay against (to the micrometre).
+                actions=[int(a) for a in host.actions[j][:steps]],
+                final_object_poses=np.round(host.object_poses[j][steps], 6).tolist(),
+                final_pusher_pose=np.round(host.pusher_poses[j][steps], 6).tolist(), **shared,
                 **self.common, time=time.strftime("%Y-%m-%dT%H:%M:%S%z")))
         append_lines(self.results_path, lines)
         self.written.extend(lines)
