@@ -235,6 +235,13 @@ def cmd_eval(args, parser) -> int:
         exp = experiment.load_experiment(args.config)
     except ValueError as err:
         refuse(err)
+    if args.combine:
+        try:
+            paths = evaluate.write_combined(exp, args.combine, args.out or os.path.join("runs", f"{exp.name}_combined.md"))
+        except ValueError as err:
+            _library_error(parser, err, dict(flags, folder="--combine"))
+        print(f"wrote {', '.join(paths.values())}")
+        return 0
     out = args.out or os.path.join("runs", exp.name)
     given = [args.coordinator is not None, args.num_processes is not None, args.process_id is not None]
     if any(given) and not all(given):
@@ -399,6 +406,10 @@ def main(argv=None) -> int:
                    help="first copy from these results folders the trials of cells equal to this config's (the same "
                         "task, method, physics and engine, under any config's name; `evaluate.adopt`), for this "
                         "command's seeds, each line marked with where it came from; then run what is left")
+    p.add_argument("--combine", nargs="+", default=None, metavar="DIR",
+                   help="write one table of the config's cells from these results folders, each of one engine (e.g. "
+                        "Ours on a GPU, a baseline on the CPU), to --out (a .md file, its .csv beside; default "
+                        "runs/CONFIG_combined.md), each cell naming its folder; run nothing")
     p.add_argument("--summary-only", action="store_true",
                    help="only (re)write the summary of existing results (with --adopt: adopt, then write it; run nothing)")
     p.add_argument("--distributed", action="store_true",

@@ -256,3 +256,45 @@ def test_a_trial_replays_from_its_line(mixed, config, tmp_path, capsys):
     with pytest.raises(SystemExit):
         replay.main(args + ["--out", str(tmp_path / "c")])
     assert "predate the recorded actions" in capsys.readouterr().err
+
+
+def test_one_table_from_folders_of_several_engines(mixed, config, tmp_path, capsys):
+    """`pushsort eval --combine`: each cell from the folder with the most trials of it (the first on a tie),
+    tagged with that folder's number, the others that ran it noted, cells no folder ran 'not run'; the csv
+    names each row's folder and engine; a folder of another config is refused by name."""
+    path, exp = config
+    _, out, together, _ = mixed
+    other = tmp_path / "box2d"  # the same cells as if run on another engine: the table must keep them apart
+    other.mkdir()
+    meta = json.load(open(os.path.join(out, "experiment.json")))
+    digest = exp.digest("box2d")
+    json.dump(dict(meta, engine="box2d", config_hash=digest), open(other / "experiment.json", "w"))
+    kept = [dict(r, engine="box2d", config_hash=digest, success=False, failure_reason="no_contact")
+            for r in together if r["task"] == SIX[0]]
+    (other / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in kept[:1]))
+    table_path = str(tmp_path / "table.md")
+    assert cli.main(["eval", path, "--combine", out, str(other), "--out", table_path]) == 0
+    text = open(table_path).read()
+    assert f"(1) `{out}`: engine mujoco" in text and f"(2) `{other}`: engine box2d" in text
+    assert f"- {SIX[0]} | Ours: also 1 trials (0% sorted) in (2)" in text
+    row = next(line for line in text.splitlines() if line.startswith(f"| {SIX[0]} |"))
+    assert row.count("not run") == 1 and "(1)" in row and "(2)" not in row  # Greedy-one-step ran nowhere
+    eight = next(line for line in text.splitlines() if line.startswith("| 8 objs, 2 classes |"))
+    assert eight.count("not run") == 2 and "(1)" not in eight  # a task no folder ran
+    rows = {(r["task"], r["method"]): r for r in csv_rows(str(tmp_path / "table.csv"))}
+    assert rows[(SIX[1], "Ours")]["source"] == out and rows[(SIX[1], "Ours")]["engine"] == "mujoco"
+    assert rows[(SIX[1], "Ours")]["trials"] == "2" and rows[(SIX[0], "Greedy-one-step")]["source"] == ""
+    # Listed first, the other engine's folder wins the tie of trials no more: it has 1 trial to 2.
+    assert cli.main(["eval", path, "--combine", str(other), out, "--out", table_path]) == 0
+    assert f"- {SIX[0]} | Ours: also 1 trials (0% sorted) in (1)" in open(table_path).read()
+    json.dump(dict(meta, name="another"), open(other / "experiment.json", "w"))
+    with pytest.raises(SystemExit):
+        cli.main(["eval", path, "--combine", out, str(other), "--out", table_path])
+    assert f"--combine {other}: holds results of config 'another'" in capsys.readouterr().err
+
+
+def csv_rows(path):
+    import csv
+
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))

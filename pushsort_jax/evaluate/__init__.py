@@ -76,7 +76,8 @@ from pushsort_jax.evaluate.programs import (
     trial_mesh,
 )
 from pushsort_jax.evaluate.results import RESULTS_GLOB, load_results, prepare_out_dir
-from pushsort_jax.evaluate.summary import SUMMARY_COLUMNS, paper_marks, plot_summary, summarize, write_summary
+from pushsort_jax.evaluate.summary import (SUMMARY_COLUMNS, combined_table, paper_marks, plot_summary, summarize,
+                                          write_combined, write_summary)
 from pushsort_jax.evaluate.trap import TRAP_THRESHOLDS, departures, trap_on_stats, trap_study, with_trap_test
 from pushsort_jax.evaluate.trials import batch_stats, friction_scale, method_config, run_batch
 
@@ -92,6 +93,7 @@ __all__ = [
     "TRAP_THRESHOLDS",
     "TRIAL_AXIS",
     "batch_stats",
+    "combined_table",
     "batched_episodes",
     "batched_init",
     "batched_segments",
@@ -111,5 +113,6 @@ __all__ = [
     "trap_study",
     "trial_mesh",
     "with_trap_test",
+    "write_combined",
     "write_summary",
 ]

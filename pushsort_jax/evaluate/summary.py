@@ -301,3 +301,85 @@ def plot_summary(exp: Experiment, table: list[dict], path: str, columns: int = 3
                   f"with IsTrapped's test at nu {PAPER_NU:g} applied afterwards")
     head.suptitle("\n".join(textwrap.wrap(title, 55 * columns)), fontsize=10 if columns == 1 else 11, y=0.5, va="center")
     files.save_figure(path, fig, dpi=110)
+
+
+COMBINED_COLUMNS = SUMMARY_COLUMNS + ("source", "engine")
+"""combined.csv: `SUMMARY_COLUMNS`, then the results folder a cell's row comes from and its engine."""
+
+
+def combined_table(exp: Experiment, folders: list[str]) -> tuple[list[dict], list[dict]]:
+    """One table of ``exp``'s cells from several results folders, each of one engine (a folder holds
+    one config hash, and the hash covers the engine): ``(rows, sources)``.
+
+    A cell's row (`summarize`'s, plus ``source``: the folder's index in ``folders``, and ``also``:
+    ``[(index, trials, success_rate)]`` of the other folders that ran it) is the one of the folder
+    with the most trials of it; a cell no folder ran has ``trials`` 0 and ``source`` None.
+    ``sources``: per folder its path, engine, config hash and devices. Raises ValueError naming a
+    folder that holds no results of ``exp`` (another config, or lines of an older hash)."""
+    sources, candidates = [], {}
+    for k, folder in enumerate(folders):
+        meta, rows = _results_of(folder)[:2]
+        engine = meta.get("engine")
+        if meta.get("name") != exp.name or engine is None or meta.get("config_hash") != exp.digest(engine):
+            raise ValueError(f"folder {folder}: holds results of config {meta.get('name')!r} (hash "
+                             f"{meta.get('config_hash')}, engine {engine}), not of {exp.name!r} as it is today"
+                             + (f" (hash {exp.digest(engine)} on that engine)" if engine else ""))
+        sources.append(dict(folder=folder, engine=engine, config_hash=meta["config_hash"],
+                            devices=sorted({_device_label(r) for r in rows})))
+        for r in summarize(exp, folder, rows):
+            if r["trials"]:
+                candidates.setdefault((r["task"], r["method"]), []).append((k, r))
+    empty = {(r["task"], r["method"]): r for r in summarize(exp, folders[0], [])}
+    table = []
+    for task, method in exp.cells():
+        found = candidates.get((task.name, method.name), [])
+        if not found:
+            table.append(dict(empty[(task.name, method.name)], source=None, also=[]))
+            continue
+        k, row = max(found, key=lambda item: (item[1]["trials"], -item[0]))  # most trials; the first folder on a tie
+        table.append(dict(row, source=k, also=[(j, r["trials"], r["success_rate"]) for j, r in found if j != k]))
+    return table, sources
+
+
+def write_combined(exp: Experiment, folders: list[str], path: str) -> dict[str, str]:
+    """``path`` (markdown: the paper's layout, each cell tagged with the folder it comes from, a key
+    to the folders) and the csv beside it (`COMBINED_COLUMNS`): a table whose columns ran on several
+    engines, e.g. Table I's Ours on a GPU and its Greedy-one-step on the CPU. Returns the paths."""
+    import csv
+
+    table, sources = combined_table(exp, folders)
+    stem = path[:-3] if path.endswith(".md") else path
+    paths = dict(md=stem + ".md", csv=stem + ".csv")
+    os.makedirs(os.path.dirname(os.path.abspath(paths["md"])), exist_ok=True)
+    with files.atomic_open(paths["csv"], "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(COMBINED_COLUMNS)
+        for r in table:
+            src = sources[r["source"]] if r["source"] is not None else None
+            values = dict(r, source=src["folder"] if src else None, engine=src["engine"] if src else None)
+            w.writerow(["; ".join(values[c]) if c == "departures" else "" if values[c] is None else values[c]
+                        for c in COMBINED_COLUMNS])
+    by = {(r["task"], r["method"]): r for r in table}
+    marks, notes = paper_marks(table)
+    for r in table:  # the folder's number after each cell run
+        if r["source"] is not None:
+            key = (r["task"], r["method"])
+            marks[key] = (marks[key] + " " if key in marks else "") + f"({r['source'] + 1})"
+    lines = [f"# {exp.name}: {exp.description}", "",
+             "One table from several results folders (`pushsort eval --combine`); each cell names, in brackets "
+             "after it, the folder its trials come from. Each cell: our success rate, then mean ± standard error "
+             "of steps over the successful trials, with the paper's number, and the trial count.", "",
+             *(_long_table(exp, by, marks) if len(exp.methods) > WIDE_METHODS else _wide_table(exp, by, marks)),
+             "", "Folders:",
+             *[f"({k + 1}) `{s['folder']}`: engine {s['engine']}, config hash {s['config_hash']}, devices: "
+               f"{', '.join(s['devices']) or 'none'}" for k, s in enumerate(sources)]]
+    also = [f"- {r['task']} | {r['method']}: also " + "; ".join(f"{n} trials ({_pct(s)} sorted) in ({j + 1})"
+                                                                  for j, n, s in r["also"])
+            for r in table if r["also"]]
+    if also:
+        lines += ["", "Cells that more than one folder ran (the table shows the one with the most trials):", *also]
+    if notes:
+        lines += ["", *notes]
+    with files.atomic_open(paths["md"]) as f:
+        f.write("\n".join(lines) + "\n")
+    return paths
