@@ -105,7 +105,7 @@ def cmd_collect(args, parser) -> int:
     from pushsort_jax import engines, training
 
     preset = training.PRESETS[args.preset].collect
-    error = engines.flag_error(args.engine) if args.engine is not None else None
+    error = engines.flag_error(args.engine, pair=True) if args.engine is not None else None
     if error:
         parser.error(error)
     planner = preset.planner
@@ -252,7 +252,8 @@ def add_parsers(subparsers) -> None:
     p.add_argument("--leaves", type=_number("--leaves", minimum=1), help="K, leaves per wave")
     p.add_argument("--depth", type=_number("--depth", minimum=0), help="d_max, rollout depth")
     p.add_argument("--max-steps", type=_number("--max-steps", minimum=1), help="step cap of an episode")
-    p.add_argument("--engine", help="physics: mujoco (default), mjx, warp, box2d or auto")
+    p.add_argument("--engine", help="physics: mujoco (default), mjx, warp, box2d or auto, or a pair PLAN+EXECUTE that "
+                                    "searches with one and executes with the other (warp+mujoco on a GPU)")
     p.add_argument("--scene-workers", type=_number("--scene-workers", minimum=-1),
                    help="processes sampling scenes (0: none, -1: one per CPU)")
     p.add_argument("--segment-actions", type=_number("--segment-actions", minimum=1),

@@ -430,3 +430,31 @@ def test_the_linear_probe_study_fits_its_training_states_between_its_yardsticks(
     assert out["episodes"] == len(np.unique(T.load_transitions(runs.data).episode))
     assert row["train_floor"] - 1e-6 <= row["train_ce"] < row["train_uniform"], row
     assert row["val_floor"] <= row["val_uniform"] and 0 <= row["val_chance"] <= 1, row
+
+
+def test_collect_on_an_engine_pair_executes_each_push_in_the_second(tmp_path):
+    """``engine="mujoco+box2d"`` (`engines.resolve_pair`): the search plans in MuJoCo C and every chosen
+    push executes in Box2D, so a recorded state is Box2D's push of the state before it; on the pushes
+    where the two engines part, it is not C's. The shard names the pair."""
+    from pushsort_jax import scene as scene_lib, world as world_lib
+    from pushsort_jax.engines import box2d, mujoco_c
+    from pushsort_jax.training import data as D
+
+    config = dataclasses.replace(TINY.collect, trials=1, batch_trials=1, segment_actions=8, max_steps=8,
+                                 solved_only=False, engine="mujoco+box2d")
+    result = T.collect(config, str(tmp_path))
+    (shard,) = _shards(str(tmp_path))
+    assert result["engine"] == json.loads(str(shard["meta"]))["engine"] == "mujoco+box2d"
+    spec = scene_lib.sample_scene(D._scene_distribution(config, 6), seed=int(shard["seeds"][0]))
+    world = world_lib.cached_world(world_lib.Layout.of(spec))
+    arrays = world_lib.scene_arrays(spec)
+    parted = 0
+    for row in range(len(shard["t"]) - 1):
+        assert shard["t"][row + 1] == shard["t"][row] + 1
+        before = world_lib.WorldState(object_poses=jnp.asarray(shard["object_poses"][row]),
+                                      pusher_pose=jnp.asarray(shard["pusher_pose"][row]))
+        action = jnp.int32(shard["action"][row])
+        recorded = shard["object_poses"][row + 1]
+        np.testing.assert_allclose(box2d.push(world, arrays, before, action)[0].object_poses, recorded, atol=1e-5)
+        parted += not np.allclose(mujoco_c.push(world, arrays, before, action)[0].object_poses, recorded, atol=1e-4)
+    assert parted  # some push of the episode moved objects, and C would have moved them otherwise

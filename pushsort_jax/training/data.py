@@ -96,7 +96,7 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
         raise ValueError("object_counts: need at least one cube count")
     if config.segment_actions < 1:
         raise ValueError(f"segment_actions: must be at least 1, got {config.segment_actions}")
-    engine, push_fn = engines.resolve_engine(config.engine)
+    engine, push_fn, execute_push = engines.resolve_pair(config.engine)  # a pair PLAN+EXECUTE too
     os.makedirs(out, exist_ok=True)
     identity = _identity(config, _EXTENDABLE)
     manifest = os.path.join(out, "collect.json")
@@ -121,7 +121,8 @@ def collect(config: CollectConfig, out: str, time_budget: float | None = None) -
          f"K {config.planner.num_leaves}, d_max {config.planner.rollout_depth}, device {jax.devices()[0].platform}")
     stopped = False
     for num_objects in config.object_counts:
-        stopped = _collect_cube_count(config, out, num_objects, planner, engine, push_fn, identity, clock, written, totals)
+        stopped = _collect_cube_count(config, out, num_objects, planner, engine, (push_fn, execute_push), identity, clock,
+                                      written, totals)
         if stopped:
             _log("stopping: the time budget would run out; rerun the same command to continue")
             break
@@ -145,7 +146,7 @@ class _Clock:
 
 
 def _collect_cube_count(config: CollectConfig, out: str, num_objects: int, planner: episode_lib.PlannerConfig,
-                        engine: str, push_fn, identity: dict, clock: _Clock, written: list, totals: dict) -> bool:
+                        engine: str, pushes, identity: dict, clock: _Clock, written: list, totals: dict) -> bool:
     """The trials of one cube count on ``batch_trials`` lanes; True if the time budget stopped it.
 
     The lanes run segment by segment (`episode.continue_episode`). After each segment the
@@ -163,7 +164,9 @@ def _collect_cube_count(config: CollectConfig, out: str, num_objects: int, plann
     width = config.batch_trials
     padding = scene_lib.sample_scene(dist, seed=queue[0])  # the layout of this cube count; idle lanes' scene
     world = world_lib.cached_world(world_lib.Layout.of(padding))
-    problem = episode_lib.Problem(world=world, num_classes=config.num_classes, eps=padding.eps, plan_push=push_fn)
+    # ``pushes``: (the search's, the executed one's; None: the search's), as `engines.resolve_pair` gives them.
+    problem = episode_lib.Problem(world=world, num_classes=config.num_classes, eps=padding.eps, plan_push=pushes[0],
+                                  execute_push=pushes[1])
     init, segment = _segment_programs(problem, planner, config.segment_actions)
 
     def lane_inputs(specs, seeds):

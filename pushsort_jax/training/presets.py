@@ -91,7 +91,8 @@ class CollectConfig:
       planner: the MCTS of the data-collecting planner.
       max_steps: step cap of an episode.
       lam: lambda of the reward.
-      engine: physics engine name (`engines.resolve_engine`).
+      engine: physics engine name, or a pair ``PLAN+EXECUTE`` (`engines.resolve_pair`): the search's
+        engine, then the one that executes the chosen push (``warp+mujoco`` on a GPU).
       solved_only: record only solved episodes' transitions (the paper); False records all.
       seed_offset: first scene seed (see `SEED_OFFSET`).
       scene_workers: processes that sample scenes (0: in this process; -1: one per CPU).
