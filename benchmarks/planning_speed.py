@@ -173,7 +173,7 @@ def main():
         args.objects, args.classes = specs_all[0].num_objects, specs_all[0].num_classes
     else:
         dist = S.SceneDistribution(num_objects=args.objects, num_classes=args.classes, num_obstacles=args.obstacles)
-        specs_all = S.sample_scenes(dist, range(max(args.trials)))  # in processes on a many-core host
+        specs_all = S.sample_scenes(dist, range(max(args.trials)), workers=None)  # in processes on a many-core host
         world = P.make_world(specs_all[0])
     print(f"device: {device_name()}   host CPUs: {os.cpu_count()}   engines: {', '.join(e for e, _ in resolved)}   "
           f"{args.objects} objects, {args.classes} classes, {args.obstacles} obstacles, n_max {' '.join(map(str, args.iterations))}, d_max {args.depth}", flush=True)

@@ -283,7 +283,7 @@ def cmd_eval(args, parser) -> int:
                     evaluate.run(exp, out, trials=args.trials, seed_offset=args.seed_offset, engine=engine,
                                  batch_size=args.batch_size, tasks=args.tasks, methods=args.methods,
                                  segment_actions=args.segment_actions, time_budget=args.time_budget,
-                                 mix_tasks=args.mix_tasks, lock=lock,
+                                 mix_tasks=args.mix_tasks, lock=lock, scene_workers=None,  # processes on a many-core host
                                  log=lambda line: print(line, flush=True))  # once the values are checked
             except OutDirLocked as err:  # not a usage error: no usage line, a status of its own
                 if args.debug:

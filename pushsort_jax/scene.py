@@ -355,14 +355,16 @@ def sample_scene(dist: SceneDistribution, seed: int, max_tries: int = 50) -> Sce
     )
 
 
-def sample_scenes(dist: SceneDistribution, seeds: Sequence[int], workers: int | None = None) -> list[SceneSpec]:
+def sample_scenes(dist: SceneDistribution, seeds: Sequence[int], workers: int | None = 0) -> list[SceneSpec]:
     """`sample_scene` for each of ``seeds``, in that order, drawn in ``workers`` processes.
 
-    ``workers``: 0 draws them here, -1 in one process per CPU, ``None`` (default) in one per CPU
+    ``workers``: 0 (default) draws them here, -1 in one process per CPU, ``None`` in one per CPU
     where there are more than 2 CPUs and 16 seeds or more, else here. A 20-cube scene takes
     0.3 s of one core and a 30-cube scene 0.6 s, so on a 16-core GPU host a batch of 300 scenes
-    is drawn in seconds rather than minutes. The scenes are the same either way. A seed that
-    cannot be drawn raises ValueError naming it.
+    is drawn in seconds rather than minutes. The scenes are the same either way. The processes
+    are spawned, so a script that calls this at its top level needs the ``if __name__ ==
+    "__main__":`` guard (the CLI and notebooks need nothing). A seed that cannot be drawn raises
+    ValueError naming it.
     """
     seeds = [int(s) for s in seeds]
     cpus = os.cpu_count() or 1

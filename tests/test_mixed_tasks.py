@@ -209,7 +209,8 @@ def test_a_results_folder_draws_each_scene_once(config, tmp_path, monkeypatch, c
     path = trials.scene_cache_path(str(tmp_path), task.scene)
     drawn = []
     real = trials.sample_scenes
-    monkeypatch.setattr(trials, "sample_scenes", lambda dist, seeds: drawn.extend(seeds) or real(dist, seeds))
+    monkeypatch.setattr(trials, "sample_scenes",
+                        lambda dist, seeds, workers: drawn.extend(seeds) or real(dist, seeds, workers))
     again = _TaskScenes.build(task, [0, 1, 2], exp.task_physics(task), cache_dir=str(tmp_path))
     assert drawn == [2] and again.specs[0] == first.specs[0] and again.specs[1] == first.specs[1]
     assert sorted(json.load(open(path))["scenes"]) == ["0", "1", "2"]
@@ -298,3 +299,11 @@ def csv_rows(path):
 
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("workers", [-2, 1.5, True])
+def test_a_bad_scene_worker_count_is_refused_before_anything_is_written(config, tmp_path, workers):
+    _, exp = config
+    with pytest.raises(ValueError, match="^scene_workers: must be None, -1, 0 or a number of processes"):
+        evaluate.run(exp, str(tmp_path), scene_workers=workers, **KW)
+    assert os.listdir(tmp_path) == []

@@ -125,7 +125,8 @@ class _StopRequest:
 def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset: int = 0,
         engine: str | None = None, batch_size: int | None = None, devices=None, progress: bool = True,
         tasks=None, methods=None, segment_actions: int = 8, time_budget: float | None = None,
-        mix_tasks: bool = False, log=None, lock: OutDirLock | None = None) -> list[dict]:
+        mix_tasks: bool = False, scene_workers: int | None = 0, log=None,
+        lock: OutDirLock | None = None) -> list[dict]:
     """Run every cell's missing trials (seeds ``seed_offset .. seed_offset + trials - 1``).
 
     ``tasks`` / ``methods`` restrict the run to those cells (see `select`). ``batch_size`` lanes
@@ -136,7 +137,10 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     (Ctrl-C, a scheduler's stop) stops it the same way, after the segment in flight (`_StopRequest`).
     With ``mix_tasks``, a method's tasks of one scene layout (object shapes, obstacle count, physics and
     eps) share one batch's lanes instead of a batch each (`_batches`): more trials at once for a GPU, and
-    the lanes a cell's last trials leave idle take the other cells' trials. Returns the rows this process
+    the lanes a cell's last trials leave idle take the other cells' trials. ``scene_workers``: processes that
+    draw the scenes the folder's scene file lacks (`scene.sample_scenes`: 0, the default, draws them here;
+    None, as the CLI passes, one per core on a host of more than 2; a script that calls `run` with
+    processes needs the ``if __name__ == "__main__":`` guard that spawning asks for). Returns the rows this process
     wrote. Validates everything before compiling anything, raising `errors.InputError` (a ValueError)
     that names the field; then ``log``, if given, gets one line saying what runs where.
 
@@ -160,6 +164,9 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
             raise ValueError(f"segment_actions: must be a positive int, got {segment_actions!r}")
         if not isinstance(mix_tasks, bool):
             raise ValueError(f"mix_tasks: must be True or False, got {mix_tasks!r}")
+        if scene_workers is not None and (not isinstance(scene_workers, int) or isinstance(scene_workers, bool)
+                                          or scene_workers < -1):
+            raise ValueError(f"scene_workers: must be None, -1, 0 or a number of processes, got {scene_workers!r}")
         if time_budget is not None and not time_budget >= 0:
             raise ValueError(f"time_budget: must be non-negative seconds, got {time_budget!r}")
         # A pair PLAN+EXECUTE plans with one engine and executes with the other (`engines.resolve_pair`).
@@ -192,7 +199,7 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
         return _run_locked(subset, out_dir, existing, digest=digest, engine_name=engine_name, push_fn=push_fn,
                            execute_push=execute_push, trials=trials, seed_offset=seed_offset, batch_size=batch_size,
                            devices=devices, progress=progress, segment_actions=segment_actions, time_budget=time_budget,
-                           mix_tasks=mix_tasks, log=log)
+                           mix_tasks=mix_tasks, scene_workers=scene_workers, log=log)
     finally:
         if own_lock:
             lock.release()
@@ -200,7 +207,7 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
 
 def _run_locked(exp: Experiment, out_dir: str, existing: list[dict], *, digest, engine_name, push_fn, execute_push,
                 trials, seed_offset, batch_size, devices, progress, segment_actions, time_budget, mix_tasks,
-                log) -> list[dict]:
+                scene_workers, log) -> list[dict]:
     """`run` once its inputs are checked and the folder is its own: the cells' trials."""
     mesh = trial_mesh(devices)
     num_devices = mesh.devices.size
@@ -233,7 +240,7 @@ def _run_locked(exp: Experiment, out_dir: str, existing: list[dict], *, digest, 
         bar=_Progress(sum(len(v) for v in todo.values())) if progress and jax.process_index() == 0 else None)
     _repair_tail(cell_run.results_path)
     with cell_run.stop.installed():
-        _run_cells(exp, todo, cell_run, (push_fn, execute_push), out_dir, time_budget, mix_tasks)
+        _run_cells(exp, todo, cell_run, (push_fn, execute_push), out_dir, time_budget, mix_tasks, scene_workers)
     if cell_run.bar is not None:
         cell_run.bar.close()
     if jax.process_count() > 1:
@@ -265,7 +272,8 @@ def _batches(exp: Experiment, todo, world_of, mix_tasks: bool):
         yield method, tuple(tasks)
 
 
-def _run_cells(exp: Experiment, todo, cell_run: _CellRun, pushes, out_dir: str, time_budget, mix_tasks=False) -> None:
+def _run_cells(exp: Experiment, todo, cell_run: _CellRun, pushes, out_dir: str, time_budget, mix_tasks=False,
+               scene_workers=0) -> None:
     """`run`'s loop over the batches of cells with trials left (`_batches`), until done or stopped. ``pushes``:
     the planning and the executing transition (None: the planning one), `engines.resolve_pair`'s."""
     plan_push, execute_push = pushes
@@ -276,7 +284,7 @@ def _run_cells(exp: Experiment, todo, cell_run: _CellRun, pushes, out_dir: str, 
 
     def build(task: Task, seeds) -> _TaskScenes:  # kept in the folder's scene file (`_TaskScenes.build`)
         try:
-            return _TaskScenes.build(task, seeds, exp.task_physics(task), cache_dir=out_dir)
+            return _TaskScenes.build(task, seeds, exp.task_physics(task), cache_dir=out_dir, workers=scene_workers)
         except ValueError as err:  # a scene the task's distribution cannot draw: the config's fault
             raise InputError(str(err)) from None
 

@@ -42,15 +42,16 @@ class _TaskScenes:
     specs: dict[int, object]
 
     @classmethod
-    def build(cls, task: Task, seeds, physics, cache_dir: str | None = None) -> "_TaskScenes":
+    def build(cls, task: Task, seeds, physics, cache_dir: str | None = None,
+              workers: int | None = 0) -> "_TaskScenes":
         """The scenes of ``seeds``, drawn by `sample_scene`, or read from ``cache_dir``'s file of the task's
         distribution (`scene_cache_path`), which gets the newly drawn ones: a run that stops and starts
         again, here or on another machine, draws each of its folder's scenes once (a 30-cube scene takes
-        0.6 s of one core; `sample_scenes` draws many in one process per core). Process 0 writes the file."""
+        0.6 s of one core; `sample_scenes` draws them in ``workers`` processes). Process 0 writes the file."""
         cached = {} if cache_dir is None else _read_scene_cache(scene_cache_path(cache_dir, task.scene))
         missing = [seed for seed in seeds if seed not in cached]
-        try:  # in processes on a host of many cores (`sample_scenes`): 300 scenes in seconds
-            drawn = dict(zip(missing, sample_scenes(task.scene, missing)))
+        try:  # in processes, on a host of many cores: 300 scenes in seconds
+            drawn = dict(zip(missing, sample_scenes(task.scene, missing, workers)))
         except ValueError as err:
             raise ValueError(f"task {task.name!r}, {err}") from None
         specs = {seed: cached[seed] if seed in cached else drawn[seed] for seed in seeds}
