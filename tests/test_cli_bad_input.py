@@ -145,7 +145,8 @@ def test_a_value_error_from_inside_an_eval_is_not_a_usage_error(monkeypatch, tmp
 def test_a_task_whose_scenes_cannot_be_drawn_is_one_line(monkeypatch, tmp_path, capsys):
     # The scenes are drawn per task, after the run has begun; a distribution that cannot draw
     # one is still the config's fault, so it ends in one line naming the task and seed.
-    from pushsort_jax.evaluate import lanes, trials
+    from pushsort_jax import scene
+    from pushsort_jax.evaluate import lanes
 
     def cannot(dist, seed):
         raise ValueError("packing: the cubes do not fit")
@@ -153,7 +154,7 @@ def test_a_task_whose_scenes_cannot_be_drawn_is_one_line(monkeypatch, tmp_path, 
     def reached(*args, **kwargs):
         raise AssertionError("a task without scenes reached a compile")
 
-    monkeypatch.setattr(trials, "sample_scene", cannot)
+    monkeypatch.setattr(scene, "sample_scene", cannot)  # what `scene.sample_scenes` draws each scene with
     monkeypatch.setattr(lanes, "_compiled", reached)
     monkeypatch.chdir(tmp_path)
     with pytest.raises(SystemExit) as stop:
