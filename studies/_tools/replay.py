@@ -1,8 +1,9 @@
 """Replay an eval's trials from its results lines: its executed actions through the engine that executed them.
 
 `pushsort eval` writes each trial's executed actions (``actions``) and its end state
-(``final_object_poses``, ``final_pusher_pose``) into its line. This script rebuilds the trial's scene
-from the results folder's scene file (`evaluate.trials._TaskScenes`, the eval's own), executes the
+(``final_object_poses``, ``final_pusher_pose``) into its line. This script takes the trial's scene
+from the results folder's scene file (the eval's own; drawn again by its seed where the file lacks it,
+and the folder is left as it is), executes the
 actions one by one with the executing engine of the line (``mujoco`` for ``warp+mujoco``: the search
 ran in Warp, every executed push in MuJoCo C, which answers the same push the same way on any
 machine), and checks the replay against the line: g(x) after every action (Eq. 7) against the
@@ -34,9 +35,10 @@ import numpy as np
 from pushsort_jax import engines, experiment, show
 from pushsort_jax import world as world_lib
 from pushsort_jax.evaluate import results as results_lib
-from pushsort_jax.evaluate.trials import _TaskScenes, lane_arrays
+from pushsort_jax.evaluate.trials import _read_scene_cache, lane_arrays, scene_cache_path
 from pushsort_jax.failures import FailureReason
 from pushsort_jax.reports import device_name
+from pushsort_jax.scene import sample_scene
 
 REWARD_RTOL = 1e-4
 """g(x) agrees to this relative tolerance: a mixed batch's lines computed it with the batch's class
@@ -123,7 +125,10 @@ def main(argv=None) -> int:
     _, plan_push, execute_push = engines.resolve_pair(engine)
     push = execute_push or plan_push
     physics = exp.task_physics(task)
-    scenes = _TaskScenes.build(task, args.seeds, physics, cache_dir=args.folder)
+    # The folder's own scenes where its scene file has them (read, never written: this only looks), else drawn.
+    cached = _read_scene_cache(scene_cache_path(args.folder, task.scene))
+    specs = {s: cached[s] if s in cached else sample_scene(task.scene, seed=s) for s in args.seeds}
+    world = world_lib.cached_world(world_lib.Layout.of(specs[args.seeds[0]]), physics)
     config = method.planner
 
     def reward(world, arrays, state):
@@ -134,10 +139,10 @@ def main(argv=None) -> int:
     print(f"{name} | {args.task} | {args.method}: {len(args.seeds)} trial(s) of {args.folder}, executed on "
           f"{engine} and replayed on {engine.split('+')[-1]} ({device_name()})", flush=True)
     for seed in args.seeds:
-        line, spec = lines[seed], scenes.specs[seed]
+        line, spec = lines[seed], specs[seed]
         arrays, states, _, execute = lane_arrays([(spec, seed, task.friction_noise)])
         one = lambda tree: jax.tree.map(lambda x: jnp.asarray(x[0]), tree)  # noqa: E731 - a batch of one
-        poses, pusher, rewards, valid = replay_trial(scenes.world, one(arrays), one(execute), one(states),
+        poses, pusher, rewards, valid = replay_trial(world, one(arrays), one(execute), one(states),
                                                      line["actions"], push, reward)
         problem = check(line, poses, pusher, rewards)
         parted += problem is not None
