@@ -236,6 +236,8 @@ def cmd_eval(args, parser) -> int:
     except ValueError as err:
         refuse(err)
     if args.combine:
+        if args.adopt or args.summary_only:
+            parser.error("--combine writes one table of existing folders to --out: it takes no --adopt or --summary-only")
         try:
             paths = evaluate.write_combined(exp, args.combine, args.out or os.path.join("runs", f"{exp.name}_combined.md"))
         except ValueError as err:

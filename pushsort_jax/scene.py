@@ -366,7 +366,7 @@ def sample_scenes(dist: SceneDistribution, seeds: Sequence[int], workers: int | 
     "__main__":`` guard (the CLI and notebooks need nothing). A seed that cannot be drawn raises
     ValueError naming it.
     """
-    seeds = [int(s) for s in seeds]
+    seeds = list(seeds)  # each checked by `sample_scene`
     cpus = os.cpu_count() or 1
     if workers is None:
         workers = -1 if cpus > 2 and len(seeds) >= 16 else 0

@@ -288,6 +288,9 @@ def test_one_table_from_folders_of_several_engines(mixed, config, tmp_path, caps
     # Listed first, the other engine's folder wins the tie of trials no more: it has 1 trial to 2.
     assert cli.main(["eval", path, "--combine", str(other), out, "--out", table_path]) == 0
     assert f"- {SIX[0]} | Ours: also 1 trials (0% sorted) in (1)" in open(table_path).read()
+    with pytest.raises(SystemExit):
+        cli.main(["eval", path, "--combine", out, "--summary-only", "--out", table_path])
+    assert "--combine writes one table of existing folders to --out: it takes no --adopt" in capsys.readouterr().err
     json.dump(dict(meta, name="another"), open(other / "experiment.json", "w"))
     with pytest.raises(SystemExit):
         cli.main(["eval", path, "--combine", out, str(other), "--out", table_path])
