@@ -231,7 +231,9 @@ def test_a_trial_replays_from_its_line(mixed, config, tmp_path, capsys):
     _, out, together, _ = mixed
     task = SIX[1]
     args = [out, "--config", path, "--task", task, "--method", "Ours", "--seeds", "0", "1"]
+    before = sorted(os.listdir(out))
     assert replay.main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert sorted(os.listdir(out)) == before  # it only reads the results folder
     assert "replay = the eval trial" in capsys.readouterr().out
     data, meta, _, kept_task, _ = failures.load_kept(str(tmp_path / "a"))
     assert kept_task.name == task and meta["seeds"] == [0, 1] and os.path.exists(tmp_path / "a" / "final_seed1.png")

@@ -43,11 +43,12 @@ class _TaskScenes:
 
     @classmethod
     def build(cls, task: Task, seeds, physics, cache_dir: str | None = None,
-              workers: int | None = 0) -> "_TaskScenes":
+              workers: int | None = 0, keep: bool = True) -> "_TaskScenes":
         """The scenes of ``seeds``, drawn by `sample_scene`, or read from ``cache_dir``'s file of the task's
         distribution (`scene_cache_path`), which gets the newly drawn ones: a run that stops and starts
         again, here or on another machine, draws each of its folder's scenes once (a 30-cube scene takes
-        0.6 s of one core; `sample_scenes` draws them in ``workers`` processes). Process 0 writes the file."""
+        0.6 s of one core; `sample_scenes` draws them in ``workers`` processes). Process 0 writes the file;
+        with ``keep`` False nothing is written (a tool that only looks at a folder)."""
         cached = {} if cache_dir is None else _read_scene_cache(scene_cache_path(cache_dir, task.scene))
         missing = [seed for seed in seeds if seed not in cached]
         try:  # in processes, on a host of many cores: 300 scenes in seconds
@@ -55,7 +56,7 @@ class _TaskScenes:
         except ValueError as err:
             raise ValueError(f"task {task.name!r}, {err}") from None
         specs = {seed: cached[seed] if seed in cached else drawn[seed] for seed in seeds}
-        if cache_dir is not None and set(specs) - set(cached) and jax.process_index() == 0:
+        if keep and cache_dir is not None and set(specs) - set(cached) and jax.process_index() == 0:
             data = dict(distribution=to_jsonable(task.scene),
                         scenes={str(s): scene_to_jsonable(spec) for s, spec in sorted({**cached, **specs}.items())})
             with files.atomic_open(scene_cache_path(cache_dir, task.scene)) as f:

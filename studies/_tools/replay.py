@@ -33,12 +33,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from pushsort_jax import engines, experiment, show
-from pushsort_jax import world as world_lib
 from pushsort_jax.evaluate import results as results_lib
-from pushsort_jax.evaluate.trials import _read_scene_cache, lane_arrays, scene_cache_path
+from pushsort_jax.evaluate.trials import _TaskScenes, lane_arrays
 from pushsort_jax.failures import FailureReason
 from pushsort_jax.reports import device_name
-from pushsort_jax.scene import sample_scene
 
 REWARD_RTOL = 1e-4
 """g(x) agrees to this relative tolerance: a mixed batch's lines computed it with the batch's class
@@ -48,18 +46,18 @@ POSE_ATOL = 2e-6
 """The end state agrees to this (m, rad): the line keeps its poses to the micrometre."""
 
 
-def replay_trial(world, scene_arrays, execute_arrays, state, actions, push, reward):
+def replay_trial(step, g, scene_arrays, execute_arrays, state, actions):
     """``(object_poses [T + 1, N, 3], pusher_poses [T + 1, 3], rewards [T + 1], valid [T])`` of the
     state after each of ``actions``, as the closed loop (`episode.episode_step`) records them: an
-    invalid push's state is recorded, and the trial ends there."""
-    step = jax.jit(lambda s, a: push(world, execute_arrays, s, a))
-    g = jax.jit(lambda s: reward(world, scene_arrays, s))
-    poses, pusher, rewards, valid = [state.object_poses], [state.pusher_pose], [g(state)], []
+    invalid push's state is recorded, and the trial ends there. ``step(execute_arrays, state,
+    action)`` and ``g(scene_arrays, state)``: the executing push and the reward, jitted once for
+    every trial of a task."""
+    poses, pusher, rewards, valid = [state.object_poses], [state.pusher_pose], [g(scene_arrays, state)], []
     for a in actions:
-        nxt, info = step(state, jnp.int32(a))
+        nxt, info = step(execute_arrays, state, jnp.int32(a))
         poses.append(nxt.object_poses)
         pusher.append(nxt.pusher_pose)
-        rewards.append(g(nxt))
+        rewards.append(g(scene_arrays, nxt))
         valid.append(bool(info.valid))
         if not info.valid:
             break
@@ -125,25 +123,22 @@ def main(argv=None) -> int:
     _, plan_push, execute_push = engines.resolve_pair(engine)
     push = execute_push or plan_push
     physics = exp.task_physics(task)
-    # The folder's own scenes where its scene file has them (read, never written: this only looks), else drawn.
-    cached = _read_scene_cache(scene_cache_path(args.folder, task.scene))
-    specs = {s: cached[s] if s in cached else sample_scene(task.scene, seed=s) for s in args.seeds}
-    world = world_lib.cached_world(world_lib.Layout.of(specs[args.seeds[0]]), physics)
-    config = method.planner
-
-    def reward(world, arrays, state):
-        return config.reward_fn(world, arrays, state, num_classes=task.scene.num_classes, lam=config.lam)
+    # The folder's own scenes where its scene file has them, else drawn; the folder is not written.
+    scenes = _TaskScenes.build(task, args.seeds, physics, cache_dir=args.folder, keep=False)
+    world, config = scenes.world, method.planner
+    step = jax.jit(lambda arrays, state, action: push(world, arrays, state, action))
+    g = jax.jit(lambda arrays, state: config.reward_fn(world, arrays, state, num_classes=task.scene.num_classes,
+                                                      lam=config.lam))
 
     os.makedirs(args.out, exist_ok=True)
     kept, parted = [], 0
     print(f"{name} | {args.task} | {args.method}: {len(args.seeds)} trial(s) of {args.folder}, executed on "
           f"{engine} and replayed on {engine.split('+')[-1]} ({device_name()})", flush=True)
     for seed in args.seeds:
-        line, spec = lines[seed], specs[seed]
+        line, spec = lines[seed], scenes.specs[seed]
         arrays, states, _, execute = lane_arrays([(spec, seed, task.friction_noise)])
         one = lambda tree: jax.tree.map(lambda x: jnp.asarray(x[0]), tree)  # noqa: E731 - a batch of one
-        poses, pusher, rewards, valid = replay_trial(world, one(arrays), one(execute), one(states),
-                                                     line["actions"], push, reward)
+        poses, pusher, rewards, valid = replay_trial(step, g, one(arrays), one(execute), one(states), line["actions"])
         problem = check(line, poses, pusher, rewards)
         parted += problem is not None
         steps = len(line["actions"])
