@@ -165,6 +165,44 @@ def test_a_cells_own_trials_in_flight_continue_in_a_mixed_batch(mixed, tmp_path,
         np.testing.assert_allclose(r["rewards"][1:], reference[key]["rewards"][1:], rtol=1e-5)
 
 
+def test_a_mixed_batch_goes_on_in_the_batch_of_its_cells_left(mixed, tmp_path, capsys):
+    """A mixed batch is named by the tasks it runs: once one of its cells is done, the same command forms a
+    batch of the others under another name. That batch takes over the earlier one's trials in flight (a
+    reward marked in the file shows up in the line), not from scratch; while the file still holds trials
+    of a task outside the batch (here: a run narrowed to 6 x 3), it is left as it is."""
+    import shutil
+
+    exp, _, together, _ = mixed
+    out = str(tmp_path / "out")
+    assert evaluate.run(exp, out, time_budget=0, mix_tasks=True, **KW) == []
+    saved = evaluate.inflight_path(out, " + ".join(SIX), "Ours")
+    narrowed = str(tmp_path / "narrowed")
+    shutil.copytree(out, narrowed)
+    assert evaluate.run(exp, narrowed, time_budget=0, mix_tasks=True, **dict(KW, tasks=SIX[1:])) == []
+    assert "left as it is: the batch of 6 objs, 2 classes + 6 objs, 3 classes also has trials of 6 objs, 2 classes" \
+        in capsys.readouterr().err
+    assert os.path.exists(os.path.join(narrowed, os.path.basename(saved)))
+    # As the checkpoint is once 6 x 2's trials are written: their lanes idle; seed 0 of 6 x 3 marked.
+    meta, named = evaluate.inflight.read_inflight(saved)
+    with np.load(saved) as z:
+        files = dict(z)
+    meta["lanes"] = [None if task == SIX[0] else seed for task, seed in zip(meta["lane_tasks"], meta["lanes"])]
+    files["meta"] = np.asarray(json.dumps(meta))
+    leaf = f"leaf{list(named).index('rewards')}"
+    files[leaf] = files[leaf].copy()
+    files[leaf][meta["lane_tasks"].index(SIX[1]), 0] = 123.0  # the first 6 x 3 lane holds seed 0
+    np.savez_compressed(saved, **files)
+    rows = evaluate.run(exp, out, mix_tasks=True, **dict(KW, tasks=SIX[1:]))
+    assert ("the trials in flight of the batch of 6 objs, 2 classes + 6 objs, 3 classes continue in the batch of "
+            "6 objs, 3 classes") in capsys.readouterr().err
+    assert not os.path.exists(saved) and sorted(r["seed"] for r in rows) == [0, 1]
+    reference = {r["seed"]: r for r in together if r["task"] == SIX[1]}
+    for r in rows:
+        assert r["task"] == SIX[1] and r["steps"] == reference[r["seed"]]["steps"]
+        assert r["rewards"][0] == (123.0 if r["seed"] == 0 else reference[r["seed"]]["rewards"][0])
+        np.testing.assert_allclose(r["rewards"][1:], reference[r["seed"]]["rewards"][1:], rtol=1e-5)
+
+
 def test_adopted_cells_bring_their_trials_in_flight(mixed, tmp_path):
     """`evaluate.adopt` into a folder of another config (the same cell renamed, a method added) copies the
     cell's checkpoint under the new names and hash: the run there continues the trials, it does not restart."""

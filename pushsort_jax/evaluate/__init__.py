@@ -24,7 +24,8 @@ three cells of 100 trials at once, where a GPU plans more trials a second than i
 The batch plans with the largest class count; g(x) and Sorted(x) leave a class without objects
 out, so a 2-class trial is the trial it is alone, to float rounding (tests/test_mixed_tasks.py).
 Its lines name the batch's tasks (``batch_tasks``), and its checkpoint is the batch's, not a cell's;
-the trials in flight of a cell's own checkpoint (a run without mixing) continue in the batch.
+the trials in flight of a cell's own checkpoint (a run without mixing) continue in the batch, and so do
+an earlier batch's once one of its cells is done (the same command then forms a batch of the tasks left).
 
 Results are one JSON line per finished trial in ``OUT/results.jsonl`` (``results.p<k>.jsonl``
 for process k of several), appended and fsynced as trials finish. A line holds the trial's outcome,

@@ -6,6 +6,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import re
 import sys
 
 import jax
@@ -23,6 +24,28 @@ def inflight_path(out_dir: str, task: str, method: str) -> str:
     cell = hashlib.sha1(f"{task}\0{method}".encode()).hexdigest()[:12]
     process = "" if jax.process_count() == 1 else f".p{jax.process_index()}"
     return os.path.join(out_dir, f"inflight-{cell}{process}.npz")
+
+
+def batches_in_flight(out_dir: str, method: str) -> list[tuple[str, dict]]:
+    """``(path, meta)`` of each checkpoint in ``out_dir`` of a batch of several tasks (its meta names each
+    lane's task, ``lane_tasks``) of ``method``: this process's files, by name. A batch is named by the
+    tasks it runs, so once one of its cells is done the same command forms a batch of fewer tasks, and
+    that batch takes over these files' trials (`lanes._CellRun.cell`)."""
+    process = "" if jax.process_count() == 1 else re.escape(f".p{jax.process_index()}")
+    pattern = re.compile(rf"inflight-[0-9a-f]{{12}}{process}\.npz")
+    found = []
+    for name in sorted(os.listdir(out_dir)) if os.path.isdir(out_dir) else []:
+        if not pattern.fullmatch(name):
+            continue
+        path = os.path.join(out_dir, name)
+        try:
+            with np.load(path) as z:
+                meta = json.loads(str(z["meta"]))
+        except (OSError, ValueError, KeyError):
+            continue  # unreadable: `read_lanes` says so when its own batch asks for it
+        if meta.get("method") == method and "lane_tasks" in meta:
+            found.append((path, meta))
+    return found
 
 
 def _save_inflight(path: str, meta: dict, index: np.ndarray, host: episode_lib.EpisodeState) -> None:

@@ -21,7 +21,7 @@ from pushsort_jax import episode as episode_lib
 from pushsort_jax import files
 from pushsort_jax import world as world_lib
 from pushsort_jax.errors import InputError
-from pushsort_jax.evaluate.inflight import _load_inflight, _save_inflight, inflight_path, read_lanes
+from pushsort_jax.evaluate.inflight import _load_inflight, _save_inflight, batches_in_flight, inflight_path, read_lanes
 from pushsort_jax.evaluate.lock import OutDirLock
 from pushsort_jax.evaluate.programs import (TRIAL_AXIS, _compiled, _from_local, _gather, _global, _local_lanes, _refill,
                                             trial_mesh)
@@ -404,7 +404,9 @@ class _CellRun:
         path = inflight_path(self.out_dir, name, method.name)
         carry, stale = None, False  # stale: lanes changed since the carry was last refilled
         restored = _load_inflight(path, meta, carry_shape, mesh)
-        adopted = []  # the cells' own checkpoints whose trials this batch took over
+        adopted = []  # the checkpoints of other batches or cells whose trials this batch took over
+        if restored is None and jax.process_count() == 1:
+            restored, adopted = self._batch_in_flight(tasks, method, meta, carry_shape)
         if restored is None and len(tasks) > 1 and jax.process_count() == 1:
             restored, adopted = self._cells_in_flight(tasks, method, remaining, queue[0], carry_shape, init,
                                                       host_inputs)
@@ -480,6 +482,30 @@ class _CellRun:
             stopped = self.stop_reason(next_seconds=seconds)
             if stopped:
                 return stopped
+
+    def _batch_in_flight(self, tasks, method, meta, carry_shape):
+        """``((carry, saved meta), [path])``: the checkpoint of an earlier batch of several tasks (`mix_tasks`)
+        whose trials in flight are all of ``tasks``, at the same lanes, config and devices; ``(None, [])`` if
+        none. The same command forms it once a cell of that batch is done: its batch is named by the tasks
+        it still runs (`_batch_name`), so its own checkpoint is under another name. A checkpoint that also
+        holds trials of other tasks is left for a run of those. One process."""
+        names = {t.name for t in tasks}
+        for path, saved in batches_in_flight(self.out_dir, method.name):
+            if saved.get("task") == meta["task"]:
+                continue
+            running = {n for n, s in zip(saved["lane_tasks"], saved.get("lanes", ())) if s is not None}
+            if not running & names:
+                continue
+            if not running <= names:
+                print(f"{path}: left as it is: the batch of {saved['task']} also has trials of "
+                      f"{', '.join(sorted(running - names))} in flight", file=sys.stderr)
+                continue
+            restored = _load_inflight(path, dict(meta, task=saved["task"]), carry_shape, self.mesh)
+            if restored is not None:
+                print(f"{path}: the trials in flight of the batch of {saved['task']} continue in the batch "
+                      f"of {meta['task']}", file=sys.stderr)
+                return restored, [path]
+        return None, []
 
     def _cells_in_flight(self, tasks, method, remaining, spare, carry_shape, init, host_inputs):
         """``((carry, saved meta), paths)``: the trials in flight of the cells' own checkpoints (runs
