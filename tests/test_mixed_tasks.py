@@ -193,8 +193,9 @@ def test_a_mixed_batch_goes_on_in_the_batch_of_its_cells_left(mixed, tmp_path, c
     files[leaf][meta["lane_tasks"].index(SIX[1]), 0] = 123.0  # the first 6 x 3 lane holds seed 0
     np.savez_compressed(saved, **files)
     rows = evaluate.run(exp, out, mix_tasks=True, **dict(KW, tasks=SIX[1:]))
+    err = capsys.readouterr().err
     assert ("the trials in flight of the batch of 6 objs, 2 classes + 6 objs, 3 classes continue in the batch of "
-            "6 objs, 3 classes") in capsys.readouterr().err
+            "6 objs, 3 classes") in err and "6 objs, 3 classes | Ours: 2 trials in flight go on after 2-2 actions" in err
     assert not os.path.exists(saved) and sorted(r["seed"] for r in rows) == [0, 1]
     reference = {r["seed"]: r for r in together if r["task"] == SIX[1]}
     for r in rows:

@@ -426,6 +426,10 @@ class _CellRun:
         queue = [item for item in queue if item not in lanes]
         label = f"{name} | {method.name}"
         step = None if carry is None else _gather(carry.step)
+        if step is not None and jax.process_index() == 0:  # said, so that a run that starts afresh shows
+            going = [int(step[i]) for i in range(batch) if lanes[i] is not None]
+            print(f"{label}: {len(going)} trials in flight go on" + (
+                f" after {min(going)}-{max(going)} actions" if going else ""), file=sys.stderr, flush=True)
         while True:
             take = np.full(batch, carry is None)
             for i in range(batch):
