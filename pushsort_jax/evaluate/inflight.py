@@ -28,14 +28,13 @@ def inflight_path(out_dir: str, task: str, method: str) -> str:
 
 def batches_in_flight(out_dir: str, method: str) -> list[tuple[str, dict]]:
     """``(path, meta)`` of each checkpoint in ``out_dir`` of a batch of several tasks (its meta names each
-    lane's task, ``lane_tasks``) of ``method``: this process's files, by name. A batch is named by the
-    tasks it runs, so once one of its cells is done the same command forms a batch of fewer tasks, and
-    that batch takes over these files' trials (`lanes._CellRun.cell`)."""
-    process = "" if jax.process_count() == 1 else re.escape(f".p{jax.process_index()}")
-    pattern = re.compile(rf"inflight-[0-9a-f]{{12}}{process}\.npz")
+    lane's task, ``lane_tasks``) of ``method``, written by a run of one process (a run of several names its
+    files ``.p<k>``; they are left out). A batch is named by the tasks it runs, so once one of its cells
+    is done the same command forms a batch of fewer tasks, which takes over these files' trials
+    (`lanes._CellRun._others_in_flight`)."""
     found = []
     for name in sorted(os.listdir(out_dir)) if os.path.isdir(out_dir) else []:
-        if not pattern.fullmatch(name):
+        if not re.fullmatch(r"inflight-[0-9a-f]{12}\.npz", name):
             continue
         path = os.path.join(out_dir, name)
         try:

@@ -406,10 +406,8 @@ class _CellRun:
         restored = _load_inflight(path, meta, carry_shape, mesh)
         adopted = []  # the checkpoints of other batches or cells whose trials this batch took over
         if restored is None and jax.process_count() == 1:
-            restored, adopted = self._batch_in_flight(tasks, method, meta, carry_shape)
-        if restored is None and len(tasks) > 1 and jax.process_count() == 1:
-            restored, adopted = self._cells_in_flight(tasks, method, remaining, queue[0], carry_shape, init,
-                                                      host_inputs)
+            restored, adopted = self._others_in_flight(tasks, method, remaining, queue[0], carry_shape, init,
+                                                       host_inputs, own=path)
         if bool(np.all(_gather(np.asarray([restored is not None])))):
             carry, saved = restored
             # A checkpoint of one task holds seeds; of several, their tasks too (`lane_tasks`).
@@ -487,55 +485,46 @@ class _CellRun:
             if stopped:
                 return stopped
 
-    def _batch_in_flight(self, tasks, method, meta, carry_shape):
-        """``((carry, saved meta), [path])``: the checkpoint of an earlier batch of several tasks (`mix_tasks`)
-        whose trials in flight are all of ``tasks``, at the same lanes, config and devices; ``(None, [])`` if
-        none. The same command forms it once a cell of that batch is done: its batch is named by the tasks
-        it still runs (`_batch_name`), so its own checkpoint is under another name. A checkpoint that also
-        holds trials of other tasks is left for a run of those. One process."""
+    def _others_in_flight(self, tasks, method, remaining, spare, carry_shape, init, host_inputs, own):
+        """``((carry, saved meta), paths)``: the trials in flight of ``tasks`` that other checkpoints than
+        ``own`` hold, moved into this batch's lanes, the rest of its lanes free; ``(None, [])`` if none.
+        They are the cells' own checkpoints (runs without ``mix_tasks``) and those of earlier batches of
+        several tasks (`batches_in_flight`): a batch is named by the tasks it still runs (`_batch_name`), so
+        once one of its cells is done the same command's batch has another name. A batch's checkpoint that
+        also holds trials of other tasks is left for a run of those. The batch's first checkpoint replaces
+        the files at ``paths``. Trials beyond the batch's lanes start again. ``spare``: the (task, seed)
+        whose scene the free lanes hold until they take a trial. One process."""
+        batch, mesh = self.batch_size, self.mesh
         names = {t.name for t in tasks}
+        found = [(inflight_path(self.out_dir, t.name, method.name), t.name, None) for t in tasks]  # the cells'
         for path, saved in batches_in_flight(self.out_dir, method.name):
-            if saved.get("task") == meta["task"]:
-                continue
             running = {n for n, s in zip(saved["lane_tasks"], saved.get("lanes", ())) if s is not None}
-            if not running & names:
-                continue
-            if not running <= names:
+            if running - names and running & names:
                 print(f"{path}: left as it is: the batch of {saved['task']} also has trials of "
                       f"{', '.join(sorted(running - names))} in flight", file=sys.stderr)
-                continue
-            restored = _load_inflight(path, dict(meta, task=saved["task"]), carry_shape, self.mesh)
-            if restored is not None:
-                print(f"{path}: the trials in flight of the batch of {saved['task']} continue in the batch "
-                      f"of {meta['task']}", file=sys.stderr)
-                return restored, [path]
-        return None, []
-
-    def _cells_in_flight(self, tasks, method, remaining, spare, carry_shape, init, host_inputs):
-        """``((carry, saved meta), paths)``: the trials in flight of the cells' own checkpoints (runs
-        without ``mix_tasks`` wrote them; `_save_inflight`), moved into the lanes of this batch of their
-        tasks, the rest of its lanes free; ``(None, [])`` if no cell has one. The batch's first
-        checkpoint replaces the files at ``paths``. Trials beyond the batch's lanes start again. ``spare``:
-        the (task, seed) whose scene the free lanes hold until they take a trial. One process."""
-        batch, mesh = self.batch_size, self.mesh
+            elif running:
+                found.append((path, saved["task"], saved["lane_tasks"]))
         lanes, rows, paths = [None] * batch, {}, []
         clock = np.zeros((batch, 2))
-        for task in tasks:
-            path = inflight_path(self.out_dir, task.name, method.name)
-            read = read_lanes(path, dict(task=task.name, method=method.name, config_hash=self.common["config_hash"],
+        for path, task, lane_tasks in found:
+            if path == own:
+                continue
+            read = read_lanes(path, dict(task=task, method=method.name, config_hash=self.common["config_hash"],
                                          num_devices=mesh.devices.size, processes=1), carry_shape)
             if read is None:
                 continue
             saved, index, data = read
             position = {int(lane): j for j, lane in enumerate(index)}
             for lane, seed in enumerate(saved["lanes"]):
+                item = (task if lane_tasks is None else lane_tasks[lane], seed)
                 free = next((i for i in range(batch) if lanes[i] is None), None)
-                if seed is None or seed not in remaining[task.name] or free is None:
+                if seed is None or seed not in remaining.get(item[0], ()) or item in lanes or free is None:
                     continue
-                lanes[free], clock[free] = (task.name, seed), saved["clock"][lane]
+                lanes[free], clock[free] = item, saved["clock"][lane]
                 rows[free] = [x[position[lane]] for x in data]
             paths.append(path)
-            print(f"{path}: its trials in flight continue in the batch of {_batch_name(tasks)}", file=sys.stderr)
+            whose = "its trials in flight" if lane_tasks is None else f"the trials in flight of the batch of {task}"
+            print(f"{path}: {whose} continue in the batch of {_batch_name(tasks)}", file=sys.stderr)
         if not rows:
             return None, []
         held = [item or spare for item in lanes]
