@@ -7,11 +7,13 @@ The paper gives these results only as a plot, so there are no paper numbers to p
 gives the planning time per action at 500-1500-3: 3.09 s random, 4.37 s learned (Sec. VI-E).
 Reported on seeds from 100; on one GPU, searching in MuJoCo Warp and executing each push in
 MuJoCo C (``warp+mujoco``: with Warp alone, 4 of the first 6 trials ended in Warp's invalid
-states, results/eval_fig6_obstacles/):
+states, results/eval_fig6_obstacles/). ``--mix-tasks`` runs a method's three obstacle counts in
+one batch of 300 lanes (a scene's spare obstacle slots parked far away, `world.shared_layout`):
+6 programs to compile instead of 18, and a batch that fills the GPU:
 
     pip install -e ".[cuda]"
-    pushsort eval fig6_obstacles --engine warp+mujoco --seed-offset 100 --trials 100 --batch-size 100 \\
-        --time-budget 3600 --out results/eval_fig6_obstacles_pair
+    pushsort eval fig6_obstacles --engine warp+mujoco --seed-offset 100 --trials 100 --mix-tasks \\
+        --batch-size 300 --time-budget 3600 --out results/eval_fig6_obstacles_pair
 """
 
 from pushsort_jax import episode, mcts

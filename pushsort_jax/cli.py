@@ -400,9 +400,10 @@ def main(argv=None) -> int:
     p.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
                    help='only these tasks, in this order (quote each: --tasks "20 objs, 2 classes")')
     p.add_argument("--mix-tasks", action="store_true",
-                   help="a method's tasks of one scene layout (object shapes, obstacle count, physics, eps; e.g. 20 "
-                        "cubes of 2, 3 and 4 classes) share one batch's lanes, so that --batch-size 300 runs three "
-                        "such cells of 100 trials at once: a GPU plans more trials per second in a larger batch")
+                   help="a method's tasks of one scene layout (object shapes, physics, eps; e.g. 20 cubes of 2, 3 and 4 "
+                        "classes, or of 1, 2 and 3 obstacles: a scene's spare obstacle slots are parked far away) "
+                        "share one batch's lanes, so that --batch-size 300 runs three such cells of 100 trials at "
+                        "once: a GPU plans more trials per second in a larger batch")
     p.add_argument("--methods", nargs="+", default=None, metavar="METHOD", help="only these methods, in this order")
     p.add_argument("--adopt", nargs="+", default=None, metavar="DIR",
                    help="first copy from these results folders the trials of cells equal to this config's (the same "

@@ -277,6 +277,15 @@ def make_world(layout: Layout | SceneSpec, physics: PhysicsConfig = PhysicsConfi
     )
 
 
+def shared_layout(layouts: Sequence[Layout]) -> Layout | None:
+    """The layout whose world runs scenes of all ``layouts``: theirs, with the most obstacle slots any of
+    them has (the others' slots parked, `scene_arrays`); None if they differ in anything else (object
+    shapes, workspace, pusher)."""
+    most = max(layout.num_obstacles for layout in layouts)
+    widened = {dataclasses.replace(layout, num_obstacles=most) for layout in layouts}
+    return widened.pop() if len(widened) == 1 else None
+
+
 @functools.lru_cache(maxsize=16)
 def cached_world(layout: Layout, physics: PhysicsConfig = PhysicsConfig()) -> World:
     """`make_world` once per (layout, physics) and process: programs keyed by the World
@@ -292,11 +301,25 @@ def initial_state(spec: SceneSpec) -> WorldState:
     )
 
 
-def scene_arrays(spec: SceneSpec, friction_scale: Sequence[float] | None = None) -> SceneArrays:
-    """The per-trial arrays of a scene."""
+PARKED_OBSTACLE_POSE = (100.0, 100.0, 0.0)
+"""Where an obstacle slot that a scene leaves empty sits (`scene_arrays`' ``num_obstacles``): 100 m off,
+so that no push, hull test (Eq. 2) or pixel of I(x) reaches it and its term of Eq. (5),
+ln(1 - exp(-lambda d^2)), is exactly 0. One compiled world then runs scenes of fewer obstacles."""
+PARKED_OBSTACLE_HALF_EXTENTS = (0.0125, 0.0125)
+
+
+def scene_arrays(spec: SceneSpec, friction_scale: Sequence[float] | None = None,
+                 num_obstacles: int | None = None) -> SceneArrays:
+    """The per-trial arrays of a scene; with ``num_obstacles`` (the world's obstacle slots, at least the
+    scene's obstacles), the slots past the scene's obstacles are parked (`PARKED_OBSTACLE_POSE`)."""
     m = len(spec.obstacles)
-    poses = np.array([(*o.center, o.yaw) for o in spec.obstacles], dtype=np.float32).reshape(m, 3)
-    half = np.array([o.half_extents for o in spec.obstacles], dtype=np.float32).reshape(m, 2)
+    slots = m if num_obstacles is None else num_obstacles
+    if not isinstance(slots, int) or slots < m:
+        raise ValueError(f"num_obstacles: need an int of at least the scene's {m} obstacles, got {num_obstacles!r}")
+    poses = np.array([(*o.center, o.yaw) for o in spec.obstacles] + [PARKED_OBSTACLE_POSE] * (slots - m),
+                     dtype=np.float32).reshape(slots, 3)
+    half = np.array([o.half_extents for o in spec.obstacles] + [PARKED_OBSTACLE_HALF_EXTENTS] * (slots - m),
+                    dtype=np.float32).reshape(slots, 2)
     n = spec.num_objects
     if friction_scale is None:
         friction_scale = np.ones(n, np.float32)

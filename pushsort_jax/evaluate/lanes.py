@@ -135,8 +135,9 @@ def run(exp: Experiment, out_dir: str, *, trials: int | None = None, seed_offset
     past it (predicted by the last segment's time; a call runs at least one), trials in flight
     saved; the same call continues it. A SIGINT or SIGTERM
     (Ctrl-C, a scheduler's stop) stops it the same way, after the segment in flight (`_StopRequest`).
-    With ``mix_tasks``, a method's tasks of one scene layout (object shapes, obstacle count, physics and
-    eps) share one batch's lanes instead of a batch each (`_batches`): more trials at once for a GPU, and
+    With ``mix_tasks``, a method's tasks of one scene layout (object shapes, physics and eps; obstacle
+    counts may differ, `world.shared_layout`) share one batch's lanes instead of a batch each (`_batches`):
+    more trials at once for a GPU, and
     the lanes a cell's last trials leave idle take the other cells' trials. ``scene_workers``: processes that
     draw the scenes the folder's scene file lacks (`scene.sample_scenes`: 0, the default, draws them here;
     None, as the CLI passes, one per core on a host of more than 2; a script that calls `run` with
@@ -254,19 +255,21 @@ def _run_locked(exp: Experiment, out_dir: str, existing: list[dict], *, digest, 
 
 def _batches(exp: Experiment, todo, world_of, mix_tasks: bool):
     """``(method, tasks)`` of each batch to run, in table order: every cell with trials left on its own, or
-    (``mix_tasks``) with the later cells of its method whose scenes have its layout and physics and its eps.
-    ``world_of(task)``: ``(layout, physics)`` of the task's scenes (`world.World`'s)."""
+    (``mix_tasks``) with the later cells of its method whose scenes have its layout but for the obstacle
+    count (`world.shared_layout`), its physics and its eps. ``world_of(task)``: ``(layout, physics)`` of
+    the task's scenes (`world.World`'s)."""
     placed = set()
     for task, method in exp.cells():
         if (task.name, method.name) in placed or not todo[(task.name, method.name)]:
             continue
         tasks = [task]
         if mix_tasks:
-            world = world_of(task)
+            layout, physics = world_of(task)
             for other in exp.tasks:
                 if (other.name != task.name and todo[(other.name, method.name)]
                         and (other.name, method.name) not in placed and other.scene.eps == task.scene.eps
-                        and world_of(other) == world):
+                        and world_of(other)[1] == physics
+                        and world_lib.shared_layout([layout, world_of(other)[0]]) is not None):
                     tasks.append(other)
         placed.update((t.name, method.name) for t in tasks)
         yield method, tuple(tasks)
@@ -305,8 +308,10 @@ def _run_cells(exp: Experiment, todo, cell_run: _CellRun, pushes, out_dir: str, 
         built = [task_scenes(t) for t in tasks]
         # A batch of tasks with 2-4 classes plans with 4: g(x) (Eqs. 3-7) and Sorted(x) (Eq. 2) leave a class
         # without objects out, so a 2-class scene's reward and test are its own (objective.reward_terms).
+        # Tasks of 1-3 obstacles run in a world of 3, a scene's empty slots parked (world.shared_layout).
+        world = world_lib.cached_world(world_lib.shared_layout([b.world.layout for b in built]), built[0].world.physics)
         problem = episode_lib.Problem(
-            world=built[0].world, num_classes=max(t.scene.num_classes for t in tasks), eps=tasks[0].scene.eps,
+            world=world, num_classes=max(t.scene.num_classes for t in tasks), eps=tasks[0].scene.eps,
             plan_push=plan_push, execute_push=execute_push)
         stopped = cell_run.cell(tasks, method, built, problem, {t.name: todo[(t.name, method.name)] for t in tasks})
         if stopped:
@@ -392,7 +397,7 @@ class _CellRun:
 
         def host_inputs(lanes_held):
             items = [(by_name[name][1].specs[seed], seed, by_name[name][0].friction_noise) for name, seed in lanes_held]
-            return tuple(_global(x, mesh, spec) for x in lane_arrays(items))
+            return tuple(_global(x, mesh, spec) for x in lane_arrays(items, problem.world.num_obstacles))
 
         arrays, states, keys, execute = host_inputs(held)
         params_g = _global(params, mesh, PartitionSpec())

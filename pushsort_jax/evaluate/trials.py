@@ -69,9 +69,10 @@ class _TaskScenes:
                                  f"{next(iter(specs))} (object shapes or obstacle count differ)")
         return cls(world=world, specs=specs)
 
-    def batch_arrays(self, seeds: list[int], friction_noise: float = 0.0):
-        """Host arrays of a batch of this task's ``seeds``: (arrays, states, key data, execute arrays)."""
-        return lane_arrays([(self.specs[s], s, friction_noise) for s in seeds])
+    def batch_arrays(self, seeds: list[int], friction_noise: float = 0.0, num_obstacles: int | None = None):
+        """Host arrays of a batch of this task's ``seeds``: (arrays, states, key data, execute arrays), with
+        ``num_obstacles`` obstacle slots (`lane_arrays`)."""
+        return lane_arrays([(self.specs[s], s, friction_noise) for s in seeds], num_obstacles)
 
 
 def scene_cache_path(out_dir: str, distribution) -> str:
@@ -92,11 +93,13 @@ def _read_scene_cache(path: str) -> dict[int, object]:
         return {}
 
 
-def lane_arrays(lanes: list[tuple]) -> tuple:
+def lane_arrays(lanes: list[tuple], num_obstacles: int | None = None) -> tuple:
     """Host arrays of a batch, one ``(scene spec, seed, friction noise)`` per lane (the lanes of one
-    layout, of one task or several): (arrays, states, key data, execute arrays)."""
-    arrays = [world_lib.scene_arrays(spec) for spec, _, _ in lanes]
-    execute = [world_lib.scene_arrays(spec, friction_scale(seed, spec.num_objects, noise)) for spec, seed, noise in lanes]
+    layout, of one task or several): (arrays, states, key data, execute arrays). ``num_obstacles``: the
+    world's obstacle slots, where its scenes have fewer (`world.shared_layout`; None: the scenes' own)."""
+    arrays = [world_lib.scene_arrays(spec, num_obstacles=num_obstacles) for spec, _, _ in lanes]
+    execute = [world_lib.scene_arrays(spec, friction_scale(seed, spec.num_objects, noise), num_obstacles)
+               for spec, seed, noise in lanes]
     states = [world_lib.initial_state(spec) for spec, _, _ in lanes]
     keys = np.stack([np.asarray(jax.random.key_data(jax.random.key(seed))) for _, seed, _ in lanes])
     return stack(arrays, np), stack(states, np), keys, stack(execute, np)
@@ -120,7 +123,9 @@ def run_batch(specs, config: episode_lib.PlannerConfig, *, seeds=None, engine: s
     """Closed-loop episodes of one batch of scenes (same layout) as ONE sharded program.
 
     The notebook-sized entry point: ``specs`` (a list of `SceneSpec`), a planner config, and
-    per-trial PRNG seeds (default 0..B-1). Returns the batched `episode.EpisodeState` as host
+    per-trial PRNG seeds (default 0..B-1). The scenes may have different obstacle counts: the batch's
+    world has the most, and a scene's other slots are parked (`world.shared_layout`), which changes
+    none of its pushes, rewards or images. Returns the batched `episode.EpisodeState` as host
     numpy arrays (``out.success[b]``, ``out.step[b]``, ``out.rewards[b, t]``, ...).
     """
     specs = list(specs)
@@ -133,14 +138,14 @@ def run_batch(specs, config: episode_lib.PlannerConfig, *, seeds=None, engine: s
         repeated = sorted({s for s in seeds if seeds.count(s) > 1})
         raise ValueError(f"seeds: each scene needs its own seed, got {repeated} more than once")
     _, push_fn, execute_push = engines_lib.resolve_pair(engine)  # a pair PLAN+EXECUTE too
-    world = world_lib.cached_world(world_lib.Layout.of(specs[0]), physics)
     for i, spec in enumerate(specs):
-        if world_lib.Layout.of(spec) != world.layout:
-            raise ValueError(f"specs[{i}]: another layout than specs[0] (object shapes, obstacle count or workspace)")
+        if world_lib.shared_layout([world_lib.Layout.of(specs[0]), world_lib.Layout.of(spec)]) is None:
+            raise ValueError(f"specs[{i}]: another layout than specs[0] (object shapes, workspace or pusher)")
+    world = world_lib.cached_world(world_lib.shared_layout([world_lib.Layout.of(s) for s in specs]), physics)
     scenes = _TaskScenes(world=world, specs=dict(zip(seeds, specs)))
     mesh = trial_mesh(devices)
     batch = pad_batch(seeds, len(seeds) + -len(seeds) % mesh.devices.size)  # every device the same share
-    arrays, states, keys, execute = scenes.batch_arrays(batch, friction_noise)
+    arrays, states, keys, execute = scenes.batch_arrays(batch, friction_noise, world.num_obstacles)
     problem = episode_lib.Problem(world=world, num_classes=specs[0].num_classes, eps=specs[0].eps, plan_push=push_fn,
                                    execute_push=execute_push)
     spec = PartitionSpec(TRIAL_AXIS)
