@@ -99,6 +99,33 @@ def test_push_contract(engine, cases, results):
             assert not contact and not blocked
 
 
+@pytest.mark.parametrize("engine", TESTED)
+def test_a_parked_obstacle_slot_changes_no_push(engine, world, cases, results):
+    """The case batch in a world of 2 obstacle slots, the second parked (`world.shared_layout`, as a
+    mixed batch of 1- and 2-obstacle tasks runs it): the pushes of the scene's own world, bit for bit in
+    MuJoCo C, Box2D and Warp. MJX's dense solver gets contact rows for the parked geom too: within its
+    fidelity tolerance."""
+    import dataclasses
+
+    wide = W.cached_world(dataclasses.replace(world.layout, num_obstacles=2))
+    park = lambda a: a.replace(  # noqa: E731
+        obstacle_poses=jnp.concatenate([a.obstacle_poses, jnp.float32([W.PARKED_OBSTACLE_POSE])]),
+        obstacle_half_extents=jnp.concatenate([a.obstacle_half_extents, jnp.float32([W.PARKED_OBSTACLE_HALF_EXTENTS])]))
+    _, states, actions = cases.batch()
+    new, info = jax.jit(jax.vmap(functools.partial(ENGINES[engine], wide)))(stack([park(a) for a in cases.arrays]),
+                                                                             states, actions)
+    own_new, own_info = results[engine]
+    assert np.asarray(info.contact).sum() >= 4 and np.asarray(info.path_blocked)[cases.where("obstacle")].all()
+    if engine == "mjx":
+        for field in ("contact", "valid", "path_blocked"):
+            np.testing.assert_array_equal(np.asarray(getattr(info, field)), np.asarray(getattr(own_info, field)))
+        np.testing.assert_allclose(np.asarray(new.object_poses)[..., :2], np.asarray(own_new.object_poses)[..., :2],
+                                   rtol=0, atol=FIDELITY_TOL)
+        return
+    for a, b in zip(jax.tree.leaves((new, info)), jax.tree.leaves((own_new, own_info))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_engines_agree_within_the_fidelity_tolerance(world, cases, results):
     (mjx_new, mjx_info), (c_new, c_info) = results["mjx"], results["mujoco"]
     for field in ("contact", "valid", "path_blocked"):
