@@ -280,7 +280,14 @@ def make_world(layout: Layout | SceneSpec, physics: PhysicsConfig = PhysicsConfi
 def shared_layout(layouts: Sequence[Layout]) -> Layout | None:
     """The layout whose world runs scenes of all ``layouts``: theirs, with the most obstacle slots any of
     them has (the others' slots parked, `scene_arrays`); None if they differ in anything else (object
-    shapes, workspace, pusher)."""
+    shapes, workspace, pusher), or if some have no obstacles and others do: MuJoCo C collides the objects
+    of a world with obstacles otherwise (`engines.mujoco_c.mj_model_for` turns its midphase off). Warp's
+    contact buffer grows with the slots, so a scene that overflows it in its own world may not in a
+    wider one."""
+    if not layouts:
+        raise ValueError("layouts: need at least one layout")
+    if len({layout.num_obstacles > 0 for layout in layouts}) > 1:
+        return None
     most = max(layout.num_obstacles for layout in layouts)
     widened = {dataclasses.replace(layout, num_obstacles=most) for layout in layouts}
     return widened.pop() if len(widened) == 1 else None
@@ -304,7 +311,8 @@ def initial_state(spec: SceneSpec) -> WorldState:
 PARKED_OBSTACLE_POSE = (100.0, 100.0, 0.0)
 """Where an obstacle slot that a scene leaves empty sits (`scene_arrays`' ``num_obstacles``): 100 m off,
 so that no push, hull test (Eq. 2) or pixel of I(x) reaches it and its term of Eq. (5),
-ln(1 - exp(-lambda d^2)), is exactly 0. One compiled world then runs scenes of fewer obstacles."""
+ln(1 - exp(-lambda d^2)), is exactly 0 in float32 for any lambda above 1e-3 m^-2 (the default is 100).
+One compiled world then runs scenes of fewer obstacles."""
 PARKED_OBSTACLE_HALF_EXTENTS = (0.0125, 0.0125)
 
 
@@ -314,8 +322,9 @@ def scene_arrays(spec: SceneSpec, friction_scale: Sequence[float] | None = None,
     scene's obstacles), the slots past the scene's obstacles are parked (`PARKED_OBSTACLE_POSE`)."""
     m = len(spec.obstacles)
     slots = m if num_obstacles is None else num_obstacles
-    if not isinstance(slots, int) or slots < m:
+    if isinstance(slots, bool) or not isinstance(slots, (int, np.integer)) or slots < m:
         raise ValueError(f"num_obstacles: need an int of at least the scene's {m} obstacles, got {num_obstacles!r}")
+    slots = int(slots)
     poses = np.array([(*o.center, o.yaw) for o in spec.obstacles] + [PARKED_OBSTACLE_POSE] * (slots - m),
                      dtype=np.float32).reshape(slots, 3)
     half = np.array([o.half_extents for o in spec.obstacles] + [PARKED_OBSTACLE_HALF_EXTENTS] * (slots - m),

@@ -22,7 +22,12 @@ def test_solve_writes_result_and_gif(tmp_path):
     for key in ("success", "failure_reason", "steps", "planning_seconds_per_action", "final_reward", "config", "versions"):
         assert key in result
     assert result["engine"] == "mujoco" and result["versions"]["mujoco"] == importlib.metadata.version("mujoco")
-    assert (tmp_path / "episode.gif").stat().st_size > 1000
+    assert 0 <= result["steps"] <= 3 and (result["failure_reason"] == "none") == result["success"]
+    assert result["final_reward"] < 0 and result["final_reward"] == result["final_reward"]  # g(x) < 0, not NaN
+    from PIL import Image
+
+    with Image.open(tmp_path / "episode.gif") as gif:  # the initial state and one frame per executed action
+        assert gif.n_frames == result["steps"] + 1
     # On the C engine it plans by default in the execution model with its shortcuts (cli.HOST_PLANNING_PHYSICS).
     planning = result["config"]["planning_physics"]
     assert planning["sleep_resting"] is True and planning["skip_contact_free"] is True

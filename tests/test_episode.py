@@ -71,20 +71,15 @@ def test_an_already_sorted_scene_succeeds_without_acting(problem, spec):
     [
         # nu so high that no search can satisfy it: IsTrapped before the first action.
         (ALWAYS_TRAPPED, E.FailureReason.NO_IMPROVEMENT, 0),
-        # No trap test and a 6-step cap.
-        (NO_TRAP, None, 6),
+        # No trap test and a 6-step cap: this scene's pusher touches a cube often enough to reach it.
+        (NO_TRAP, E.FailureReason.STEP_CAP, 6),
     ],
     ids=["always_trapped", "no_trap"],
 )
 def test_termination_rules(problem, spec, config, reason, steps):
     out = _run(problem, config, spec)
     assert bool(out.done) and not bool(out.success)
-    if reason is not None:
-        assert int(out.failure) == reason
-    else:
-        failure = E.FailureReason(int(out.failure))
-        assert failure in (E.FailureReason.STEP_CAP, E.FailureReason.NO_CONTACT) or failure.invalid_state
-    assert int(out.step) == steps or reason is None
+    assert E.FailureReason(int(out.failure)) == reason and int(out.step) == steps
 
 
 def test_no_contact_trap(problem, spec):

@@ -135,8 +135,8 @@ def resumed(tmp_path_factory):
     results = os.path.join(out, "results.jsonl")
     proc = subprocess.Popen([sys.executable, "-m", "pushsort_jax.cli", "eval", "smoke", "--out", out],
                             cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.time() + 300
-    while time.time() < deadline and proc.poll() is None:
+    # No wall-clock limit (a slow machine is not a failure): wait for the first batch's lines or the run's end.
+    while proc.poll() is None:
         if os.path.exists(results) and len(lines(results)) >= SMOKE.batch_size:
             break
         time.sleep(0.2)
@@ -429,7 +429,7 @@ def _compare(rows, reference):
 def test_trials_sharded_over_two_devices_match_one_device(tmp_path, resumed):
     out, _ = resumed
     env = dict(ENV, XLA_FLAGS=(ENV.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip())
-    subprocess.run([sys.executable, "-c", SHARD_RUN, str(tmp_path)], cwd=REPO, env=env, check=True, timeout=600)
+    subprocess.run([sys.executable, "-c", SHARD_RUN, str(tmp_path)], cwd=REPO, env=env, check=True)
     rows = lines(tmp_path / "results.jsonl")
     assert len(rows) == 3 and {r["num_devices"] for r in rows} == {2}
     assert {r["batch_size"] for r in rows} == {4}  # 3 rounded up to a multiple of the device count
@@ -448,7 +448,7 @@ def test_two_processes_with_jax_distributed_write_their_own_lines_and_merge(tmp_
                                "--coordinator", f"localhost:{port}", "--num-processes", "2", "--process-id", str(i)],
                               cwd=REPO, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) for i in range(2)]
     for proc in procs:
-        assert proc.wait(timeout=600) == 0, proc.stderr.read().decode()[-3000:]
+        assert proc.wait() == 0, proc.stderr.read().decode()[-3000:]
     own = [lines(tmp_path / f"results.p{i}.jsonl") for i in range(2)]
     assert all(own) and {r["process"] for r in own[1]} == {1}
     # One run, one lock: process 0 held the folder for both (process 1 is no rival).

@@ -56,6 +56,16 @@ def test_the_shared_layout_has_the_most_obstacle_slots():
     other_shapes = dataclasses.replace(three, shapes=("u",) + one.shapes[1:])
     assert world_lib.shared_layout([one, other_shapes]) is None
     assert world_lib.shared_layout([one, dataclasses.replace(one, workspace=(0.6, 0.5))]) is None
+    # No obstacles and some do not mix: MuJoCo C collides a world with obstacles otherwise (midphase off).
+    assert world_lib.shared_layout([one, dataclasses.replace(one, num_obstacles=0)]) is None
+
+
+def test_run_batch_refuses_scenes_it_cannot_share_a_world_between_before_compiling():
+    from pushsort_jax.evaluate import run_batch
+
+    bare = sample_scene(SceneDistribution(num_objects=10, num_classes=2), seed=4)
+    with pytest.raises(ValueError, match=r"^specs\[1\]: another layout than specs\[0\]"):
+        run_batch([ONE, bare], object())
 
 
 def test_spare_slots_are_parked_and_too_few_slots_are_refused():
@@ -64,8 +74,11 @@ def test_spare_slots_are_parked_and_too_few_slots_are_refused():
     np.testing.assert_array_equal(arrays.obstacle_poses[:1], native.obstacle_poses)
     np.testing.assert_array_equal(arrays.obstacle_poses[1:], np.float32([world_lib.PARKED_OBSTACLE_POSE] * 2))
     np.testing.assert_array_equal(arrays.obstacle_half_extents[1:], np.float32([world_lib.PARKED_OBSTACLE_HALF_EXTENTS] * 2))
-    with pytest.raises(ValueError, match="num_obstacles: need an int of at least the scene's 1 obstacles, got 0"):
-        world_lib.scene_arrays(ONE, num_obstacles=0)
+    np.testing.assert_array_equal(world_lib.scene_arrays(ONE, num_obstacles=np.int64(3)).obstacle_poses,
+                                  arrays.obstacle_poses)
+    for bad in (0, True, 2.0):
+        with pytest.raises(ValueError, match=f"num_obstacles: need an int of at least the scene's 1 obstacles, got {bad}"):
+            world_lib.scene_arrays(ONE, num_obstacles=bad)
 
 
 def test_parked_slots_change_no_reward_sortedness_or_image():
@@ -74,18 +87,29 @@ def test_parked_slots_change_no_reward_sortedness_or_image():
     arrays = world_lib.scene_arrays(ONE), world_lib.scene_arrays(ONE, num_obstacles=3)
     state = world_lib.initial_state(ONE)
     draw = jax.jit(lambda w, a, st: render.render(w, a, st, 64), static_argnums=0)
-    # The scene as drawn, and its cubes gathered at the origin (a near-sorted state of large g).
+    # The scene as drawn, its cubes gathered at the origin, and the classes in two rows 30 cm apart, clear of
+    # the obstacle (sorted: a parked slot inside a class hull would make it unsorted).
     gathered = state.replace(object_poses=state.object_poses * np.array([0.2, 0.2, 1.0], np.float32))
-    for st in (state, gathered):
+    side = np.where(np.asarray(arrays[0].classes)[:, None] == 0, -1.0, 1.0)
+    rows = np.stack([np.arange(10) % 5 * 0.04 - 0.08, np.zeros(10), np.zeros(10)], 1)
+    rows[:, 1] = 0.15 * side[:, 0]
+    obstacle = dataclasses.replace(ONE.obstacles[0], center=(0.2, 0.0), yaw=0.0)
+    ONE_CLEAR = dataclasses.replace(ONE, obstacles=(obstacle,))
+    arrays = world_lib.scene_arrays(ONE_CLEAR), world_lib.scene_arrays(ONE_CLEAR, num_obstacles=3)
+    sorted_rows = state.replace(object_poses=np.asarray(rows, np.float32))
+    seen = []
+    for st in (state, gathered, sorted_rows):
         for g_fn in (rewards.reward, rewards.WallReward()):
             g = [float(g_fn(w, a, st, num_classes=2, lam=rewards.DEFAULT_LAMBDA)) for w, a in zip(worlds, arrays)]
             assert g[0] == g[1] and np.isfinite(g[0])
         done = [bool(rewards.sorted_state(w, a, st, num_classes=2, eps=ONE.eps)) for w, a in zip(worlds, arrays)]
         assert done[0] == done[1]
+        seen.append(done[0])
         images = [np.asarray(draw(w, a, st)) for w, a in zip(worlds, arrays)]
         # The same to float rounding (the compositing of 3 layers fuses otherwise than of 1): 1 ulp at 9 pixels.
         np.testing.assert_allclose(images[0], images[1], rtol=0, atol=3e-7)
         assert (images[0] == np.asarray(render.OBSTACLE_COLOR, np.float32)).all(-1).any()  # the real one is drawn
+    assert seen == [False, False, True]
 
 
 @pytest.fixture(scope="module")

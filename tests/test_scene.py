@@ -40,12 +40,13 @@ def test_same_seed_same_scene_and_different_seeds_differ():
     ],
 )
 def test_generated_scenes_are_valid_unsorted_and_match_the_distribution(kw):
-    from pushsort_jax.scene import _is_sorted_host, object_outline_world, rect_corners
+    from shapely.geometry import Polygon, box
+    from shapely.ops import unary_union
+
+    from test_objective import sorted_oracle
 
     dist = S.SceneDistribution(**kw)
     spec = S.sample_scene(dist, seed=1)
-    # SceneSpec validates itself on construction; re-validate to make the check explicit.
-    S.validate_scene(spec)
     assert spec.num_objects == dist.num_objects
     counts = np.bincount(spec.classes, minlength=dist.num_classes)
     assert counts.max() - counts.min() <= 1, "classes must have equal size"
@@ -53,9 +54,21 @@ def test_generated_scenes_are_valid_unsorted_and_match_the_distribution(kw):
     assert len(spec.obstacles) == dist.num_obstacles
     for o in spec.obstacles:
         assert 4 * o.half_extents[0] * o.half_extents[1] <= 2 * S.CUBE_SIZE**2 + 1e-12
-    fp = np.stack([object_outline_world(o.shape, o.pose) for o in spec.objects])
-    ofp = np.stack([rect_corners(o.center, o.half_extents, o.yaw) for o in spec.obstacles]) if spec.obstacles else np.zeros((0, 4, 2))
-    assert not _is_sorted_host(fp, spec.classes, ofp, spec.num_classes, spec.eps)
+    # Valid (Sec. II), checked with shapely rather than the sampler's own tests: every object, obstacle and
+    # the pusher inside the workspace, none overlapping another.
+    w, h = spec.workspace
+    workspace = box(-w / 2, -h / 2, w / 2, h / 2)
+    objects = [unary_union([Polygon(r) for r in S.object_rects(o.shape, o.pose)]) for o in spec.objects]
+    obstacles = [Polygon(S.rect_corners(o.center, o.half_extents, o.yaw)) for o in spec.obstacles]
+    pusher = Polygon(S.rect_corners(spec.pusher.pose[:2], spec.pusher.half_extents, spec.pusher.pose[2]))
+    shapes = objects + obstacles + [pusher]
+    assert all(workspace.buffer(1e-9).contains(p) for p in shapes)
+    assert all(shapes[i].intersection(shapes[j]).area < 1e-12 for i in range(len(shapes)) for j in range(i))
+    # Unsorted: Eq. (2) with shapely's exact hull distances.
+    fp = np.stack([S.object_outline_world(o.shape, o.pose) for o in spec.objects])
+    ofp = np.stack([S.rect_corners(o.center, o.half_extents, o.yaw) for o in spec.obstacles]) if spec.obstacles \
+        else np.zeros((0, 4, 2))
+    assert not sorted_oracle(fp, spec.classes, ofp, spec.num_classes, spec.eps)[0]
 
 
 def test_u_shape_can_enclose_a_cube():

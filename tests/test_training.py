@@ -427,9 +427,24 @@ def test_the_linear_probe_study_fits_its_training_states_between_its_yardsticks(
     out = linear_probe.main(["--data", runs.data, "--encoder", runs.ae, "--preset", "tiny", "--folds", "2",
                              "--holdout", "1", "--l2", "0", "--steps", "200", "--lr", "1e-2"])
     (row,) = out["rows"]
-    assert out["episodes"] == len(np.unique(T.load_transitions(runs.data).episode))
-    assert row["train_floor"] - 1e-6 <= row["train_ce"] < row["train_uniform"], row
-    assert row["val_floor"] <= row["val_uniform"] and 0 <= row["val_chance"] <= 1, row
+    data = T.load_transitions(runs.data)
+    episodes = np.unique(data.episode)
+    assert out["episodes"] == len(episodes)
+    assert row["train_ce"] < row["train_uniform"], row  # the probe learned its training states
+    # The held-out yardsticks, recomputed from the same folds (the study's seed 0, 2 folds of 1 episode):
+    # ln |V|, the targets' entropy and a random valid action's chance of being one of Q's best.
+    rng = np.random.default_rng(0)
+    folds = [set(rng.choice(episodes, 1, replace=False).tolist()) for _ in range(2)]
+    targets, valid = data.targets(), data.valid_mask
+    uniform, floor, chance = [], [], []
+    for held in folds:
+        t, v = targets[np.isin(data.episode, list(held))], valid[np.isin(data.episode, list(held))]
+        uniform.append(np.log(v.sum(-1)).mean())
+        floor.append(np.mean([-sum(p * np.log(p) for p in ti[vi] if p > 0) for ti, vi in zip(t, v)]))
+        chance.append(np.mean([(ti[vi] >= ti[vi].max() - 1e-6).sum() / vi.sum() for ti, vi in zip(t, v)]))
+    np.testing.assert_allclose([row["val_uniform"], row["val_floor"], row["val_chance"]],
+                               [np.mean(uniform), np.mean(floor), np.mean(chance)], rtol=1e-5)
+    assert np.isfinite(row["val_ce"]) and row["val_floor"] - 1e-6 <= row["val_ce"], row
 
 
 def test_collect_on_an_engine_pair_executes_each_push_in_the_second(tmp_path):

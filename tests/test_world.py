@@ -155,7 +155,7 @@ def test_no_divergence_over_random_dense_pushes():
     # Jitted once (the action traced): eager dispatch ran every operation on its own, 90 times.
     path_blocked = jax.jit(functools.partial(W.path_blocked, world))
     target_pose = jax.jit(functools.partial(W.target_pose, world))
-    worst = 0.0
+    worst, simulated, touching = 0.0, 0, 0
     for spec in specs:
         arrays = P.scene_arrays(spec)
         m = mujoco_c.mj_model_for(world, arrays)
@@ -174,7 +174,11 @@ def test_no_divergence_over_random_dense_pushes():
             out, _, pen, speed = mujoco_c.simulate_c(world, m, d, poses, pusher, end)
             assert np.all(np.isfinite(out)) and speed < world.physics.divergence_speed
             worst = max(worst, pen)
+            simulated += 1
+            touching += bool(np.any(np.abs(out[1:, :2] - poses[:, :2]) > 1e-4))
             pusher, poses = out[0], out[1:]
+    # The walk pushed the clumps (not only free space, not only blocked pushes), and nothing diverged.
+    assert simulated >= 45 and touching >= 15, (simulated, touching)
     assert worst < world.physics.penetration_tolerance
 
 

@@ -22,7 +22,10 @@ tasks of one scene layout, physics and eps (Table I's 20 cubes of 2, 3 and 4 cla
 batch, their seeds taking turns in its queue, instead of a batch each: ``--batch-size 300`` holds
 three cells of 100 trials at once, where a GPU plans more trials a second than in batches of 100.
 The batch plans with the largest class count; g(x) and Sorted(x) leave a class without objects
-out, so a 2-class trial is the trial it is alone, to float rounding (tests/test_mixed_tasks.py).
+out, so a 2-class trial is the trial it is alone, to float rounding (tests/test_mixed_tasks.py). Tasks
+that differ only in their obstacle count (1 or more: Fig. 6's 1, 2 and 3) mix too: the batch's world has
+the most slots and a scene's spare ones are parked far away (`world.shared_layout`), which leaves its
+pushes and rewards as they are (tests/test_obstacle_slots.py).
 Its lines name the batch's tasks (``batch_tasks``), and its checkpoint is the batch's, not a cell's;
 the trials in flight of a cell's own checkpoint (a run without mixing) continue in the batch, and so do
 an earlier batch's once one of its cells is done (the same command then forms a batch of the tasks left).

@@ -120,12 +120,13 @@ def method_config(method: Method) -> tuple:
 def run_batch(specs, config: episode_lib.PlannerConfig, *, seeds=None, engine: str = "auto",
               physics: world_lib.PhysicsConfig = world_lib.PhysicsConfig(), policy_params=None,
               friction_noise: float = 0.0, devices=None) -> episode_lib.EpisodeState:
-    """Closed-loop episodes of one batch of scenes (same layout) as ONE sharded program.
+    """Closed-loop episodes of one batch of scenes (one layout but for the obstacle count) as ONE sharded program.
 
     The notebook-sized entry point: ``specs`` (a list of `SceneSpec`), a planner config, and
-    per-trial PRNG seeds (default 0..B-1). The scenes may have different obstacle counts: the batch's
-    world has the most, and a scene's other slots are parked (`world.shared_layout`), which changes
-    none of its pushes, rewards or images. Returns the batched `episode.EpisodeState` as host
+    per-trial PRNG seeds (default 0..B-1). The scenes may have 1 or more obstacles each: the batch's
+    world has the most, and a scene's other slots are parked (`world.shared_layout`), which leaves its
+    pushes and rewards as they are and its images to float rounding (so a learned rollout policy's
+    trial may part from the one in its own world at a near tie). Returns the batched `episode.EpisodeState` as host
     numpy arrays (``out.success[b]``, ``out.step[b]``, ``out.rewards[b, t]``, ...).
     """
     specs = list(specs)
@@ -140,7 +141,8 @@ def run_batch(specs, config: episode_lib.PlannerConfig, *, seeds=None, engine: s
     _, push_fn, execute_push = engines_lib.resolve_pair(engine)  # a pair PLAN+EXECUTE too
     for i, spec in enumerate(specs):
         if world_lib.shared_layout([world_lib.Layout.of(specs[0]), world_lib.Layout.of(spec)]) is None:
-            raise ValueError(f"specs[{i}]: another layout than specs[0] (object shapes, workspace or pusher)")
+            raise ValueError(f"specs[{i}]: another layout than specs[0] (object shapes, workspace or pusher, or "
+                             f"obstacles where specs[0] has none or none where it has some)")
     world = world_lib.cached_world(world_lib.shared_layout([world_lib.Layout.of(s) for s in specs]), physics)
     scenes = _TaskScenes(world=world, specs=dict(zip(seeds, specs)))
     mesh = trial_mesh(devices)
