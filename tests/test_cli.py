@@ -10,7 +10,15 @@ from pushsort_jax import cli
 
 def test_show_writes_a_picture(tmp_path):
     assert cli.main(["show", "--objects", "6", "--pushes", "0", "--out", str(tmp_path)]) == 0
-    assert (tmp_path / "scene.png").stat().st_size > 1000
+    import numpy as np
+    from PIL import Image
+
+    from pushsort_jax import show
+
+    pixels = np.asarray(Image.open(tmp_path / "scene.png").convert("RGB")).reshape(-1, 3).astype(int)
+    for color in show.CLASS_COLORS[:2]:  # both classes' cubes are drawn, filled in their colours
+        rgb = np.array([int(color[k:k + 2], 16) for k in (1, 3, 5)])
+        assert (np.abs(pixels - rgb).max(-1) <= 2).sum() > 100, color
 
 
 def test_solve_writes_result_and_gif(tmp_path):
