@@ -119,7 +119,7 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
     devices = sorted({_device_label(r) for r in rows})
     lines = [f"# {exp.name}: {exp.description}", "",
              f"Config hash {meta.get('config_hash', '?')}, engine {meta.get('engine', '?')}, devices: "
-             f"{', '.join(devices) or 'none'}.",
+             f"{', '.join(devices) or 'none yet (no trial has ended)'}.",
              "Each cell: our success rate, then mean ± standard error of steps over the successful trials, "
              "with the paper's number in brackets, and the trial count. Cells with fewer than 100 trials say so.", ""]
     if duplicates:  # written before runs locked their folder: two runs at once appended the same trials
