@@ -95,3 +95,25 @@ def test_memory_check_counts_every_tree():
     forest = RootParallelMCTS(search, num_trees=3)
     assert forest.check_memory(state, P.NUM_ACTIONS, lanes=2) == search.check_memory(state, P.NUM_ACTIONS, lanes=6)
     assert forest.check_memory(state, P.NUM_ACTIONS) == 3 * search.check_memory(state, P.NUM_ACTIONS)
+    # Oracle: the bytes of a tree actually built for this state, three of them.
+    import jax
+    import jax.numpy as jnp
+    from pushsort_jax import tree as tree_lib
+
+    built = tree_lib.init_tree(state, jnp.float32(0.0), jnp.ones(P.NUM_ACTIONS, bool), search.capacity)
+    assert forest.check_memory(state, P.NUM_ACTIONS) == 3 * sum(x.nbytes for x in jax.tree.leaves(built))
+
+
+def test_memory_check_refuses_trees_that_do_not_fit_naming_the_field(monkeypatch):
+    import pushsort_jax as P
+    from pushsort_jax import scene as S
+    from pushsort_jax import tree as tree_lib
+
+    state = P.initial_state(S.sample_scene(S.SceneDistribution(num_objects=4, num_classes=2), seed=0))
+    forest = RootParallelMCTS(MCTSConfig(max_iterations=16, num_leaves=4), num_trees=3)
+    needed = forest.check_memory(state, P.NUM_ACTIONS)
+    monkeypatch.setattr(tree_lib, "free_memory_bytes", lambda device=None: needed - 1)
+    with pytest.raises(ValueError, match=r"^search\.max_iterations: max_iterations 16 needs .* x 3 lane\(s\)"):
+        forest.check_memory(state, P.NUM_ACTIONS, field="search.max_iterations")
+    monkeypatch.setattr(tree_lib, "free_memory_bytes", lambda device=None: needed)
+    assert forest.check_memory(state, P.NUM_ACTIONS) == needed  # exactly enough is enough
