@@ -179,6 +179,7 @@ def test_the_summary_has_the_papers_columns_and_counts(resumed):
     assert tuple(rows[0]) == evaluate.SUMMARY_COLUMNS
     assert len(rows) == 4 and all(r["trials"] == "3" for r in rows)
     results = lines(os.path.join(out, "results.jsonl"))
+    assert any(x["success"] for x in results), "no trial sorted: the steps columns below would go unchecked"
     for r in rows:
         cell = [x for x in results if x["task"] == r["task"] and x["method"] == r["method"]]
         assert float(r["success_rate"]) == pytest.approx(np.mean([x["success"] for x in cell]))
