@@ -23,3 +23,21 @@ def test_one_task_summary_is_one_panel(tmp_path):
     E.plot_summary(exp, E.summarize(exp, str(tmp_path), rows=[]), str(path))
     width, _ = Image.open(path).size
     assert width < 700, width
+
+
+def test_failed_trials_list_each_failure_with_its_end_and_last_searches():
+    from pushsort_jax.evaluate.summary import failed_trials
+
+    row = lambda seed, ok, steps, end, imp, task="t", reason="none": dict(  # noqa: E731
+        task=task, method="m", seed=seed, success=ok, steps=steps, final_reward=end, improvements=imp,
+        failure_reason=reason)
+    rows = [row(3, True, 20, -2.5, [0.2]), row(1, True, 30, -6.0, [0.3]),
+            row(7, False, 12, -9.25, [0.5] * 3 + [0.3, 0.0413], reason="no_improvement"),
+            row(5, False, 40, -3.0, [], reason="no_contact"), row(9, False, 4, -1.0, [0.1], task="other")]
+    assert failed_trials(rows, "t", "m", last=2) == [
+        "- t | m (g(x) at the end; the sorted trials ended at -6.00 to -2.50; the last 2 searches' improvement):",
+        "  - seed 5: no_contact at step 40, g(x) -3.00; none recorded",
+        "  - seed 7: no_improvement at step 12, g(x) -9.25; 0.300, 0.041"]
+    assert failed_trials(rows, "t", "m", most=1)[-1] == "  - and 1 more"
+    assert failed_trials(rows, "other", "m")[0] == "- other | m (g(x) at the end; the last 10 searches' improvement):"
+    assert failed_trials(rows[:2], "t", "m") == []

@@ -81,6 +81,26 @@ def paper_marks(table: list[dict]) -> tuple[dict[tuple[str, str], str], list[str
     return marks, notes
 
 
+def failed_trials(rows: list[dict], task: str, method: str, most: int = 10, last: int = 10) -> list[str]:
+    """One line for each of the first ``most`` failed trials of a cell (by seed): its failure reason and
+    step, g(x) at its end against the range the cell's sorted trials ended in, and the improvement
+    (g_hat - g(x)) / |g(x)| of its last ``last`` searches, the quantity IsTrapped compares with nu
+    (Sec. V-B); then how many more there are. Empty if the cell has no failed trial."""
+    cell = [r for r in rows if r["task"] == task and r["method"] == method]
+    failed = sorted((r for r in cell if not r["success"]), key=lambda r: r["seed"])
+    if not failed:
+        return []
+    ends = [r["final_reward"] for r in cell if r["success"]]
+    sorted_range = f"; the sorted trials ended at {min(ends):.2f} to {max(ends):.2f}" if ends else ""
+    out = [f"- {task} | {method} (g(x) at the end{sorted_range}; the last {last} searches' improvement):"]
+    for r in failed[:most]:
+        tail = ", ".join(f"{x:.3f}" for x in r.get("improvements", [])[-last:]) or "none recorded"
+        out.append(f"  - seed {r['seed']}: {r['failure_reason']} at step {r['steps']}, g(x) {r['final_reward']:.2f}; {tail}")
+    if len(failed) > most:
+        out.append(f"  - and {len(failed) - most} more")
+    return out
+
+
 def _device_label(row: dict) -> str:
     cpus = row.get("host_cpus")
     return f"{row['device']} x{row['num_devices']}" + (f", {cpus} host CPU cores" if cpus else "")
@@ -153,6 +173,8 @@ def write_summary(exp: Experiment, out_dir: str, table: list[dict] | None = None
                 for r in table if r["failures"]]
     if failures:
         lines += ["", "Failure reasons (count):", *failures]
+        lines += ["", "Failed trials, by seed (at most 10 a cell):",
+                  *[line for r in table if r["failures"] for line in failed_trials(rows, r["task"], r["method"])]]
     timing = [f"- {r['task']} | {r['method']}: {r['planning_seconds_per_action']:.2f} s per action of a batch "
               f"({'; '.join(r['devices'])})" for r in table if r["planning_seconds_per_action"] is not None]
     if timing:
