@@ -316,19 +316,26 @@ One compiled world then runs scenes of fewer obstacles."""
 PARKED_OBSTACLE_HALF_EXTENTS = (0.0125, 0.0125)
 
 
+def park_obstacles(arrays: SceneArrays, num_obstacles: int) -> SceneArrays:
+    """``arrays`` in a world of ``num_obstacles`` obstacle slots (at least its own obstacles): the slots
+    past its obstacles parked at `PARKED_OBSTACLE_POSE`."""
+    m = arrays.obstacle_poses.shape[0]
+    if isinstance(num_obstacles, bool) or not isinstance(num_obstacles, (int, np.integer)) or num_obstacles < m:
+        raise ValueError(f"num_obstacles: need an int of at least the scene's {m} obstacles, got {num_obstacles!r}")
+    spare = int(num_obstacles) - m
+    pad = lambda x, value: jnp.asarray(np.concatenate(  # noqa: E731
+        [np.asarray(x, np.float32), np.tile(np.float32(value), (spare, 1))]))
+    return arrays.replace(obstacle_poses=pad(arrays.obstacle_poses, PARKED_OBSTACLE_POSE),
+                          obstacle_half_extents=pad(arrays.obstacle_half_extents, PARKED_OBSTACLE_HALF_EXTENTS))
+
+
 def scene_arrays(spec: SceneSpec, friction_scale: Sequence[float] | None = None,
                  num_obstacles: int | None = None) -> SceneArrays:
-    """The per-trial arrays of a scene; with ``num_obstacles`` (the world's obstacle slots, at least the
-    scene's obstacles), the slots past the scene's obstacles are parked (`PARKED_OBSTACLE_POSE`)."""
+    """The per-trial arrays of a scene; with ``num_obstacles`` (the world's obstacle slots), the slots
+    past the scene's obstacles are parked (`park_obstacles`)."""
     m = len(spec.obstacles)
-    slots = m if num_obstacles is None else num_obstacles
-    if isinstance(slots, bool) or not isinstance(slots, (int, np.integer)) or slots < m:
-        raise ValueError(f"num_obstacles: need an int of at least the scene's {m} obstacles, got {num_obstacles!r}")
-    slots = int(slots)
-    poses = np.array([(*o.center, o.yaw) for o in spec.obstacles] + [PARKED_OBSTACLE_POSE] * (slots - m),
-                     dtype=np.float32).reshape(slots, 3)
-    half = np.array([o.half_extents for o in spec.obstacles] + [PARKED_OBSTACLE_HALF_EXTENTS] * (slots - m),
-                    dtype=np.float32).reshape(slots, 2)
+    poses = np.array([(*o.center, o.yaw) for o in spec.obstacles], dtype=np.float32).reshape(m, 3)
+    half = np.array([o.half_extents for o in spec.obstacles], dtype=np.float32).reshape(m, 2)
     n = spec.num_objects
     if friction_scale is None:
         friction_scale = np.ones(n, np.float32)
@@ -337,9 +344,10 @@ def scene_arrays(spec: SceneSpec, friction_scale: Sequence[float] | None = None,
         raise ValueError(f"friction_scale: expected shape ({n},), got {friction_scale.shape}")
     if not np.all(friction_scale > 0):
         raise ValueError("friction_scale: every object's friction multiplier must be positive")
-    return SceneArrays(
+    arrays = SceneArrays(
         classes=jnp.asarray(spec.classes, dtype=jnp.int32),
         obstacle_poses=jnp.asarray(poses),
         obstacle_half_extents=jnp.asarray(half),
         friction_scale=jnp.asarray(friction_scale),
     )
+    return arrays if num_obstacles is None else park_obstacles(arrays, num_obstacles)

@@ -42,7 +42,7 @@ from pushsort_jax.physics import (  # noqa: F401
 )
 from pushsort_jax.mjcf import (  # noqa: F401
     PARKED_OBSTACLE_HALF_EXTENTS, PARKED_OBSTACLE_POSE, Layout, SceneArrays, World, WorldState, Z_HALF, _rot_inertia,
-    build_mjcf, cached_world, initial_state, make_world, mean_radius, scene_arrays, shared_layout,
+    build_mjcf, cached_world, initial_state, make_world, mean_radius, park_obstacles, scene_arrays, shared_layout,
 )
 from pushsort_jax.validity import (  # noqa: F401
     CONTACT_FREE_SLACK, EDGE_APPROACH, PushInfo, _inside, _rot, action_mask, edge_clearance,

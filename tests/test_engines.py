@@ -10,6 +10,7 @@ world model's dynamics wherever obstacles are not involved (tested). Layout: 8 c
 `mjx_results`, shared with test_world).
 """
 
+import dataclasses
 import functools
 import inspect
 import math
@@ -105,15 +106,10 @@ def test_a_parked_obstacle_slot_changes_no_push(engine, world, cases, results):
     mixed batch of 1- and 2-obstacle tasks runs it): the pushes of the scene's own world, bit for bit in
     MuJoCo C, Box2D and Warp. MJX's dense solver gets contact rows for the parked geom too: within its
     fidelity tolerance."""
-    import dataclasses
-
     wide = W.cached_world(dataclasses.replace(world.layout, num_obstacles=2))
-    park = lambda a: a.replace(  # noqa: E731
-        obstacle_poses=jnp.concatenate([a.obstacle_poses, jnp.float32([W.PARKED_OBSTACLE_POSE])]),
-        obstacle_half_extents=jnp.concatenate([a.obstacle_half_extents, jnp.float32([W.PARKED_OBSTACLE_HALF_EXTENTS])]))
     _, states, actions = cases.batch()
-    new, info = jax.jit(jax.vmap(functools.partial(ENGINES[engine], wide)))(stack([park(a) for a in cases.arrays]),
-                                                                             states, actions)
+    parked = stack([W.park_obstacles(a, 2) for a in cases.arrays])
+    new, info = jax.jit(jax.vmap(functools.partial(ENGINES[engine], wide)))(parked, states, actions)
     own_new, own_info = results[engine]
     assert np.asarray(info.contact).sum() >= 4 and np.asarray(info.path_blocked)[cases.where("obstacle")].all()
     if engine == "mjx":

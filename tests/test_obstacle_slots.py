@@ -84,18 +84,14 @@ def test_spare_slots_are_parked_and_too_few_slots_are_refused():
 def test_parked_slots_change_no_reward_sortedness_or_image():
     layout = world_lib.Layout.of(ONE)
     worlds = world_lib.cached_world(layout), world_lib.cached_world(dataclasses.replace(layout, num_obstacles=3))
-    arrays = world_lib.scene_arrays(ONE), world_lib.scene_arrays(ONE, num_obstacles=3)
     state = world_lib.initial_state(ONE)
     draw = jax.jit(lambda w, a, st: render.render(w, a, st, 64), static_argnums=0)
     # The scene as drawn, its cubes gathered at the origin, and the classes in two rows 30 cm apart, clear of
     # the obstacle (sorted: a parked slot inside a class hull would make it unsorted).
     gathered = state.replace(object_poses=state.object_poses * np.array([0.2, 0.2, 1.0], np.float32))
-    side = np.where(np.asarray(arrays[0].classes)[:, None] == 0, -1.0, 1.0)
-    rows = np.stack([np.arange(10) % 5 * 0.04 - 0.08, np.zeros(10), np.zeros(10)], 1)
-    rows[:, 1] = 0.15 * side[:, 0]
-    obstacle = dataclasses.replace(ONE.obstacles[0], center=(0.2, 0.0), yaw=0.0)
-    ONE_CLEAR = dataclasses.replace(ONE, obstacles=(obstacle,))
-    arrays = world_lib.scene_arrays(ONE_CLEAR), world_lib.scene_arrays(ONE_CLEAR, num_obstacles=3)
+    rows = np.stack([np.arange(10) % 5 * 0.04 - 0.08, np.where(ONE.classes == 0, -0.15, 0.15), np.zeros(10)], 1)
+    clear = dataclasses.replace(ONE, obstacles=(dataclasses.replace(ONE.obstacles[0], center=(0.2, 0.0), yaw=0.0),))
+    arrays = world_lib.scene_arrays(clear), world_lib.scene_arrays(clear, num_obstacles=3)
     sorted_rows = state.replace(object_poses=np.asarray(rows, np.float32))
     seen = []
     for st in (state, gathered, sorted_rows):

@@ -139,11 +139,12 @@ def run_batch(specs, config: episode_lib.PlannerConfig, *, seeds=None, engine: s
         repeated = sorted({s for s in seeds if seeds.count(s) > 1})
         raise ValueError(f"seeds: each scene needs its own seed, got {repeated} more than once")
     _, push_fn, execute_push = engines_lib.resolve_pair(engine)  # a pair PLAN+EXECUTE too
-    for i, spec in enumerate(specs):
-        if world_lib.shared_layout([world_lib.Layout.of(specs[0]), world_lib.Layout.of(spec)]) is None:
+    layouts = [world_lib.Layout.of(spec) for spec in specs]
+    for i, layout in enumerate(layouts):
+        if world_lib.shared_layout([layouts[0], layout]) is None:
             raise ValueError(f"specs[{i}]: another layout than specs[0] (object shapes, workspace or pusher, or "
                              f"obstacles where specs[0] has none or none where it has some)")
-    world = world_lib.cached_world(world_lib.shared_layout([world_lib.Layout.of(s) for s in specs]), physics)
+    world = world_lib.cached_world(world_lib.shared_layout(layouts), physics)
     scenes = _TaskScenes(world=world, specs=dict(zip(seeds, specs)))
     mesh = trial_mesh(devices)
     batch = pad_batch(seeds, len(seeds) + -len(seeds) % mesh.devices.size)  # every device the same share
